@@ -1,0 +1,69 @@
+"""Validation at the boundary: turn user input into clean arrays or raise InvalidInputError."""
+
+from __future__ import annotations
+
+import math
+import numbers
+
+import numpy as np
+
+from .errors import InvalidInputError
+
+
+def as_array(value, name: str, *, ndim: int | tuple[int, ...] | None = None) -> np.ndarray:
+    """Convert ``value`` to a finite float64 array, naming ``name`` in any error."""
+    if isinstance(value, str | bytes):
+        raise InvalidInputError(f"{name} must be numeric, got a string")
+    try:
+        arr = np.asarray(value, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise InvalidInputError(f"{name} must be numeric: {exc}") from None
+    if ndim is not None:
+        allowed = (ndim,) if isinstance(ndim, int) else ndim
+        if arr.ndim not in allowed:
+            want = " or ".join(str(a) for a in allowed)
+            raise InvalidInputError(
+                f"{name} must have {want} dimension(s), got shape {arr.shape}"
+            )
+    if not np.all(np.isfinite(arr)):
+        raise InvalidInputError(f"{name} contains NaN or infinite values")
+    return arr
+
+
+def as_vector(value, name: str, length: int) -> np.ndarray:
+    """A finite vector of ``length`` numbers; a scalar is accepted when ``length == 1``."""
+    arr = as_array(value, name)
+    if arr.ndim == 0 and length == 1:
+        arr = arr.reshape(1)
+    if arr.shape[-1:] != (length,):
+        raise InvalidInputError(f"{name} must have length {length} (one per dimension), got shape {arr.shape}")
+    return arr
+
+
+def positive(value, name: str, *, allow_zero: bool = False) -> float:
+    """A finite positive (or non-negative) real number."""
+    if isinstance(value, bool) or not isinstance(value, numbers.Real | np.floating | np.integer):
+        raise InvalidInputError(f"{name} must be a number, got {type(value).__name__}")
+    v = float(value)
+    if not math.isfinite(v):
+        raise InvalidInputError(f"{name} must be finite, got {v}")
+    if v < 0 or (v == 0 and not allow_zero):
+        word = "non-negative" if allow_zero else "positive"
+        raise InvalidInputError(f"{name} must be {word}, got {v}")
+    return v
+
+
+def count(value, name: str, *, minimum: int = 1) -> int:
+    """An integer of at least ``minimum``."""
+    if isinstance(value, bool) or not isinstance(value, numbers.Integral):
+        raise InvalidInputError(f"{name} must be an integer, got {value!r}")
+    v = int(value)
+    if v < minimum:
+        raise InvalidInputError(f"{name} must be at least {minimum}, got {v}")
+    return v
+
+
+def choice(value, name: str, options: tuple[str, ...]) -> str:
+    if value not in options:
+        raise InvalidInputError(f"{name} must be one of {', '.join(map(repr, options))}, got {value!r}")
+    return value

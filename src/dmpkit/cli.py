@@ -1,0 +1,198 @@
+"""The ``dmpkit`` command line: ``demo``, ``fit``, ``rollout``, ``info``."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from .errors import DmpkitError
+
+DEMO_SHAPES = ("Angle", "GShape", "Sshape", "Worm", "heee", "Snake")
+
+
+class Progress:
+    """A one-line progress bar on stderr (plain lines when stderr is not a terminal)."""
+
+    def __init__(self, total: int, stream=None):
+        self.total = total
+        self.done = 0
+        self.stream = stream or sys.stderr
+        self.tty = self.stream.isatty()
+        self.start = time.perf_counter()
+
+    def update(self, label: str):
+        self.done += 1
+        width = 24
+        filled = int(width * self.done / self.total)
+        bar = "#" * filled + "-" * (width - filled)
+        msg = f"[{bar}] {self.done}/{self.total} {label}"
+        if self.tty:
+            self.stream.write("\r" + msg.ljust(70))
+            if self.done == self.total:
+                self.stream.write("\n")
+        else:
+            self.stream.write(msg + "\n")
+        self.stream.flush()
+
+
+def _floats(text):
+    return [float(v) for v in text]
+
+
+def cmd_demo(args) -> int:
+    from . import DMP
+    from .datasets import lasa
+    from .plotting import plot_paths, require_matplotlib
+
+    plt = require_matplotlib()
+    out = Path(args.output)
+    if out.exists() and any(out.iterdir()) and not args.overwrite:
+        print(f"error: {out} exists and is not empty; pass --overwrite to replace its files",
+              file=sys.stderr)
+        return 2
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "models").mkdir(exist_ok=True)
+    shapes = args.shapes or list(DEMO_SHAPES)
+    progress = Progress(len(shapes))
+    rows = []
+    fig, axes = plt.subplots(2, len(shapes), figsize=(2.6 * len(shapes), 5.4))
+    axes = np.atleast_2d(axes).reshape(2, len(shapes))
+    rng = np.random.default_rng(0)
+    for k, name in enumerate(shapes):
+        demos = lasa(name)
+        demo = demos[0]
+        dmp = DMP(n_basis=args.n_basis).fit(demo)
+        rep = dmp.rollout(t=demo.t)
+        err = np.max(np.linalg.norm(rep.y - demo.y, axis=1)) / demo.extent
+        # generalize: new goals around the demonstrated one, and a slower, longer movement
+        goals = demo.goal + rng.uniform(-0.3, 0.3, size=(4, 2)) * demo.extent
+        gen = dmp.rollout(goal=goals, end_time=1.5 * dmp.duration)
+        goal_err = np.max(np.linalg.norm(gen.y[:, -1] - goals, axis=1)) / demo.extent
+        slow = dmp.rollout(duration=2.0 * dmp.duration)
+        # time scaling: the slow movement at twice the time equals the original
+        idx = np.arange(0, slow.t.size, 2)
+        scale_err = np.max(np.linalg.norm(slow.y[idx] - dmp.rollout().y[: idx.size], axis=1))
+        scale_err /= demo.extent
+        dmp.save(out / "models" / f"{name}.json", overwrite=True)
+        rows.append((name, dmp.n_basis, err, goal_err, scale_err))
+        plot_paths(axes[0, k], [demo], [rep], title=f"{name}: reproduction\nmax err {err:.1e}")
+        plot_paths(axes[1, k], [demo], [gen[i] for i in range(len(goals))], goals=goals,
+                   title="new goals")
+        progress.update(name)
+    fig.tight_layout()
+    fig.savefig(out / "lasa_demo.png", dpi=110)
+    plt.close(fig)
+    lines = [
+        "| shape | n_basis | reproduction error / extent | goal error / extent | time-scaling error / extent |",
+        "|---|---|---|---|---|",
+    ]
+    lines += [f"| {n} | {b} | {e:.2e} | {g:.2e} | {s:.2e} |" for n, b, e, g, s in rows]
+    table = "\n".join(lines) + "\n"
+    (out / "errors.md").write_text(table, encoding="utf-8")
+    with open(out / "errors.csv", "w", encoding="utf-8") as f:
+        f.write("shape,n_basis,reproduction_error,goal_error,time_scaling_error\n")
+        for n, b, e, g, s in rows:
+            f.write(f"{n},{b},{e:.6e},{g:.6e},{s:.6e}\n")
+    print(table)
+    print(f"wrote {out / 'lasa_demo.png'}, {out / 'errors.md'}, {out / 'errors.csv'} and "
+          f"{len(rows)} models in {out / 'models'}")
+    return 0
+
+
+def cmd_fit(args) -> int:
+    from . import DMP
+    from .io import read_demonstration
+
+    demos = [read_demonstration(p) for p in args.demo]
+    dmp = DMP(n_basis=args.n_basis, formulation=args.formulation, method=args.method).fit(demos)
+    dmp.save(args.output, overwrite=args.overwrite)
+    rep = dmp.rollout(t=demos[0].t - demos[0].t[0])
+    err = np.max(np.abs(rep.y - demos[0].y)) / demos[0].extent
+    print(f"fitted {dmp!r} to {len(demos)} demonstration(s); reproduction error "
+          f"{err:.2e} of the extent; wrote {args.output}")
+    return 0
+
+
+def cmd_rollout(args) -> int:
+    from .io import load, write_trajectory_csv
+
+    dmp = load(args.model)
+    out = dmp.rollout(
+        start=None if args.start is None else _floats(args.start),
+        goal=None if args.goal is None else _floats(args.goal),
+        duration=args.duration, dt=args.dt, end_time=args.end_time,
+    )
+    write_trajectory_csv(out, args.output, overwrite=args.overwrite)
+    print(f"wrote {out.n_samples} samples of {out.n_dims} dimension(s) to {args.output}")
+    return 0
+
+
+def cmd_info(args) -> int:
+    from .io import load
+
+    dmp = load(args.model)
+    h = dmp.hyperparameters()
+    print(f"model:        {args.model}")
+    print(f"dimensions:   {dmp.n_dims}")
+    for key, value in h.items():
+        print(f"{key + ':':<14}{value}")
+    np.set_printoptions(precision=5, suppress=True)
+    print(f"start:        {dmp.start}")
+    print(f"goal:         {dmp.goal}")
+    print(f"duration:     {dmp.duration:.6g} s   dt: {dmp.dt:.6g} s   extent: {dmp.extent:.6g}")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="dmpkit", description="Dynamic Movement Primitives from demonstrations.")
+    sub = p.add_subparsers(dest="command", required=True)
+
+    d = sub.add_parser("demo", help="learn LASA shapes, generalize, write figures, models and errors")
+    d.add_argument("-o", "--output", default="demo-output", help="output folder (default: demo-output)")
+    d.add_argument("--shapes", nargs="+", help=f"LASA shapes (default: {' '.join(DEMO_SHAPES)})")
+    d.add_argument("--n-basis", type=int, default=50)
+    d.add_argument("--overwrite", action="store_true", help="replace files in a non-empty output folder")
+    d.set_defaults(func=cmd_demo)
+
+    f = sub.add_parser("fit", help="learn a DMP from demonstration files (CSV/NPZ/JSON, time first)")
+    f.add_argument("demo", nargs="+", help="demonstration file(s)")
+    f.add_argument("-o", "--output", required=True, help="model file to write (JSON)")
+    f.add_argument("--n-basis", type=int, default=50)
+    f.add_argument("--formulation", default="pastor", choices=["pastor", "ijspeert"])
+    f.add_argument("--method", default="trajectory", choices=["trajectory", "ridge", "lwr"])
+    f.add_argument("--overwrite", action="store_true", help="replace an existing model file")
+    f.set_defaults(func=cmd_fit)
+
+    r = sub.add_parser("rollout", help="roll a model out to a CSV file (t, y, yd, ydd)")
+    r.add_argument("model")
+    r.add_argument("--start", nargs="+", help="start position (one number per dimension)")
+    r.add_argument("--goal", nargs="+", help="goal position (one number per dimension)")
+    r.add_argument("--duration", type=float, help="movement time in seconds")
+    r.add_argument("--dt", type=float, help="sample time in seconds")
+    r.add_argument("--end-time", type=float, help="roll out until this time (default: duration)")
+    r.add_argument("-o", "--output", required=True, help="CSV file to write")
+    r.add_argument("--overwrite", action="store_true", help="replace an existing output file")
+    r.set_defaults(func=cmd_rollout)
+
+    i = sub.add_parser("info", help="describe a model file")
+    i.add_argument("model")
+    i.set_defaults(func=cmd_info)
+    return p
+
+
+def main(argv=None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return args.func(args)
+    except (DmpkitError, ImportError, OSError, ValueError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

@@ -1,0 +1,501 @@
+"""The discrete Dynamic Movement Primitive: learn from demonstrations, roll out, run online.
+
+Equations (REFERENCES.md sections 1-2), in normalized time ``theta = t / tau``:
+
+    dz/dtheta = K (g - y) - D z + u,       dy/dtheta = z,       x = exp(-alpha_x theta)
+
+    "pastor"   (Pastor et al. 2009):   u = K f(x) - K (g - y0) x,   f(x) = b(x) @ w
+    "ijspeert" (Ijspeert et al. 2013): u = (g - y0) * f(x)
+
+with ``K = alpha * beta`` and ``D = alpha`` (critically damped for ``beta = alpha / 4``).
+Rollouts are computed with the exact discretization of :mod:`dmpkit.dynamics`.
+"""
+
+from __future__ import annotations
+
+import math
+import warnings
+from collections import OrderedDict
+from collections.abc import Sequence
+
+import numpy as np
+
+from . import regression
+from ._checks import as_array, as_vector, choice, count, positive
+from .basis import GaussianBasis
+from .dynamics import FORMULATIONS, linear_map, response_table, transition
+from .errors import DmpkitWarning, InvalidInputError
+from .phase import DiscretePhase
+from .trajectory import Trajectory
+
+__all__ = ["DMP", "METHODS"]
+
+#: learning methods: least squares in trajectory space, ridge / LWR on the forcing target
+METHODS = ("trajectory", "ridge", "lwr")
+
+_MAP_CACHE_SIZE = 8
+
+
+class DMP:
+    """Discrete DMP in Euclidean space.
+
+    Parameters
+    ----------
+    n_basis : int, default 50
+        Number of Gaussian basis functions per dimension.
+    formulation : {"pastor", "ijspeert"}, default "pastor"
+        Transformation system. ``"pastor"`` (Pastor et al. 2009) has weights in position units
+        and generalizes to any new start and goal (translation invariant, works when start
+        equals goal). ``"ijspeert"`` (Ijspeert et al. 2013) scales the forcing by ``g - y0``.
+    alpha : float, default 25
+        ``alpha_z``; the stiffness is ``K = alpha * beta``, the damping ``D = alpha``.
+    beta : float, default ``alpha / 4`` (critical damping)
+    alpha_phase : float, default ``-ln(0.01)``
+        Decay of the phase: 1 % at ``t = duration``.
+    alpha_goal : float, default ``alpha / 2``
+        Rate of the goal filter ``tau g' = alpha_goal (g_new - g)`` used by the runner.
+    method : {"trajectory", "ridge", "lwr"}, default "trajectory"
+        How :meth:`fit` learns the weights. ``"trajectory"``: least squares between the
+        demonstration and the (exact) rollout, which needs no numerical second derivative of
+        the recording and minimizes the reproduction error itself. ``"ridge"``: regression on
+        the forcing target ``f_target`` of Ijspeert 2013 / Pastor 2009. ``"lwr"``: locally
+        weighted regression on ``f_target``, one basis at a time.
+    regularization : float, default 1e-10
+        Relative ridge strength (see :func:`dmpkit.regression.ridge_normal`). Weights the data
+        barely determine are pulled to the prior: 0 for ``"ijspeert"`` and ``g - y0`` for
+        ``"pastor"`` (the weights that cancel the ``- K (g - y0) x`` term).
+
+    Attributes
+    ----------
+    weights : ndarray, shape (n_basis, n_dims)
+        Learned weights, settable (policy search sets them).
+    start, goal, start_velocity : ndarray, shape (n_dims,)
+        Defaults for rollouts, from the demonstration(s) (mean over several).
+    duration, dt : float
+        Default movement time ``tau`` and sample time, from the demonstration(s).
+    extent : float
+        Size of the demonstrated movement (largest range of a dimension).
+    """
+
+    def __init__(
+        self,
+        n_basis: int = 50,
+        formulation: str = "pastor",
+        *,
+        alpha: float = 25.0,
+        beta: float | None = None,
+        alpha_phase: float | None = None,
+        alpha_goal: float | None = None,
+        method: str = "trajectory",
+        regularization: float = 1e-10,
+    ):
+        self.n_basis = count(n_basis, "n_basis", minimum=1)
+        self.formulation = choice(formulation, "formulation", FORMULATIONS)
+        self.alpha = positive(alpha, "alpha")
+        self.beta = self.alpha / 4.0 if beta is None else positive(beta, "beta")
+        self.alpha_phase = DiscretePhase(alpha_phase).alpha
+        self.alpha_goal = self.alpha / 2.0 if alpha_goal is None else positive(alpha_goal, "alpha_goal")
+        self.method = choice(method, "method", METHODS)
+        self.regularization = positive(regularization, "regularization", allow_zero=True)
+        self._weights: np.ndarray | None = None
+        self._maps: OrderedDict = OrderedDict()
+
+    # -- hyperparameter-derived quantities ---------------------------------------------
+    @property
+    def stiffness(self) -> float:
+        """``K = alpha * beta``."""
+        return self.alpha * self.beta
+
+    @property
+    def damping(self) -> float:
+        """``D = alpha``."""
+        return self.alpha
+
+    @property
+    def table(self):
+        """The cached :class:`~dmpkit.dynamics.ResponseTable` of these hyperparameters."""
+        return response_table(self.stiffness, self.damping, self.n_basis, self.alpha_phase)
+
+    @property
+    def basis(self) -> GaussianBasis:
+        return self.table.basis
+
+    @property
+    def is_fitted(self) -> bool:
+        return self._weights is not None
+
+    @property
+    def n_dims(self) -> int:
+        self._require_fitted()
+        return self._weights.shape[1]
+
+    @property
+    def weights(self) -> np.ndarray:
+        self._require_fitted()
+        return self._weights
+
+    @weights.setter
+    def weights(self, value) -> None:
+        self._require_fitted()
+        w = as_array(value, "weights", ndim=2)
+        if w.shape != self._weights.shape:
+            raise InvalidInputError(f"weights must have shape {self._weights.shape}, got {w.shape}")
+        self._weights = w.copy()
+
+    def _require_fitted(self):
+        if self._weights is None:
+            raise InvalidInputError("this DMP is not fitted yet: call fit(demonstration) first")
+
+    def hyperparameters(self) -> dict:
+        return {
+            "n_basis": self.n_basis,
+            "formulation": self.formulation,
+            "alpha": self.alpha,
+            "beta": self.beta,
+            "alpha_phase": self.alpha_phase,
+            "alpha_goal": self.alpha_goal,
+            "method": self.method,
+            "regularization": self.regularization,
+        }
+
+    def __repr__(self) -> str:
+        state = f", n_dims={self.n_dims}" if self.is_fitted else ", unfitted"
+        return f"DMP(n_basis={self.n_basis}, formulation={self.formulation!r}{state})"
+
+    # -- learning ------------------------------------------------------------------------
+    def fit(self, demonstrations) -> DMP:
+        """Learn the weights from one demonstration or several.
+
+        Several demonstrations may differ in duration, sampling rate and start/goal; they are
+        fitted jointly in normalized time (one set of weights for all).
+
+        Parameters
+        ----------
+        demonstrations : Trajectory or sequence of Trajectory
+            Each of shape ``(T_j, D)``, the same ``D`` for all.
+
+        Returns
+        -------
+        self
+        """
+        demos = _as_demo_list(demonstrations)
+        n_dims = demos[0].n_dims
+        for j, d in enumerate(demos):
+            if d.n_dims != n_dims:
+                raise InvalidInputError(
+                    f"demonstrations[{j}] has {d.n_dims} dimensions, demonstrations[0] has {n_dims}"
+                )
+        starts = np.array([d.y[0] for d in demos])  # (J, D)
+        goals = np.array([d.y[-1] for d in demos])  # (J, D)
+        extent = max(d.extent for d in demos)
+        if extent <= 0:
+            raise InvalidInputError("the demonstration does not move (all positions are equal)")
+        amplitude = goals - starts  # (J, D)
+        if self.formulation == "ijspeert":
+            self._check_amplitude(amplitude, extent)
+        if self.method == "trajectory":
+            w = self._fit_trajectory(demos, amplitude)
+        else:
+            w = self._fit_forcing(demos, amplitude)
+        if self.formulation == "ijspeert":
+            w[:, np.all(np.abs(amplitude) <= 1e-12 * extent, axis=0)] = 0.0
+        self._weights = w
+        self.start = starts.mean(axis=0)
+        self.goal = goals.mean(axis=0)
+        self.start_velocity = np.mean([d.start_velocity for d in demos], axis=0)
+        self.duration = float(np.mean([d.duration for d in demos]))
+        self.dt = float(np.mean([d.sample_time for d in demos]))
+        self.extent = float(extent)
+        self._maps.clear()
+        return self
+
+    def _check_amplitude(self, amplitude, extent):
+        small = np.abs(amplitude) < 1e-2 * extent  # (J, D)
+        if np.any(small):
+            dims = sorted(set(np.nonzero(small)[1].tolist()))
+            warnings.warn(
+                f"formulation 'ijspeert' scales the forcing term by g - y0, which is (nearly) "
+                f"zero in dimension(s) {dims}: a dimension with g == y0 stays at its start, and "
+                f"a small g - y0 amplifies the forcing when the goal changes. Use "
+                f"formulation='pastor' for movements that return to their start.",
+                DmpkitWarning,
+                stacklevel=3,
+            )
+
+    def _prior(self, amplitude):
+        if self.formulation == "pastor":
+            return np.broadcast_to(amplitude.mean(axis=0), (self.n_basis, amplitude.shape[1]))
+        return None
+
+    def _fit_trajectory(self, demos, amplitude):
+        """Least squares between demonstration positions and the exact rollout's positions.
+
+        The rollout is ``y = g + Phi_00 e0 + Phi_01 z0 + P @ c`` (see
+        :func:`~dmpkit.dynamics.linear_map`); with the forcing coefficients ``c`` linear in
+        the weights this is a linear least-squares problem in ``w``.
+        """
+        table = self.table
+        k_b = self.n_basis
+        n_c = k_b + 1
+        stiffness = self.stiffness
+        n_dims = demos[0].n_dims
+        pastor = self.formulation == "pastor"
+        gram = np.zeros((k_b, k_b) if pastor else (n_dims, k_b, k_b))
+        rhs = np.zeros((k_b, n_dims) if pastor else (n_dims, k_b))
+        for demo, amp in zip(demos, amplitude, strict=True):
+            tau = demo.duration
+            theta = (demo.t - demo.t[0]) / tau
+            n_t = theta.shape[0]
+            # one product gives every inner product the normal equations need
+            cols = np.empty((n_t, n_c + n_dims + 3))
+            cols[:, :n_c] = table.sample_position(theta)  # (T, N + 1)
+            cols[:, n_c : n_c + 2] = transition(stiffness, self.damping, theta)[:, 0, :]
+            cols[:, n_c + 2] = 1.0
+            cols[:, n_c + 3 :] = demo.y
+            prod = cols[:, :k_b].T @ cols  # (N, N + 1 + 3 + D)
+            bb = prod[:, :k_b]
+            y0, g = demo.y[0], demo.y[-1]
+            e0 = y0 - g
+            z0 = tau * demo.start_velocity
+            # B^T (y - g - Phi_00 e0 - Phi_01 z0 [+ K (g - y0) p_x])
+            proj = (
+                prod[:, n_c + 3 :]
+                - np.outer(prod[:, n_c + 2], g)
+                - np.outer(prod[:, n_c], e0)
+                - np.outer(prod[:, n_c + 1], z0)
+            )  # (N, D)
+            if pastor:
+                proj += np.outer(prod[:, k_b], stiffness * amp)
+                gram += stiffness**2 * bb
+                rhs += stiffness * proj
+            else:
+                gram += (amp**2)[:, None, None] * bb
+                rhs += amp[:, None] * proj.T
+        if pastor:
+            return regression.ridge_normal(gram, rhs, self.regularization, self._prior(amplitude))
+        w = regression.ridge_normal(gram, rhs[:, :, None], self.regularization)[:, :, 0]
+        return np.ascontiguousarray(w.T)
+
+    def _fit_forcing(self, demos, amplitude):
+        """Regression on the forcing target (Ijspeert 2013 Eq. 2.9; Pastor 2009)."""
+        basis = self.basis
+        rows, targets, scales, psis = [], [], [], []
+        stiffness, damping = self.stiffness, self.damping
+        for demo, amp in zip(demos, amplitude, strict=True):
+            tau = demo.duration
+            theta = (demo.t - demo.t[0]) / tau
+            x = basis.phase.value(theta)
+            g, y0 = demo.y[-1], demo.y[0]
+            acc = tau**2 * demo.ydd
+            vel = tau * demo.yd
+            if self.formulation == "pastor":
+                f = (acc + damping * vel) / stiffness - (g - demo.y) + np.outer(x, g - y0)
+            else:
+                f = acc - (stiffness * (g - demo.y) - damping * vel)
+            rows.append(basis.features(x))
+            targets.append(f)
+            scales.append(np.broadcast_to(amp, f.shape) * x[:, None])
+            if self.method == "lwr":
+                psis.append(np.exp(-basis.widths * (x[:, None] - basis.centers) ** 2))
+        design = np.concatenate(rows)  # (T, N)
+        target = np.concatenate(targets)  # (T, D)
+        if self.formulation == "pastor":
+            prior = self._prior(amplitude)
+            if self.method == "lwr":
+                x_all = design.sum(axis=1)
+                return regression.locally_weighted(np.concatenate(psis), x_all, target, prior)
+            return regression.ridge(design, target, self.regularization, prior)
+        amp_rows = np.concatenate(
+            [np.broadcast_to(a, (r.shape[0], a.shape[0])) for a, r in zip(amplitude, rows, strict=True)]
+        )  # (T, D)
+        if self.method == "lwr":
+            s = np.concatenate(scales)  # (T, D) = x * (g - y0)
+            return regression.locally_weighted(np.concatenate(psis), s, target)
+        gram = np.einsum("tk,tl,td->dkl", design, design, amp_rows**2)
+        rhs = np.einsum("tk,td->dk", design, amp_rows * target)
+        w = regression.ridge_normal(gram, rhs[:, :, None], self.regularization)[:, :, 0]
+        return np.ascontiguousarray(w.T)
+
+    # -- rollout -----------------------------------------------------------------------
+    def _coefficients(self, weights, start, start_velocity, goal, duration):
+        """Per-dimension coefficients of :func:`~dmpkit.dynamics.linear_map`: (B, N+4, D)."""
+        amp = goal - start  # (B, D)
+        if self.formulation == "pastor":
+            c_basis = self.stiffness * weights  # (B, N, D)
+            c_phase = -self.stiffness * amp
+        else:
+            c_basis = amp[:, None, :] * weights
+            c_phase = np.zeros_like(amp)
+        b = c_basis.shape[0]
+        coef = np.empty((b, self.n_basis + 4, amp.shape[-1]))
+        coef[:, : self.n_basis] = c_basis
+        coef[:, self.n_basis] = c_phase
+        coef[:, self.n_basis + 1] = start - goal
+        coef[:, self.n_basis + 2] = duration * start_velocity
+        coef[:, self.n_basis + 3] = goal
+        return coef
+
+    def time_grid(self, duration=None, dt=None, end_time=None) -> np.ndarray:
+        """Uniform grid ``0, dt, 2 dt, ...`` up to ``end_time`` (default: the duration)."""
+        self._require_fitted()
+        duration = self.duration if duration is None else positive(duration, "duration")
+        dt = self.dt if dt is None else positive(dt, "dt")
+        end = duration if end_time is None else positive(end_time, "end_time")
+        n = int(math.floor(end / dt + 1e-7)) + 1
+        if n < 2:
+            raise InvalidInputError(f"dt={dt} is longer than the rollout ({end} s)")
+        return dt * np.arange(n)
+
+    def _map(self, t, duration, key):
+        if key is not None and key in self._maps:
+            self._maps.move_to_end(key)
+            return self._maps[key]
+        lmap = linear_map(self.table, t, duration)
+        if key is not None:
+            self._maps[key] = lmap
+            if len(self._maps) > _MAP_CACHE_SIZE:
+                self._maps.popitem(last=False)
+        return lmap
+
+    def rollout(
+        self,
+        start=None,
+        goal=None,
+        duration: float | None = None,
+        dt: float | None = None,
+        *,
+        start_velocity=None,
+        weights=None,
+        t=None,
+        end_time: float | None = None,
+    ) -> Trajectory:
+        """Open-loop movement from ``start`` to ``goal`` lasting ``duration``.
+
+        Every argument defaults to the demonstration's value, so ``dmp.rollout()`` of a
+        uniformly sampled demonstration has the demonstration's samples. Computed exactly
+        (up to the tabulated forcing term) for any ``dt`` and ``duration``; leading batch
+        dimensions of ``start``, ``goal``, ``start_velocity`` and ``weights`` broadcast.
+
+        Parameters
+        ----------
+        start, goal, start_velocity : array_like, shape (..., D), optional
+            The default start velocity is the demonstration's, scaled by
+            ``demo duration / duration`` so that a slower movement starts slower.
+        duration : float, optional
+            Movement time ``tau`` in seconds.
+        dt : float, optional
+            Sample time of the output grid.
+        weights : array_like, shape (..., N, D), optional
+            Weights to use instead of :attr:`weights` (a batch of them for policy search).
+        t : array_like, shape (T,), optional
+            Explicit non-negative, increasing output times (instead of ``dt``/``end_time``).
+        end_time : float, optional
+            Last time of the grid when longer (or shorter) than the duration.
+
+        Returns
+        -------
+        Trajectory
+            ``t`` of shape (T,), ``y``, ``yd``, ``ydd`` of shape (..., T, D).
+        """
+        self._require_fitted()
+        n_dims = self.n_dims
+        duration = self.duration if duration is None else positive(duration, "duration")
+        start = self.start if start is None else as_vector(start, "start", n_dims)
+        goal = self.goal if goal is None else as_vector(goal, "goal", n_dims)
+        if start_velocity is None:  # keep the demonstration's scaled velocity tau * yd0
+            v0 = self.start_velocity * (self.duration / duration)
+        else:
+            v0 = as_vector(start_velocity, "start_velocity", n_dims)
+        if weights is None:
+            w = self._weights
+        else:
+            w = as_array(weights, "weights")
+            if w.ndim < 2 or w.shape[-2:] != self._weights.shape:
+                raise InvalidInputError(
+                    f"weights must have shape (..., {self.n_basis}, {n_dims}), got {w.shape}"
+                )
+        if t is None:
+            grid = self.time_grid(duration, dt, end_time)
+            key = ("uniform", grid.size, grid[1], duration)
+        else:
+            if dt is not None or end_time is not None:
+                raise InvalidInputError("give t, or dt/end_time, not both")
+            grid = as_array(t, "t", ndim=1)
+            if grid.size < 1 or grid[0] < 0 or np.any(np.diff(grid) <= 0):
+                raise InvalidInputError("t must be non-negative and strictly increasing")
+            key = None
+        try:
+            batch = np.broadcast_shapes(
+                start.shape[:-1], goal.shape[:-1], v0.shape[:-1], w.shape[:-2]
+            )
+        except ValueError:
+            raise InvalidInputError(
+                f"batch shapes do not broadcast: start {start.shape}, goal {goal.shape}, "
+                f"start_velocity {v0.shape}, weights {w.shape}"
+            ) from None
+        nb = math.prod(batch)
+        flat = lambda a, tail: np.broadcast_to(a, batch + tail).reshape((nb,) + tail)  # noqa: E731
+        coef = self._coefficients(
+            flat(w, w.shape[-2:]), flat(start, (n_dims,)), flat(v0, (n_dims,)),
+            flat(goal, (n_dims,)), duration,
+        )
+        lmap = self._map(grid, duration, key)  # (3T, N + 4)
+        n_t = grid.size
+        out = np.matmul(lmap, coef)  # (B, 3T, D): one product for the whole batch
+        out = out.reshape(batch + (3, n_t, n_dims))
+        return Trajectory._trusted(grid, out[..., 0, :, :], out[..., 1, :, :], out[..., 2, :, :])
+
+    def runner(self, start=None, goal=None, duration=None, *, start_velocity=None, **kwargs):
+        """A closed-loop :class:`~dmpkit.runner.Runner` starting at ``start``.
+
+        Keyword arguments are passed on to :class:`~dmpkit.runner.Runner` (phase-stopping
+        gains and so on).
+        """
+        from .runner import Runner
+
+        return Runner(self, start=start, goal=goal, duration=duration,
+                      start_velocity=start_velocity, **kwargs)
+
+    def forcing(self, phase) -> np.ndarray:
+        """The learned function ``f(x) = b(x) @ w`` at phase values ``x``: (..., D)."""
+        self._require_fitted()
+        return self.basis.features(as_array(phase, "phase")) @ self._weights
+
+    # -- persistence --------------------------------------------------------------------
+    def to_dict(self) -> dict:
+        """Everything needed to rebuild this DMP, as JSON-compatible values."""
+        from .io import dmp_to_dict
+
+        return dmp_to_dict(self)
+
+    @classmethod
+    def from_dict(cls, data: dict) -> DMP:
+        """Rebuild a DMP from :meth:`to_dict` output; raises ModelFormatError if malformed."""
+        from .io import dmp_from_dict
+
+        return dmp_from_dict(data)
+
+    def save(self, path, *, overwrite: bool = False) -> None:
+        """Write the model as JSON. An existing file is kept unless ``overwrite=True``."""
+        from .io import save
+
+        save(self, path, overwrite=overwrite)
+
+
+def _as_demo_list(demonstrations) -> list[Trajectory]:
+    if isinstance(demonstrations, Trajectory):
+        demos = [demonstrations]
+    elif isinstance(demonstrations, Sequence) and not isinstance(demonstrations, str | bytes):
+        demos = list(demonstrations)
+    else:
+        raise InvalidInputError(
+            f"demonstrations must be a Trajectory or a list of them, got {type(demonstrations).__name__}"
+        )
+    if not demos:
+        raise InvalidInputError("demonstrations is empty")
+    for j, d in enumerate(demos):
+        if not isinstance(d, Trajectory):
+            raise InvalidInputError(f"demonstrations[{j}] is a {type(d).__name__}, not a Trajectory")
+        if d.batch_shape:
+            raise InvalidInputError(f"demonstrations[{j}] is a batch; pass a list of single trajectories")
+    return demos

@@ -1,0 +1,86 @@
+"""Linear regression solvers used to learn DMP weights.
+
+All solvers take design matrices and targets as arrays and return weights; they know nothing
+about DMPs. Shapes: ``T`` samples, ``K`` regressors, ``D`` output dimensions.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import scipy.linalg
+
+__all__ = ["ridge_normal", "ridge", "locally_weighted"]
+
+
+def ridge_normal(gram, rhs, regularization: float, prior=None) -> np.ndarray:
+    """Solve ``(G + lam I) w = r + lam w0`` with ``lam = regularization * trace(G) / K``.
+
+    The penalty ``lam * |w - w0|^2`` pulls weights that the data barely determine towards the
+    prior ``w0`` (zero by default). Scaling ``lam`` by the mean diagonal of ``G`` makes
+    ``regularization`` dimensionless.
+
+    Parameters
+    ----------
+    gram : ndarray, shape (..., K, K)
+        ``A^T A``, symmetric positive semi-definite.
+    rhs : ndarray, shape (..., K, D)
+        ``A^T y``.
+    regularization : float
+        Relative ridge strength (``>= 0``).
+    prior : ndarray, broadcastable to (..., K, D), optional
+
+    Returns
+    -------
+    ndarray, shape (..., K, D)
+    """
+    k = gram.shape[-1]
+    scale = np.trace(gram, axis1=-2, axis2=-1)[..., None, None] / k  # (..., 1, 1)
+    scale = np.where(scale > 0, scale, 1.0)
+    lam = regularization * scale
+    lhs = gram + lam * np.eye(k)
+    b = rhs if prior is None else rhs + lam * prior
+    if lhs.ndim == 2:
+        try:
+            return scipy.linalg.solve(lhs, b, assume_a="pos", check_finite=False)
+        except (np.linalg.LinAlgError, scipy.linalg.LinAlgError):
+            return np.linalg.lstsq(lhs, b, rcond=None)[0]
+    return np.linalg.solve(lhs, b)
+
+
+def ridge(design, target, regularization: float, prior=None) -> np.ndarray:
+    """Ridge regression ``w = (A^T A + lam I)^-1 (A^T y + lam w0)``.
+
+    Parameters
+    ----------
+    design : ndarray, shape (T, K)
+    target : ndarray, shape (T, D)
+    """
+    return ridge_normal(design.T @ design, design.T @ target, regularization, prior)
+
+
+def locally_weighted(psi, s, target, prior=None) -> np.ndarray:
+    """Locally weighted regression, one weight per basis (Schaal & Atkeson 1998).
+
+    ``w_i = s^T Gamma_i f / s^T Gamma_i s`` with ``Gamma_i = diag(psi_i(x_t))`` (Ijspeert et al.
+    2013, Eq. 2.14). A basis with no support in the data keeps the prior (zero by default).
+
+    Parameters
+    ----------
+    psi : ndarray, shape (T, K)
+        Unnormalized basis activations.
+    s : ndarray, shape (T,) or (T, D)
+        Regressor per sample (the phase, times ``g - y0`` for the Ijspeert form).
+    target : ndarray, shape (T, D)
+
+    Returns
+    -------
+    ndarray, shape (K, D)
+    """
+    if s.ndim == 1:
+        s = s[:, None]
+    num = psi.T @ (s * target)  # (K, D)
+    den = np.broadcast_to(psi.T @ (s * s), num.shape)  # (K, D)
+    out = np.zeros(num.shape) if prior is None else np.broadcast_to(prior, num.shape).copy()
+    ok = den > 1e-300
+    out[ok] = num[ok] / den[ok]
+    return out

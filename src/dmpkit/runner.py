@@ -1,0 +1,348 @@
+"""Closed-loop execution of a DMP, one control tick at a time.
+
+The nominal step is the exact propagator of :mod:`dmpkit.dynamics` and agrees with
+:meth:`DMP.rollout` to rounding:
+
+    X_{k+1} = Phi(h) (X_k - X_u(theta_k)) + X_u(theta_{k+1}),     h = dt / tau,
+
+with ``X = [y - g, z]`` and ``X_u`` the tabulated zero-state response to the learned forcing.
+
+Two things make the system leave that path, and then each step is the exact discretization of
+the augmented linear system ``[y - g_new, z, g - g_new]`` with a first-order hold on the forcing
+evaluated at the current phase:
+
+* Goal filter (Ijspeert et al. 2013, Eq. 2.11 area): after ``runner.goal = g_new`` the goal
+  moves as ``tau g' = alpha_g (g_new - g)``, so position, velocity and acceleration stay
+  continuous. When ``g`` has converged the nominal path resumes.
+* Phase stopping (Ijspeert et al. 2013, section 3.2): when the caller passes the measured
+  position ``y_meas``,
+  ``tau x' = -alpha_x x / (1 + alpha_px |y_meas - y|^2)`` and
+  ``tau y' = z + alpha_py (y_meas - y)``.
+"""
+
+from __future__ import annotations
+
+import math
+from bisect import bisect_right
+from dataclasses import dataclass
+
+import numpy as np
+
+from ._checks import as_vector, positive
+from .dynamics import polynomial_input_matrices, transition
+
+__all__ = ["Runner", "State"]
+
+
+@dataclass(frozen=True, slots=True)
+class State:
+    """The DMP's output at one instant.
+
+    Attributes
+    ----------
+    t : float
+        Time since the start in seconds.
+    phase : float
+        Phase ``x`` in (0, 1].
+    y, yd, ydd : ndarray, shape (D,)
+        Commanded position, velocity and acceleration.
+    """
+
+    t: float
+    phase: float
+    y: np.ndarray
+    yd: np.ndarray
+    ydd: np.ndarray
+
+
+class Runner:
+    """Step a fitted DMP online.
+
+    Usually made by :meth:`DMP.runner`. Arguments default to the DMP's demonstration values.
+
+    Parameters
+    ----------
+    dmp : DMP
+    start, goal, start_velocity : array_like, shape (D,), optional
+    duration : float, optional
+    phase_stop_gain : float, optional
+        ``alpha_px`` in ``tau x' = -alpha_x x / (1 + alpha_px |y_meas - y|^2)``. Default
+        ``1e4 / extent^2``: a tracking error of 1 % of the movement's extent halves the phase
+        speed, 10 % slows it a hundredfold.
+    position_gain : float, default 0
+        ``alpha_py`` in ``tau y' = z + alpha_py (y_meas - y)``: pulls the commanded position
+        towards the measured one while the robot is held.
+    """
+
+    def __init__(
+        self,
+        dmp,
+        start=None,
+        goal=None,
+        duration=None,
+        *,
+        start_velocity=None,
+        phase_stop_gain: float | None = None,
+        position_gain: float = 0.0,
+    ):
+        dmp._require_fitted()
+        n = dmp.n_dims
+        self.dmp = dmp
+        self.duration = dmp.duration if duration is None else positive(duration, "duration")
+        self._y0 = dmp.start.copy() if start is None else as_vector(start, "start", n).copy()
+        g = dmp.goal.copy() if goal is None else as_vector(goal, "goal", n).copy()
+        if start_velocity is None:
+            v0 = dmp.start_velocity * (dmp.duration / self.duration)
+        else:
+            v0 = as_vector(start_velocity, "start_velocity", n)
+        scale = max(dmp.extent, 1e-12)
+        self.phase_stop_gain = (
+            1e4 / scale**2 if phase_stop_gain is None
+            else positive(phase_stop_gain, "phase_stop_gain", allow_zero=True)
+        )
+        self.position_gain = positive(position_gain, "position_gain", allow_zero=True)
+        self._tol = 1e-12 * scale
+        self._n = n
+        table = dmp.table
+        self._table = table
+        self._stiffness = dmp.stiffness
+        self._damping = dmp.damping
+        self._alpha_x = dmp.alpha_phase
+        self._alpha_g = dmp.alpha_goal
+        self._pastor = dmp.formulation == "pastor"
+        self._weights = dmp.weights.copy()
+        self._nodes = table._nodes_list
+        self._n_int = len(self._nodes) - 1
+        self._steps = table.steps
+        self._theta_end = table.theta_end
+        self._kd = np.array([-self._stiffness, -self._damping])
+        self._inv_tau = 1.0 / self.duration
+        self._inv_tau2 = self._inv_tau**2
+        self._scale = np.array([1.0, self._inv_tau, self._inv_tau2])[:, None]  # rows y, yd, ydd
+        self._uw = self._forcing_table()
+        # state: out = [y; yd; ydd] (3, D) and its homogeneous part hom = out - forced
+        self.t = 0.0
+        self._theta = 0.0
+        self._g = g  # current (filtered) goal
+        self._g_target = g
+        self._dt = None
+        self._combine()
+        x0 = np.stack([self._y0 - g, self.duration * v0])  # (2, D): e = y - g, z
+        hom = np.vstack([x0, self._kd @ x0]) * self._scale
+        self._hom = hom
+        self._out = hom + self._forced(0.0)
+        self._u = self._forcing(0.0, g)
+
+    # -- public -------------------------------------------------------------------------
+    @property
+    def goal(self) -> np.ndarray:
+        """The goal the movement converges to. Setting it starts the goal filter."""
+        return self._g_target.copy()
+
+    @goal.setter
+    def goal(self, value) -> None:
+        g = as_vector(value, "goal", self._n)
+        self._g_target = self._g if np.array_equal(g, self._g) else g.copy()
+
+    @property
+    def current_goal(self) -> np.ndarray:
+        """The filtered goal ``g`` the transformation system sees right now."""
+        return self._g.copy()
+
+    @property
+    def phase(self) -> float:
+        return math.exp(-self._alpha_x * self._theta)
+
+    @property
+    def state(self) -> State:
+        out = self._out
+        return State(self.t, self.phase, out[0].copy(), out[1].copy(), out[2].copy())
+
+    @property
+    def done(self) -> bool:
+        """True once the phase has decayed (``t >= duration``) and the state has converged
+        to the goal (within 1e-3 of the extent, velocity within 1e-3 extent / duration)."""
+        tol = 1e-3 * max(self.dmp.extent, 1e-12)
+        return (
+            self._theta >= 1.0
+            and float(np.max(np.abs(self._out[0] - self._g_target))) <= tol
+            and float(np.max(np.abs(self._out[1]))) * self.duration <= tol
+        )
+
+    def step(self, dt: float, y=None) -> State:
+        """Advance by ``dt`` seconds and return the new state.
+
+        Parameters
+        ----------
+        dt : float
+            Control period in seconds (may change from call to call).
+        y : array_like, shape (D,), optional
+            Measured position of the robot. Enables phase stopping (see the class notes).
+        """
+        if dt != self._dt:
+            self._set_dt(dt)
+        if y is not None:
+            return self._step_general(as_vector(y, "y", self._n))
+        if self._g is not self._g_target:
+            return self._step_general(None)
+        theta = self._theta + self._h
+        hom = self._m3 @ self._hom  # (3, D) homogeneous part of [y; yd; ydd]
+        self._hom = hom
+        if theta <= self._theta_end:
+            out = hom + self._forced(theta)
+        else:  # phase below 1e-15: no forcing left, the whole state is homogeneous about g
+            out = hom + self._forced(self._theta_end)
+        self._out = out
+        self._theta = theta
+        self.t += dt
+        return State(self.t, math.exp(-self._alpha_x * theta), out[0], out[1], out[2])
+
+    def run(self, dt: float, end_time: float | None = None):
+        """Step without feedback until ``end_time`` (default: the duration) and return a
+        :class:`~dmpkit.trajectory.Trajectory` including the initial state."""
+        from .trajectory import Trajectory
+
+        dt = positive(dt, "dt")
+        end = self.duration if end_time is None else positive(end_time, "end_time")
+        n = int(math.floor((end - self.t) / dt + 1e-7))
+        states = [self.state] + [self.step(dt) for _ in range(n)]
+        return Trajectory._trusted(
+            np.array([s.t for s in states]), np.array([s.y for s in states]),
+            np.array([s.yd for s in states]), np.array([s.ydd for s in states]),
+        )
+
+    # -- internals ----------------------------------------------------------------------
+    def _set_dt(self, dt):
+        dt = positive(dt, "dt")
+        tau = self.duration
+        h = dt / tau
+        self._dt = dt
+        self._h = h
+        self._inv_tau = 1.0 / tau
+        self._inv_tau2 = 1.0 / tau**2
+        phi = transition(self._stiffness, self._damping, h)
+        m3 = np.zeros((3, 3))  # propagates [e; z; dz] (dz derived) in scaled units
+        m3[:2, :2] = phi
+        m3[2, :2] = self._kd @ phi
+        sc = self._scale[:, 0]
+        self._m3 = (sc[:, None] * m3) / sc[None, :]
+        k, d, ag, ap = self._stiffness, self._damping, self._alpha_g, self.position_gain
+        a3 = np.array([[-ap, 1.0, 0.0], [-k, -d, k], [0.0, 0.0, -ag]])
+        phi3, gam = polynomial_input_matrices(a3, np.array([0.0, 1.0, 0.0]), h, 1)
+        _, gam_meas = polynomial_input_matrices(a3, np.array([ap, 0.0, 0.0]), h, 0)
+        self._phi3 = phi3
+        self._gam_u0 = gam[:, 0:1].copy()  # response to a constant input
+        self._gam_u1 = gam[:, 1:2].copy()  # response to the ramp sigma
+        self._gam_meas = gam_meas[:, 0:1].copy()
+        self._goal_decay = math.exp(-ag * h)
+
+    def _coefficients(self, g):
+        amp = g - self._y0
+        if self._pastor:
+            return np.vstack([self._stiffness * self._weights, -self._stiffness * amp])
+        return np.vstack([amp * self._weights, np.zeros((1, self._n))])
+
+    def _combine(self):
+        """Fold weights, goal and output scaling into one table ``(J-1, 4, 3D)``.
+
+        Interpolating it gives ``[y; yd; ydd]`` of the forced response directly: the goal is
+        added to the value slots of the position (the Hermite value weights sum to one).
+        """
+        table, n = self._table, self._n
+        pairs = table._pairs.reshape(-1, 4, 3, table.n_columns)  # (J-1, 4, 3, C)
+        comb = (pairs @ self._coefficients(self._g)) * self._scale  # (J-1, 4, 3, D)
+        comb[:, 0::2, 0, :] += self._g  # value slots of the position row
+        self._comb = np.ascontiguousarray(comb.reshape(-1, 4, 3 * n))
+        end = self._table.end_state @ self._coefficients(self._g)  # (2, D) at theta_end
+        self._end = np.vstack([end, self._kd @ end]) * self._scale  # forced part at theta_end
+
+    def _forcing_table(self):
+        """Hermite pairs of the unscaled forcing ``sum_i w_i b_i(theta)``: (J-1, 4, D)."""
+        t = self._table
+        v = t.values[:, :, : self.dmp.n_basis]  # (J, 4, N): e, z, dz, d2z per basis
+        k, d = self._stiffness, self._damping
+        u = v[:, 2] + k * v[:, 0] + d * v[:, 1]  # b_i at the nodes
+        du = v[:, 3] + k * v[:, 1] + d * v[:, 2]  # db_i / dtheta
+        uw, duw = u @ self._weights, du @ self._weights  # (J, D)
+        return np.ascontiguousarray(np.stack([uw[:-1], duw[:-1], uw[1:], duw[1:]], axis=1))
+
+    def _hermite(self, theta: float):
+        i = bisect_right(self._nodes, theta) - 1
+        if i >= self._n_int:
+            i = self._n_int - 1
+        h = self._steps[i]
+        s = (theta - self._nodes[i]) / h
+        s2 = s * s
+        s3 = s2 * s
+        return i, np.array(
+            [1 - 3 * s2 + 2 * s3, (s - 2 * s2 + s3) * h, 3 * s2 - 2 * s3, (s3 - s2) * h]
+        )
+
+    def _forced(self, theta: float) -> np.ndarray:
+        """Forced part of ``[y; yd; ydd]`` at ``theta`` (goal included in ``y``): (3, D)."""
+        if theta >= self._theta_end:
+            # beyond the table the forced part evolves homogeneously from its end state
+            ph = transition(self._stiffness, self._damping, theta - self._theta_end)
+            sc = self._scale[:, 0]
+            m = np.zeros((3, 3))
+            m[:2, :2] = ph
+            m[2, :2] = self._kd @ ph
+            m = (sc[:, None] * m) / sc[None, :]
+            out = m @ self._end
+            out[0] += self._g
+            return out
+        i, w = self._hermite(theta)
+        return (w @ self._comb[i]).reshape(3, self._n)
+
+    def _forcing(self, theta: float, g: np.ndarray) -> np.ndarray:
+        """Input ``u`` of the transformation system at phase ``theta`` and goal ``g``: (D,)."""
+        x = math.exp(-self._alpha_x * theta)
+        if theta >= self._theta_end:
+            return np.zeros(self._n)
+        i, w = self._hermite(theta)
+        f = w @ self._uw[i]  # (D,)
+        if self._pastor:
+            return self._stiffness * (f - (g - self._y0) * x)
+        return (g - self._y0) * f
+
+    def _step_general(self, y_meas):
+        """Exact step of ``[y - g*, z, g - g*]`` with FOH forcing; goal filter, phase stop."""
+        g_t = self._g_target
+        y = self._out[0]
+        z = self._out[1] * self.duration
+        rate = 1.0
+        if y_meas is not None:
+            err = float(np.sum((y_meas - y) ** 2))
+            rate = 1.0 / (1.0 + self.phase_stop_gain * err)
+        theta = self._theta + self._h * rate
+        filtering = self._g is not g_t
+        g_new = g_t + self._goal_decay * (self._g - g_t) if filtering else g_t
+        u0 = self._u
+        u1 = self._forcing(theta, g_new)
+        s = self._phi3 @ np.stack([y - g_t, z, self._g - g_t])
+        s += self._gam_u0 * u0 + self._gam_u1 * (u1 - u0)
+        meas = y_meas is not None and self.position_gain > 0
+        if meas:
+            s += self._gam_meas * (y_meas - g_t)
+        y_new = s[0] + g_t
+        if filtering:
+            if float(np.max(np.abs(g_new - g_t))) <= self._tol:
+                self._g = g_t  # converged: back to the nominal path with the new goal
+                self._combine()
+                filtering = False
+            else:
+                self._g = g_new
+        zd = self._stiffness * (self._g - y_new) - self._damping * s[1] + u1
+        yd = s[1] + self.position_gain * (y_meas - y_new) if meas else s[1]
+        out = np.stack([y_new, yd * self._inv_tau, zd * self._inv_tau2])
+        self._out = out
+        self._u = u1
+        self._theta = theta
+        self.t += self._dt
+        if not filtering:
+            self._hom = out - self._forced(theta)
+        return State(self.t, math.exp(-self._alpha_x * theta), out[0], out[1], out[2])
+
+    def __repr__(self) -> str:
+        return f"Runner(t={self.t:.4g}, phase={self.phase:.4g}, n_dims={self._n})"
+
