@@ -76,12 +76,19 @@ def transition(stiffness: float, damping: float, theta) -> np.ndarray:
     theta = np.asarray(theta, dtype=float)
     mu = -0.5 * damping
     d2 = 0.25 * damping**2 - stiffness
-    if d2 > 0:
+    if d2 > 0:  # overdamped: exp(mu theta) cosh(delta theta) from the two real modes
         delta = math.sqrt(d2)
-        arg = delta * theta
-        c = np.cosh(arg)
-        with np.errstate(invalid="ignore", divide="ignore"):
-            s = np.where(arg == 0, theta, np.sinh(arg) / delta)
+        arg = np.minimum(delta * theta, 1.0)  # small-argument form, no cancellation
+        with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
+            decay = np.exp(np.maximum(mu * theta, -745.0))
+            c_small = np.cosh(arg) * decay
+            s_small = np.where(arg == 0, theta, np.sinh(arg) / delta) * decay
+            fast = np.exp(np.maximum((mu - delta) * theta, -745.0))
+            slow = np.exp(np.maximum((mu + delta) * theta, -745.0))
+            big = delta * theta > 1.0
+            c = np.where(big, 0.5 * (slow + fast), c_small)
+            s = np.where(big, 0.5 * (slow - fast) / delta, s_small)
+        return _assemble(c, s, mu, stiffness, damping, theta.shape)
     elif d2 < 0:
         omega = math.sqrt(-d2)
         arg = omega * theta
@@ -92,9 +99,12 @@ def transition(stiffness: float, damping: float, theta) -> np.ndarray:
         c = np.ones_like(theta)
         s = theta
     decay = np.exp(np.maximum(mu * theta, -745.0))
-    c = c * decay
-    s = s * decay
-    out = np.empty(theta.shape + (2, 2))
+    return _assemble(c * decay, s * decay, mu, stiffness, damping, theta.shape)
+
+
+def _assemble(c, s, mu, stiffness, damping, shape):
+    """``C I + S (A - mu I)`` with the decay already folded into ``C`` and ``S``."""
+    out = np.empty(shape + (2, 2))
     out[..., 0, 0] = c - mu * s
     out[..., 0, 1] = s
     out[..., 1, 0] = -stiffness * s

@@ -1,0 +1,151 @@
+import copy
+import json
+
+import numpy as np
+import pytest
+from conftest import smooth_demo
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+import dmpkit as dk
+from dmpkit.io import dmp_from_dict, read_demonstration
+
+
+@pytest.fixture(scope="module")
+def model():
+    return dk.DMP(20, "ijspeert", alpha=30.0).fit(smooth_demo(300))
+
+
+def test_round_trip_is_exact(model, tmp_path):
+    path = tmp_path / "m.json"
+    model.save(path)
+    back = dk.load(path)
+    assert np.array_equal(back.weights, model.weights)
+    assert back.hyperparameters() == model.hyperparameters()
+    for name in ("start", "goal", "start_velocity"):
+        assert np.array_equal(getattr(back, name), getattr(model, name))
+    assert back.duration == model.duration and back.dt == model.dt
+    assert np.array_equal(back.rollout().y, model.rollout().y)
+    again = dk.DMP.from_dict(model.to_dict())
+    assert np.array_equal(again.rollout().ydd, model.rollout().ydd)
+
+
+def test_save_never_overwrites_without_asking(model, tmp_path):
+    path = tmp_path / "m.json"
+    path.write_text("precious")
+    with pytest.raises(dk.InvalidInputError, match="exists"):
+        model.save(path)
+    assert path.read_text() == "precious"
+    model.save(path, overwrite=True)
+    assert dk.load(path).n_basis == 20
+
+
+def _mutated(model, path, value):
+    data = copy.deepcopy(model.to_dict())
+    node = data
+    for key in path[:-1]:
+        node = node[key]
+    if value is KeyError:
+        del node[path[-1]]
+    else:
+        node[path[-1]] = value
+    return data
+
+
+@pytest.mark.parametrize(
+    ("path", "value", "word"),
+    [
+        (("version",), 2, "version"),
+        (("format",), "other", "format"),
+        (("weights",), KeyError, "weights"),
+        (("hyperparameters", "alpha"), -3.0, "alpha"),
+        (("hyperparameters", "alpha"), "25", "alpha"),
+        (("hyperparameters", "n_basis"), True, "n_basis"),
+        (("hyperparameters", "formulation"), "euler", "formulation"),
+        (("defaults", "duration"), 0.0, "duration"),
+        (("defaults", "goal"), [1.0, 2.0], "goal"),
+        (("defaults", "start"), [1.0, "x", 2.0], "start"),
+        (("weights",), [[0.0] * 3] * 19, "weights"),
+        (("n_dims",), 0, "n_dims"),
+        (("space",), "se3", "space"),
+    ],
+)
+def test_malformed_models_raise_model_format_error(model, path, value, word):
+    with pytest.raises(dk.ModelFormatError, match=word):
+        dmp_from_dict(_mutated(model, path, value))
+
+
+def test_non_json_and_nan_files(tmp_path, model):
+    p = tmp_path / "bad.json"
+    p.write_text("{not json")
+    with pytest.raises(dk.ModelFormatError, match="JSON"):
+        dk.load(p)
+    text = json.dumps(model.to_dict()).replace(str(model.duration), "NaN", 1)
+    p.write_text(text)
+    with pytest.raises(dk.ModelFormatError):
+        dk.load(p)
+    p.write_bytes(b"\xff\xfe\x00binary")
+    with pytest.raises(dk.ModelFormatError):
+        dk.load(p)
+
+
+json_values = st.recursive(
+    st.none() | st.booleans() | st.integers(-5, 5) | st.floats(allow_nan=False) | st.text(max_size=4),
+    lambda children: st.lists(children, max_size=4) | st.dictionaries(st.text(max_size=6), children, max_size=4),
+    max_leaves=12,
+)
+
+
+@settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(data=st.data())
+def test_fuzzed_models_either_fail_cleanly_or_run(model, data):
+    base = model.to_dict()
+    keys = [("format",), ("version",), ("n_dims",), ("weights",), ("defaults",), ("hyperparameters",)]
+    keys += [("hyperparameters", k) for k in base["hyperparameters"]]
+    keys += [("defaults", k) for k in base["defaults"]]
+    mutated = copy.deepcopy(base)
+    for _ in range(data.draw(st.integers(1, 3))):
+        path = data.draw(st.sampled_from(keys))
+        node = mutated
+        ok = True
+        for key in path[:-1]:
+            if not isinstance(node, dict) or key not in node:
+                ok = False
+                break
+            node = node[key]
+        if ok and isinstance(node, dict):
+            node[path[-1]] = data.draw(json_values)
+    try:
+        loaded = dmp_from_dict(mutated)
+    except dk.ModelFormatError:
+        return
+    out = loaded.rollout(dt=loaded.duration / 50)
+    assert np.all(np.isfinite(out.y))
+
+
+@settings(max_examples=100, deadline=None)
+@given(st.binary(max_size=200))
+def test_fuzzed_bytes_never_crash_the_loader(tmp_path_factory, blob):
+    p = tmp_path_factory.mktemp("fuzz") / "m.json"
+    p.write_bytes(blob)
+    with pytest.raises(dk.ModelFormatError):
+        dk.load(p)
+
+
+def test_read_demonstration_formats(tmp_path):
+    demo = smooth_demo(100)
+    csv = tmp_path / "d.csv"
+    np.savetxt(csv, np.column_stack([demo.t, demo.y]), delimiter=",", header="t,x,y,z", comments="")
+    npz = tmp_path / "d.npz"
+    np.savez(npz, t=demo.t, y=demo.y)
+    js = tmp_path / "d.json"
+    js.write_text(json.dumps({"t": demo.t.tolist(), "y": demo.y.tolist()}))
+    for p in (csv, npz, js):
+        got = read_demonstration(p)
+        assert np.allclose(got.y, demo.y) and np.allclose(got.t, demo.t)
+    bad = tmp_path / "bad.csv"
+    bad.write_text("t,x\n0,1\n1,nan\n2,3\n")
+    with pytest.raises(dk.InvalidInputError, match="NaN"):
+        read_demonstration(bad)
+    with pytest.raises(dk.InvalidInputError, match="does not exist"):
+        read_demonstration(tmp_path / "missing.csv")

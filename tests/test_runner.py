@@ -1,0 +1,130 @@
+import numpy as np
+import pytest
+from conftest import smooth_demo
+
+import dmpkit as dk
+
+
+@pytest.fixture(params=["pastor", "ijspeert"])
+def dmp(request):
+    return dk.DMP(50, request.param).fit(smooth_demo())
+
+
+def run(runner, dt, n, **kw):
+    states = [runner.state] + [runner.step(dt, **kw) for _ in range(n)]
+    return (np.array([s.y for s in states]), np.array([s.yd for s in states]),
+            np.array([s.ydd for s in states]))
+
+
+def test_runner_agrees_with_rollout(dmp):
+    dt = 0.0015
+    out = dmp.rollout(dt=dt, end_time=3 * dmp.duration)
+    y, yd, ydd = run(dmp.runner(), dt, out.n_samples - 1)
+    assert np.max(np.abs(y - out.y)) < 1e-9
+    assert np.max(np.abs(yd - out.yd)) < 1e-9
+    assert np.max(np.abs(ydd - out.ydd)) < 1e-7 * np.max(np.abs(out.ydd))
+
+
+def test_runner_with_new_start_goal_duration_agrees_with_rollout(dmp):
+    kw = {"start": [0.1, 0.2, 0.3], "goal": [0.5, -0.5, 0.0], "duration": 0.7}
+    out = dmp.rollout(dt=0.002, end_time=1.4, **kw)
+    y, _, _ = run(dmp.runner(**kw), 0.002, out.n_samples - 1)
+    assert np.max(np.abs(y - out.y)) < 1e-9
+
+
+def test_runner_state_and_done(dmp):
+    r = dmp.runner()
+    assert not r.done
+    s = r.step(0.01)
+    assert s.t == pytest.approx(0.01) and 0 < s.phase < 1
+    while r.t < 4 * dmp.duration:
+        r.step(0.01)
+    assert r.done
+    assert np.max(np.abs(r.state.y - dmp.goal)) < 1e-3 * dmp.extent
+
+
+def test_goal_change_is_continuous_and_reaches_new_goal(dmp):
+    dt = 0.001
+    r = dmp.runner()
+    states = [r.step(dt) for _ in range(500)]
+    new_goal = dmp.goal + np.array([0.3, -0.2, 0.1])
+    r.goal = new_goal
+    states += [r.step(dt) for _ in range(int(4 * dmp.duration / dt))]
+    y = np.array([s.y for s in states])
+    yd = np.array([s.yd for s in states])
+    ydd = np.array([s.ydd for s in states])
+    # no jump at the switch: increments stay of the size of the ones before it
+    dy = np.abs(np.diff(y, axis=0)).max(axis=1)
+    dyd = np.abs(np.diff(yd, axis=0)).max(axis=1)
+    assert dy[499] < 3 * dy[495:499].max() + 1e-12
+    assert dyd[499] < 3 * dyd[495:499].max() + 1e-12
+    assert np.all(np.isfinite(ydd))
+    assert np.max(np.abs(y[-1] - new_goal)) < 1e-3 * dmp.extent
+    assert r.done
+    assert np.allclose(r.current_goal, new_goal)
+
+
+def test_goal_change_at_start_matches_rollout_to_new_goal_eventually(dmp):
+    r = dmp.runner()
+    r.goal = dmp.goal + 0.1
+    for _ in range(3000):
+        r.step(0.001)
+    assert np.max(np.abs(r.state.y - (dmp.goal + 0.1))) < 1e-3 * dmp.extent
+
+
+def test_phase_stopping_holds_progress_and_resumes(dmp):
+    dt = 0.001
+    r = dmp.runner()
+    for _ in range(300):
+        s = r.step(dt)
+    held = s.y.copy() + 0.1 * dmp.extent  # robot blocked 10 % of the extent away
+    phase_before = s.phase
+    for _ in range(1000):
+        s = r.step(dt, y=held)
+    assert s.phase > 0.9 * phase_before  # the phase barely moved in a whole second
+    # released: measured equals commanded; the movement resumes smoothly and completes
+    prev = s
+    jumps = []
+    for _ in range(int(4 * dmp.duration / dt)):
+        s = r.step(dt, y=prev.y)
+        jumps.append(np.max(np.abs(s.y - prev.y)))
+        prev = s
+    assert max(jumps) < 0.01 * dmp.extent
+    assert s.phase < 1e-3
+    assert np.max(np.abs(s.y - dmp.goal)) < 1e-3 * dmp.extent
+
+
+def test_measured_position_equal_to_command_does_not_change_the_movement(dmp):
+    dt = 0.001
+    ref = dmp.rollout(dt=dt)
+    r = dmp.runner()
+    prev = r.state
+    ys = [prev.y]
+    for _ in range(ref.n_samples - 1):
+        prev = r.step(dt, y=prev.y)
+        ys.append(prev.y)
+    assert np.max(np.abs(np.array(ys) - ref.y)) < 1e-5 * dmp.extent
+
+
+def test_varying_dt(dmp):
+    r = dmp.runner()
+    rng = np.random.default_rng(0)
+    while r.t < 3 * dmp.duration:
+        r.step(float(rng.uniform(0.0005, 0.005)))
+    assert r.done
+
+
+def test_runner_bad_input(dmp):
+    r = dmp.runner()
+    with pytest.raises(dk.InvalidInputError, match="dt"):
+        r.step(0.0)
+    with pytest.raises(dk.InvalidInputError, match="dt"):
+        r.step(-1e-3)
+    with pytest.raises(dk.InvalidInputError, match="y"):
+        r.step(0.001, y=[0.0, 0.0])
+    with pytest.raises(dk.InvalidInputError, match="y"):
+        r.step(0.001, y=[np.nan, 0.0, 0.0])
+    with pytest.raises(dk.InvalidInputError, match="goal"):
+        r.goal = [1.0]
+    with pytest.raises(dk.InvalidInputError, match="phase_stop_gain"):
+        dmp.runner(phase_stop_gain=-1.0)
