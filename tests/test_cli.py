@@ -18,8 +18,25 @@ def test_fit_rollout_info(tmp_path, capsys):
     assert main(["fit", str(csv), "-o", str(model)]) == 2  # never overwrites silently
     assert "exists" in capsys.readouterr().err
     out = tmp_path / "out.csv"
-    assert main(["rollout", str(model), "--goal", "0.5", "0", "0", "--duration", "3", "--dt", "0.01",
-                 "-o", str(out)]) == 0
+    assert (
+        main(
+            [
+                "rollout",
+                str(model),
+                "--goal",
+                "0.5",
+                "0",
+                "0",
+                "--duration",
+                "3",
+                "--dt",
+                "0.01",
+                "-o",
+                str(out),
+            ]
+        )
+        == 0
+    )
     data = np.loadtxt(out, delimiter=",", skiprows=1)
     assert data.shape == (301, 10)
     assert np.allclose(data[-1, 1:4], [0.5, 0, 0], atol=0.01)
@@ -38,8 +55,12 @@ def test_bad_model_file_is_reported(tmp_path, capsys):
 
 @pytest.mark.parametrize("cmd", [[], ["demo"], ["fit"], ["rollout"], ["info"]])
 def test_help(cmd):
-    res = subprocess.run([sys.executable, "-m", "dmpkit.cli", *cmd, "--help"],
-                         capture_output=True, text=True, check=False)
+    res = subprocess.run(
+        [sys.executable, "-m", "dmpkit.cli", *cmd, "--help"],
+        capture_output=True,
+        text=True,
+        check=False,
+    )
     assert res.returncode == 0 and "usage" in res.stdout
 
 

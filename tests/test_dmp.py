@@ -35,7 +35,9 @@ def test_error_falls_as_n_basis_grows():
     t = np.linspace(0, 2.0, 1000)
     y = np.stack([np.sin(4 * t) * np.exp(-t), np.cos(6 * t) * t], 1)
     demo = dk.Trajectory(t, y)
-    errs = [relative_error(dk.DMP(n).fit(demo).rollout().y, y, demo.extent) for n in (5, 10, 20, 40, 80)]
+    errs = [
+        relative_error(dk.DMP(n).fit(demo).rollout().y, y, demo.extent) for n in (5, 10, 20, 40, 80)
+    ]
     assert all(b < a for a, b in zip(errs, errs[1:], strict=False)), errs
 
 

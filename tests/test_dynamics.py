@@ -22,8 +22,9 @@ def test_polynomial_input_matrices_integrate_a_ramp_exactly():
     h = 0.3
     phi, gamma = polynomial_input_matrices(a, b, h, 3)
     for p in range(4):
-        sol = solve_ivp(lambda th, s, p=p: a @ s + b * (th / h) ** p, (0, h), [0.0, 0.0],
-                        rtol=1e-12, atol=1e-14)
+        sol = solve_ivp(
+            lambda th, s, p=p: a @ s + b * (th / h) ** p, (0, h), [0.0, 0.0], rtol=1e-12, atol=1e-14
+        )
         assert np.allclose(gamma[:, p], sol.y[:, -1], atol=1e-11)
     assert np.allclose(phi, scipy.linalg.expm(a * h))
 
@@ -40,8 +41,9 @@ def test_response_table_matches_a_tight_ode_solution(column):
         return [s[1], -k * s[0] - d * s[1] + u]
 
     theta = np.linspace(0, 10, 401)
-    sol = solve_ivp(rhs, (0, 10), [0, 0], t_eval=theta, rtol=1e-12, atol=1e-16,
-                    method="DOP853", max_step=2e-3)
+    sol = solve_ivp(
+        rhs, (0, 10), [0, 0], t_eval=theta, rtol=1e-12, atol=1e-16, method="DOP853", max_step=2e-3
+    )
     got = tab.sample(theta)
     for q in (0, 1):
         scale = np.max(np.abs(sol.y[q]))

@@ -90,8 +90,14 @@ def test_non_json_and_nan_files(tmp_path, model):
 
 
 json_values = st.recursive(
-    st.none() | st.booleans() | st.integers(-5, 5) | st.floats(allow_nan=False) | st.text(max_size=4),
-    lambda children: st.lists(children, max_size=4) | st.dictionaries(st.text(max_size=6), children, max_size=4),
+    st.none()
+    | st.booleans()
+    | st.integers(-5, 5)
+    | st.floats(allow_nan=False)
+    | st.text(max_size=4),
+    lambda children: (
+        st.lists(children, max_size=4) | st.dictionaries(st.text(max_size=6), children, max_size=4)
+    ),
     max_leaves=12,
 )
 
@@ -100,7 +106,14 @@ json_values = st.recursive(
 @given(data=st.data())
 def test_fuzzed_models_either_fail_cleanly_or_run(model, data):
     base = model.to_dict()
-    keys = [("format",), ("version",), ("n_dims",), ("weights",), ("defaults",), ("hyperparameters",)]
+    keys = [
+        ("format",),
+        ("version",),
+        ("n_dims",),
+        ("weights",),
+        ("defaults",),
+        ("hyperparameters",),
+    ]
     keys += [("hyperparameters", k) for k in base["hyperparameters"]]
     keys += [("defaults", k) for k in base["defaults"]]
     mutated = copy.deepcopy(base)

@@ -43,10 +43,18 @@ def test_all_seven_demonstrations_fit_jointly():
     dmp = dk.DMP(50).fit(demos)
     joint, spread = [], []
     for d in demos:
-        out = dmp.rollout(start=d.start, goal=d.goal, duration=d.duration, t=d.t,
-                          start_velocity=d.start_velocity)
+        out = dmp.rollout(
+            start=d.start, goal=d.goal, duration=d.duration, t=d.t, start_velocity=d.start_velocity
+        )
         joint.append(np.max(np.linalg.norm(out.y - d.y, axis=1)) / d.extent)
-        spread.append(np.mean([np.max(np.linalg.norm(_resampled(e, d) - d.y, axis=1)) / d.extent
-                               for e in demos if e is not d]))
+        spread.append(
+            np.mean(
+                [
+                    np.max(np.linalg.norm(_resampled(e, d) - d.y, axis=1)) / d.extent
+                    for e in demos
+                    if e is not d
+                ]
+            )
+        )
     # one weight set for seven drawings: closer to each than the drawings are to each other
     assert np.mean(joint) < 0.8 * np.mean(spread)

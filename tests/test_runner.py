@@ -12,8 +12,11 @@ def dmp(request):
 
 def run(runner, dt, n, **kw):
     states = [runner.state] + [runner.step(dt, **kw) for _ in range(n)]
-    return (np.array([s.y for s in states]), np.array([s.yd for s in states]),
-            np.array([s.ydd for s in states]))
+    return (
+        np.array([s.y for s in states]),
+        np.array([s.yd for s in states]),
+        np.array([s.ydd for s in states]),
+    )
 
 
 def test_runner_agrees_with_rollout(dmp):

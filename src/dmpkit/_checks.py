@@ -22,9 +22,7 @@ def as_array(value, name: str, *, ndim: int | tuple[int, ...] | None = None) -> 
         allowed = (ndim,) if isinstance(ndim, int) else ndim
         if arr.ndim not in allowed:
             want = " or ".join(str(a) for a in allowed)
-            raise InvalidInputError(
-                f"{name} must have {want} dimension(s), got shape {arr.shape}"
-            )
+            raise InvalidInputError(f"{name} must have {want} dimension(s), got shape {arr.shape}")
     if not np.all(np.isfinite(arr)):
         raise InvalidInputError(f"{name} contains NaN or infinite values")
     return arr
@@ -36,7 +34,9 @@ def as_vector(value, name: str, length: int) -> np.ndarray:
     if arr.ndim == 0 and length == 1:
         arr = arr.reshape(1)
     if arr.shape[-1:] != (length,):
-        raise InvalidInputError(f"{name} must have length {length} (one per dimension), got shape {arr.shape}")
+        raise InvalidInputError(
+            f"{name} must have length {length} (one per dimension), got shape {arr.shape}"
+        )
     return arr
 
 
@@ -65,5 +65,7 @@ def count(value, name: str, *, minimum: int = 1) -> int:
 
 def choice(value, name: str, options: tuple[str, ...]) -> str:
     if value not in options:
-        raise InvalidInputError(f"{name} must be one of {', '.join(map(repr, options))}, got {value!r}")
+        raise InvalidInputError(
+            f"{name} must be one of {', '.join(map(repr, options))}, got {value!r}"
+        )
     return value

@@ -51,8 +51,10 @@ def cmd_demo(args) -> int:
     plt = require_matplotlib()
     out = Path(args.output)
     if out.exists() and any(out.iterdir()) and not args.overwrite:
-        print(f"error: {out} exists and is not empty; pass --overwrite to replace its files",
-              file=sys.stderr)
+        print(
+            f"error: {out} exists and is not empty; pass --overwrite to replace its files",
+            file=sys.stderr,
+        )
         return 2
     out.mkdir(parents=True, exist_ok=True)
     (out / "models").mkdir(exist_ok=True)
@@ -80,8 +82,9 @@ def cmd_demo(args) -> int:
         dmp.save(out / "models" / f"{name}.json", overwrite=True)
         rows.append((name, dmp.n_basis, err, goal_err, scale_err))
         plot_paths(axes[0, k], [demo], [rep], title=f"{name}: reproduction\nmax err {err:.1e}")
-        plot_paths(axes[1, k], [demo], [gen[i] for i in range(len(goals))], goals=goals,
-                   title="new goals")
+        plot_paths(
+            axes[1, k], [demo], [gen[i] for i in range(len(goals))], goals=goals, title="new goals"
+        )
         progress.update(name)
     fig.tight_layout()
     fig.savefig(out / "lasa_demo.png", dpi=110)
@@ -98,8 +101,10 @@ def cmd_demo(args) -> int:
         for n, b, e, g, s in rows:
             f.write(f"{n},{b},{e:.6e},{g:.6e},{s:.6e}\n")
     print(table)
-    print(f"wrote {out / 'lasa_demo.png'}, {out / 'errors.md'}, {out / 'errors.csv'} and "
-          f"{len(rows)} models in {out / 'models'}")
+    print(
+        f"wrote {out / 'lasa_demo.png'}, {out / 'errors.md'}, {out / 'errors.csv'} and "
+        f"{len(rows)} models in {out / 'models'}"
+    )
     return 0
 
 
@@ -112,8 +117,10 @@ def cmd_fit(args) -> int:
     dmp.save(args.output, overwrite=args.overwrite)
     rep = dmp.rollout(t=demos[0].t - demos[0].t[0])
     err = np.max(np.abs(rep.y - demos[0].y)) / demos[0].extent
-    print(f"fitted {dmp!r} to {len(demos)} demonstration(s); reproduction error "
-          f"{err:.2e} of the extent; wrote {args.output}")
+    print(
+        f"fitted {dmp!r} to {len(demos)} demonstration(s); reproduction error "
+        f"{err:.2e} of the extent; wrote {args.output}"
+    )
     return 0
 
 
@@ -124,7 +131,9 @@ def cmd_rollout(args) -> int:
     out = dmp.rollout(
         start=None if args.start is None else _floats(args.start),
         goal=None if args.goal is None else _floats(args.goal),
-        duration=args.duration, dt=args.dt, end_time=args.end_time,
+        duration=args.duration,
+        dt=args.dt,
+        end_time=args.end_time,
     )
     write_trajectory_csv(out, args.output, overwrite=args.overwrite)
     print(f"wrote {out.n_samples} samples of {out.n_dims} dimension(s) to {args.output}")
@@ -148,17 +157,27 @@ def cmd_info(args) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="dmpkit", description="Dynamic Movement Primitives from demonstrations.")
+    p = argparse.ArgumentParser(
+        prog="dmpkit", description="Dynamic Movement Primitives from demonstrations."
+    )
     sub = p.add_subparsers(dest="command", required=True)
 
-    d = sub.add_parser("demo", help="learn LASA shapes, generalize, write figures, models and errors")
-    d.add_argument("-o", "--output", default="demo-output", help="output folder (default: demo-output)")
+    d = sub.add_parser(
+        "demo", help="learn LASA shapes, generalize, write figures, models and errors"
+    )
+    d.add_argument(
+        "-o", "--output", default="demo-output", help="output folder (default: demo-output)"
+    )
     d.add_argument("--shapes", nargs="+", help=f"LASA shapes (default: {' '.join(DEMO_SHAPES)})")
     d.add_argument("--n-basis", type=int, default=50)
-    d.add_argument("--overwrite", action="store_true", help="replace files in a non-empty output folder")
+    d.add_argument(
+        "--overwrite", action="store_true", help="replace files in a non-empty output folder"
+    )
     d.set_defaults(func=cmd_demo)
 
-    f = sub.add_parser("fit", help="learn a DMP from demonstration files (CSV/NPZ/JSON, time first)")
+    f = sub.add_parser(
+        "fit", help="learn a DMP from demonstration files (CSV/NPZ/JSON, time first)"
+    )
     f.add_argument("demo", nargs="+", help="demonstration file(s)")
     f.add_argument("-o", "--output", required=True, help="model file to write (JSON)")
     f.add_argument("--n-basis", type=int, default=50)

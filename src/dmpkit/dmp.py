@@ -94,7 +94,9 @@ class DMP:
         self.alpha = positive(alpha, "alpha")
         self.beta = self.alpha / 4.0 if beta is None else positive(beta, "beta")
         self.alpha_phase = DiscretePhase(alpha_phase).alpha
-        self.alpha_goal = self.alpha / 2.0 if alpha_goal is None else positive(alpha_goal, "alpha_goal")
+        self.alpha_goal = (
+            self.alpha / 2.0 if alpha_goal is None else positive(alpha_goal, "alpha_goal")
+        )
         self.method = choice(method, "method", METHODS)
         self.regularization = positive(regularization, "regularization", allow_zero=True)
         self._weights: np.ndarray | None = None
@@ -306,7 +308,10 @@ class DMP:
                 return regression.locally_weighted(np.concatenate(psis), x_all, target, prior)
             return regression.ridge(design, target, self.regularization, prior)
         amp_rows = np.concatenate(
-            [np.broadcast_to(a, (r.shape[0], a.shape[0])) for a, r in zip(amplitude, rows, strict=True)]
+            [
+                np.broadcast_to(a, (r.shape[0], a.shape[0]))
+                for a, r in zip(amplitude, rows, strict=True)
+            ]
         )  # (T, D)
         if self.method == "lwr":
             s = np.concatenate(scales)  # (T, D) = x * (g - y0)
@@ -436,8 +441,11 @@ class DMP:
         nb = math.prod(batch)
         flat = lambda a, tail: np.broadcast_to(a, batch + tail).reshape((nb,) + tail)  # noqa: E731
         coef = self._coefficients(
-            flat(w, w.shape[-2:]), flat(start, (n_dims,)), flat(v0, (n_dims,)),
-            flat(goal, (n_dims,)), duration,
+            flat(w, w.shape[-2:]),
+            flat(start, (n_dims,)),
+            flat(v0, (n_dims,)),
+            flat(goal, (n_dims,)),
+            duration,
         )
         lmap = self._map(grid, duration, key)  # (3T, N + 4)
         n_t = grid.size
@@ -453,8 +461,9 @@ class DMP:
         """
         from .runner import Runner
 
-        return Runner(self, start=start, goal=goal, duration=duration,
-                      start_velocity=start_velocity, **kwargs)
+        return Runner(
+            self, start=start, goal=goal, duration=duration, start_velocity=start_velocity, **kwargs
+        )
 
     def forcing(self, phase) -> np.ndarray:
         """The learned function ``f(x) = b(x) @ w`` at phase values ``x``: (..., D)."""
@@ -495,7 +504,11 @@ def _as_demo_list(demonstrations) -> list[Trajectory]:
         raise InvalidInputError("demonstrations is empty")
     for j, d in enumerate(demos):
         if not isinstance(d, Trajectory):
-            raise InvalidInputError(f"demonstrations[{j}] is a {type(d).__name__}, not a Trajectory")
+            raise InvalidInputError(
+                f"demonstrations[{j}] is a {type(d).__name__}, not a Trajectory"
+            )
         if d.batch_shape:
-            raise InvalidInputError(f"demonstrations[{j}] is a batch; pass a list of single trajectories")
+            raise InvalidInputError(
+                f"demonstrations[{j}] is a batch; pass a list of single trajectories"
+            )
     return demos

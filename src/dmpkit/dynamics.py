@@ -205,12 +205,19 @@ class ResponseTable:
         e, z = state[:, 0], state[:, 1]
         dz = -self.stiffness * e - self.damping * z + u
         d2z = -self.stiffness * z - self.damping * dz + du
-        self.values = np.ascontiguousarray(np.stack([e, z, dz, d2z], axis=1))  # (J, 4, C)
+        values = np.stack([e, z, dz, d2z], axis=1)  # (J, 4, C)
+        values[np.abs(values) < 1e-200] = 0.0  # subnormals (and near-subnormals) slow BLAS
+        self.values = np.ascontiguousarray(values)
         self.end_state = state[-1]  # (2, C) at theta_end
         # Hermite slots per interval j: rows 4j..4j+3 hold (v_j, v'_j, v_{j+1}, v'_{j+1}) so
         # that interpolation is one sparse (T x 4(J-1)) product; columns: e, z, dz per column
         pairs = np.stack(
-            [self.values[:-1, 0:3], self.values[:-1, 1:4], self.values[1:, 0:3], self.values[1:, 1:4]],
+            [
+                self.values[:-1, 0:3],
+                self.values[:-1, 1:4],
+                self.values[1:, 0:3],
+                self.values[1:, 1:4],
+            ],
             axis=1,
         )  # (J-1, 4, 3, C)
         self._pairs = np.ascontiguousarray(pairs.reshape(4 * (nodes.size - 1), 3 * self.n_columns))

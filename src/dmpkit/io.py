@@ -25,7 +25,15 @@ import numpy as np
 from .errors import InvalidInputError, ModelFormatError
 from .trajectory import Trajectory
 
-__all__ = ["FORMAT", "VERSION", "save", "load", "dmp_to_dict", "dmp_from_dict", "read_demonstration"]
+__all__ = [
+    "FORMAT",
+    "VERSION",
+    "save",
+    "load",
+    "dmp_to_dict",
+    "dmp_from_dict",
+    "read_demonstration",
+]
 
 FORMAT = "dmpkit.dmp"
 VERSION = 1
@@ -121,7 +129,9 @@ def dmp_from_dict(data) -> object:
         raise ModelFormatError(f"not a dmpkit DMP model (format {fmt!r}, expected {FORMAT!r})")
     version = _field(data, "version", "model")
     if isinstance(version, bool) or version != VERSION:
-        raise ModelFormatError(f"model format version {version!r} is not supported (expected {VERSION})")
+        raise ModelFormatError(
+            f"model format version {version!r} is not supported (expected {VERSION})"
+        )
     space = _field(data, "space", "model")
     if space != "euclidean":
         raise ModelFormatError(f"space {space!r} is not supported by this version")
@@ -150,8 +160,10 @@ def dmp_from_dict(data) -> object:
         raise ModelFormatError(f"invalid hyperparameters: {exc}") from None
     weights = _array(_field(data, "weights", "model"), "weights", (n_basis, n_dims))
     defaults = _field(data, "defaults", "model")
-    vec = {k: _array(_field(defaults, k, "defaults"), f"defaults.{k}", (n_dims,))
-           for k in ("start", "goal", "start_velocity")}
+    vec = {
+        k: _array(_field(defaults, k, "defaults"), f"defaults.{k}", (n_dims,))
+        for k in ("start", "goal", "start_velocity")
+    }
     duration = _number(_field(defaults, "duration", "defaults"), "defaults.duration", "pos")
     dt = _number(_field(defaults, "dt", "defaults"), "defaults.dt", "pos")
     extent = _number(_field(defaults, "extent", "defaults"), "defaults.extent", "pos")
@@ -243,7 +255,9 @@ def read_demonstration(path, *, columns: int | None = None) -> Trajectory:
         except ValueError as exc:
             raise InvalidInputError(f"{str(path)!r} is not a numeric table: {exc}") from None
         if arr.shape[1] < 2:
-            raise InvalidInputError(f"{str(path)!r} needs a time column and at least one position column")
+            raise InvalidInputError(
+                f"{str(path)!r} needs a time column and at least one position column"
+            )
         t, y = arr[:, 0], arr[:, 1:]
     y = np.asarray(y, dtype=float)
     if columns is not None:
@@ -257,6 +271,10 @@ def write_trajectory_csv(traj: Trajectory, path, *, overwrite: bool = False) -> 
     if path.exists() and not overwrite:
         raise InvalidInputError(f"path {str(path)!r} exists; pass overwrite=True to replace it")
     d = traj.n_dims
-    header = ",".join(["t"] + [f"y{i}" for i in range(d)] + [f"yd{i}" for i in range(d)]
-                      + [f"ydd{i}" for i in range(d)])
+    header = ",".join(
+        ["t"]
+        + [f"y{i}" for i in range(d)]
+        + [f"yd{i}" for i in range(d)]
+        + [f"ydd{i}" for i in range(d)]
+    )
     np.savetxt(path, traj.to_array(), delimiter=",", header=header, comments="", fmt="%.17g")

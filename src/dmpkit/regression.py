@@ -7,7 +7,6 @@ about DMPs. Shapes: ``T`` samples, ``K`` regressors, ``D`` output dimensions.
 from __future__ import annotations
 
 import numpy as np
-import scipy.linalg
 
 __all__ = ["ridge_normal", "ridge", "locally_weighted"]
 
@@ -39,12 +38,10 @@ def ridge_normal(gram, rhs, regularization: float, prior=None) -> np.ndarray:
     lam = regularization * scale
     lhs = gram + lam * np.eye(k)
     b = rhs if prior is None else rhs + lam * prior
-    if lhs.ndim == 2:
-        try:
-            return scipy.linalg.solve(lhs, b, assume_a="pos", check_finite=False)
-        except (np.linalg.LinAlgError, scipy.linalg.LinAlgError):
-            return np.linalg.lstsq(lhs, b, rcond=None)[0]
-    return np.linalg.solve(lhs, b)
+    try:
+        return np.linalg.solve(lhs, b)
+    except np.linalg.LinAlgError:  # singular without regularization: least-norm solution
+        return np.linalg.pinv(lhs) @ b
 
 
 def ridge(design, target, regularization: float, prior=None) -> np.ndarray:

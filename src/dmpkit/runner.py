@@ -97,7 +97,8 @@ class Runner:
             v0 = as_vector(start_velocity, "start_velocity", n)
         scale = max(dmp.extent, 1e-12)
         self.phase_stop_gain = (
-            1e4 / scale**2 if phase_stop_gain is None
+            1e4 / scale**2
+            if phase_stop_gain is None
             else positive(phase_stop_gain, "phase_stop_gain", allow_zero=True)
         )
         self.position_gain = positive(position_gain, "position_gain", allow_zero=True)
@@ -126,6 +127,8 @@ class Runner:
         self._g = g  # current (filtered) goal
         self._g_target = g
         self._dt = None
+        self._inp = np.zeros((6, n))
+        self._shape = (n,)
         self._combine()
         x0 = np.stack([self._y0 - g, self.duration * v0])  # (2, D): e = y - g, z
         hom = np.vstack([x0, self._kd @ x0]) * self._scale
@@ -143,6 +146,8 @@ class Runner:
     def goal(self, value) -> None:
         g = as_vector(value, "goal", self._n)
         self._g_target = self._g if np.array_equal(g, self._g) else g.copy()
+        self._amp = self._g_target - self._y0
+        self._goal_gap = float(np.max(np.abs(self._g - self._g_target)))
 
     @property
     def current_goal(self) -> np.ndarray:
@@ -182,16 +187,23 @@ class Runner:
         if dt != self._dt:
             self._set_dt(dt)
         if y is not None:
-            return self._step_general(as_vector(y, "y", self._n))
+            return self._step_general(self._measured(y))
         if self._g is not self._g_target:
             return self._step_general(None)
         theta = self._theta + self._h
-        hom = self._m3 @ self._hom  # (3, D) homogeneous part of [y; yd; ydd]
-        self._hom = hom
+        if self._hom is None:  # coming from the general path
+            self._hom = self._out - (
+                self._forced(self._theta) if self._theta <= self._theta_end else self._rest
+            )
         if theta <= self._theta_end:
+            hom = self._m3 @ self._hom  # (3, D) homogeneous part of [y; yd; ydd]
             out = hom + self._forced(theta)
         else:  # phase below 1e-15: no forcing left, the whole state is homogeneous about g
-            out = hom + self._forced(self._theta_end)
+            if self._theta <= self._theta_end:
+                self._hom = self._out - self._rest
+            hom = self._m3 @ self._hom
+            out = hom + self._rest
+        self._hom = hom
         self._out = out
         self._theta = theta
         self.t += dt
@@ -207,8 +219,10 @@ class Runner:
         n = int(math.floor((end - self.t) / dt + 1e-7))
         states = [self.state] + [self.step(dt) for _ in range(n)]
         return Trajectory._trusted(
-            np.array([s.t for s in states]), np.array([s.y for s in states]),
-            np.array([s.yd for s in states]), np.array([s.ydd for s in states]),
+            np.array([s.t for s in states]),
+            np.array([s.y for s in states]),
+            np.array([s.yd for s in states]),
+            np.array([s.ydd for s in states]),
         )
 
     # -- internals ----------------------------------------------------------------------
@@ -230,11 +244,24 @@ class Runner:
         a3 = np.array([[-ap, 1.0, 0.0], [-k, -d, k], [0.0, 0.0, -ag]])
         phi3, gam = polynomial_input_matrices(a3, np.array([0.0, 1.0, 0.0]), h, 1)
         _, gam_meas = polynomial_input_matrices(a3, np.array([ap, 0.0, 0.0]), h, 0)
-        self._phi3 = phi3
-        self._gam_u0 = gam[:, 0:1].copy()  # response to a constant input
-        self._gam_u1 = gam[:, 1:2].copy()  # response to the ramp sigma
-        self._gam_meas = gam_meas[:, 0:1].copy()
-        self._goal_decay = math.exp(-ag * h)
+        # One matrix maps the inputs [y - g*, yd, g - g*, u_k, u_{k+1}, y_meas - g*] (6, D) to
+        # the outputs [y - g*, yd, ydd] (3, D) of the exact step (FOH on u, ZOH on y_meas).
+        g0, g1 = gam[:, 0], gam[:, 1]  # responses to a constant and to a ramp input
+        step = np.zeros((3, 6))
+        step[:, 0] = phi3[:, 0]
+        step[:, 1] = phi3[:, 1] * tau  # input is yd = z / tau
+        step[:, 2] = phi3[:, 2]
+        step[:, 3] = g0 - g1
+        step[:, 4] = g1
+        step[:, 5] = gam_meas[:, 0]
+        decay = math.exp(-ag * h)
+        e = np.eye(6)
+        out = np.zeros((3, 6))
+        out[0] = step[0]
+        out[1] = (step[1] + ap * (e[5] - step[0])) / tau
+        out[2] = (k * (decay * e[2] - step[0]) - d * step[1] + e[4]) / tau**2
+        self._general = out
+        self._goal_decay = decay
 
     def _coefficients(self, g):
         amp = g - self._y0
@@ -253,17 +280,21 @@ class Runner:
         comb = (pairs @ self._coefficients(self._g)) * self._scale  # (J-1, 4, 3, D)
         comb[:, 0::2, 0, :] += self._g  # value slots of the position row
         self._comb = np.ascontiguousarray(comb.reshape(-1, 4, 3 * n))
+        self._amp = self._g_target - self._y0
+        self._rest = np.zeros((3, n))
+        self._rest[0] = self._g  # the state at rest at the goal
         end = self._table.end_state @ self._coefficients(self._g)  # (2, D) at theta_end
         self._end = np.vstack([end, self._kd @ end]) * self._scale  # forced part at theta_end
 
     def _forcing_table(self):
-        """Hermite pairs of the unscaled forcing ``sum_i w_i b_i(theta)``: (J-1, 4, D)."""
+        """Hermite pairs of ``f = sum_i w_i b_i(theta)`` (times K for ``pastor``): (J-1, 4, D)."""
         t = self._table
         v = t.values[:, :, : self.dmp.n_basis]  # (J, 4, N): e, z, dz, d2z per basis
         k, d = self._stiffness, self._damping
         u = v[:, 2] + k * v[:, 0] + d * v[:, 1]  # b_i at the nodes
         du = v[:, 3] + k * v[:, 1] + d * v[:, 2]  # db_i / dtheta
-        uw, duw = u @ self._weights, du @ self._weights  # (J, D)
+        w = self._stiffness * self._weights if self._pastor else self._weights
+        uw, duw = u @ w, du @ w  # (J, D)
         return np.ascontiguousarray(np.stack([uw[:-1], duw[:-1], uw[1:], duw[1:]], axis=1))
 
     def _hermite(self, theta: float):
@@ -295,54 +326,70 @@ class Runner:
         return (w @ self._comb[i]).reshape(3, self._n)
 
     def _forcing(self, theta: float, g: np.ndarray) -> np.ndarray:
-        """Input ``u`` of the transformation system at phase ``theta`` and goal ``g``: (D,)."""
-        x = math.exp(-self._alpha_x * theta)
+        """Input ``u`` of the transformation system at phase ``theta`` and goal ``g``: (D,).
+
+        ``pastor``: ``u = K f - K (g - y0) x``; ``ijspeert``: ``u = (g - y0) f``, with
+        ``f = sum_i w_i b_i(theta)`` interpolated from the table (``K f`` for ``pastor``).
+        """
         if theta >= self._theta_end:
             return np.zeros(self._n)
         i, w = self._hermite(theta)
         f = w @ self._uw[i]  # (D,)
+        amp = self._amp if g is self._g_target else g - self._y0
         if self._pastor:
-            return self._stiffness * (f - (g - self._y0) * x)
-        return (g - self._y0) * f
+            f -= (self._stiffness * math.exp(-self._alpha_x * theta)) * amp
+            return f
+        f *= amp
+        return f
+
+    def _measured(self, y):
+        """Validate a measured position; the common case (a float vector) costs ~0.5 us."""
+        if type(y) is np.ndarray and y.shape == self._shape and y.dtype == np.float64:
+            vals = y.tolist()
+            if all(map(math.isfinite, vals)):
+                return y
+        return as_vector(y, "y", self._n)
 
     def _step_general(self, y_meas):
         """Exact step of ``[y - g*, z, g - g*]`` with FOH forcing; goal filter, phase stop."""
         g_t = self._g_target
+        inp = self._inp
         y = self._out[0]
-        z = self._out[1] * self.duration
-        rate = 1.0
-        if y_meas is not None:
-            err = float(np.sum((y_meas - y) ** 2))
-            rate = 1.0 / (1.0 + self.phase_stop_gain * err)
-        theta = self._theta + self._h * rate
+        np.subtract(y, g_t, out=inp[0])
+        inp[1] = self._out[1]
         filtering = self._g is not g_t
-        g_new = g_t + self._goal_decay * (self._g - g_t) if filtering else g_t
-        u0 = self._u
-        u1 = self._forcing(theta, g_new)
-        s = self._phi3 @ np.stack([y - g_t, z, self._g - g_t])
-        s += self._gam_u0 * u0 + self._gam_u1 * (u1 - u0)
-        meas = y_meas is not None and self.position_gain > 0
-        if meas:
-            s += self._gam_meas * (y_meas - g_t)
-        y_new = s[0] + g_t
         if filtering:
-            if float(np.max(np.abs(g_new - g_t))) <= self._tol:
+            np.subtract(self._g, g_t, out=inp[2])
+        else:
+            inp[2] = 0.0
+        inp[3] = self._u
+        theta = self._theta
+        if y_meas is not None:
+            np.subtract(y_meas, g_t, out=inp[5])
+            diff = inp[5] - inp[0]
+            theta += self._h / (1.0 + self.phase_stop_gain * float(diff @ diff))
+        else:
+            inp[5] = inp[0]  # no measurement: no pull (and alpha_py (y_meas - y) = 0)
+            theta += self._h
+        g_new = g_t + self._goal_decay * inp[2] if filtering else g_t
+        u1 = self._forcing(theta, g_new)
+        inp[4] = u1
+        out = self._general @ inp  # (3, D) = [y - g*, yd, ydd]
+        out[0] += g_t
+        if filtering:
+            self._goal_gap *= self._goal_decay  # max |g - g*| shrinks by exactly this factor
+            if self._goal_gap <= self._tol:
                 self._g = g_t  # converged: back to the nominal path with the new goal
                 self._combine()
                 filtering = False
             else:
                 self._g = g_new
-        zd = self._stiffness * (self._g - y_new) - self._damping * s[1] + u1
-        yd = s[1] + self.position_gain * (y_meas - y_new) if meas else s[1]
-        out = np.stack([y_new, yd * self._inv_tau, zd * self._inv_tau2])
         self._out = out
         self._u = u1
         self._theta = theta
         self.t += self._dt
-        if not filtering:
-            self._hom = out - self._forced(theta)
+        self._hom = None  # recomputed by the next nominal step
         return State(self.t, math.exp(-self._alpha_x * theta), out[0], out[1], out[2])
 
     def __repr__(self) -> str:
         return f"Runner(t={self.t:.4g}, phase={self.phase:.4g}, n_dims={self._n})"
-

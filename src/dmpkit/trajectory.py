@@ -16,6 +16,8 @@ from .errors import InvalidInputError
 
 __all__ = ["Trajectory", "differentiate"]
 
+_START_ROWS: dict = {}  # window -> (uniform offsets, derivative row) for start velocities
+
 
 def differentiate(t: np.ndarray, y: np.ndarray, window: int = 5, degree: int = 3):
     """Velocity and acceleration of sampled positions by local polynomial regression.
@@ -92,7 +94,7 @@ class Trajectory:
         arrays whose shapes do not match.
     """
 
-    __slots__ = ("t", "y", "_yd", "_ydd", "_window")
+    __slots__ = ("t", "y", "_yd", "_ydd", "_window", "_v0")
 
     def __init__(self, t, y, yd=None, ydd=None, *, window: int = 5):
         t = as_array(t, "t", ndim=1)
@@ -119,6 +121,7 @@ class Trajectory:
         self.t, self.y = t, y
         self._yd = None if yd is None else self._same_shape(yd, "yd", y.shape)
         self._ydd = None if ydd is None else self._same_shape(ydd, "ydd", y.shape)
+        self._v0 = None
 
     @property
     def yd(self) -> np.ndarray:
@@ -146,12 +149,22 @@ class Trajectory:
         """Velocity at the first sample, shape (..., D), estimated from the first window only."""
         if self._yd is not None:
             return self._yd[..., 0, :]
+        if self._v0 is not None:
+            return self._v0
         w = min(max(self._window, 4), self.n_samples)
         dt = self.t[:w] - self.t[0]
         scale = dt[-1]
-        vander = (dt / scale)[:, None] ** np.arange(min(3, w - 1) + 1)  # (W, P)
-        row = np.linalg.pinv(vander)[1]  # (W,) derivative of the local cubic at t[0]
-        return np.einsum("w,...wd->...d", row, self.y[..., :w, :]) / scale
+        offsets = dt / scale
+        uniform = _START_ROWS.get(w)
+        if uniform is not None and np.allclose(offsets, uniform[0], rtol=0, atol=1e-12):
+            row = uniform[1]
+        else:
+            vander = offsets[:, None] ** np.arange(min(3, w - 1) + 1)  # (W, P)
+            row = np.linalg.pinv(vander)[1]  # (W,) derivative of the local cubic at t[0]
+            if uniform is None and np.allclose(offsets, np.linspace(0, 1, w), rtol=0, atol=1e-12):
+                _START_ROWS[w] = (np.linspace(0, 1, w), row)
+        self._v0 = np.einsum("w,...wd->...d", row, self.y[..., :w, :]) / scale
+        return self._v0
 
     @staticmethod
     def _same_shape(value, name, shape):
@@ -166,7 +179,7 @@ class Trajectory:
     def _trusted(cls, t, y, yd, ydd) -> Trajectory:
         """Build without validation (for arrays dmpkit computed itself)."""
         self = object.__new__(cls)
-        self.t, self.y, self._yd, self._ydd, self._window = t, y, yd, ydd, 5
+        self.t, self.y, self._yd, self._ydd, self._window, self._v0 = t, y, yd, ydd, 5, None
         return self
 
     # -- properties -------------------------------------------------------------------

@@ -1,0 +1,260 @@
+"""Side-by-side benchmarks: dmpkit, movement_primitives 0.9.1 and pydmps 0.2 in one process.
+
+Run with ``make bench`` (installs the ``bench`` extra). Writes a Markdown report with medians
+and ratios. The set-up is the one the core issue names: a 1000-sample, 3-D demonstration,
+50 basis functions per dimension.
+"""
+
+from __future__ import annotations
+
+import argparse
+import platform
+import statistics
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "src"))
+
+import dmpkit as dk  # noqa: E402
+
+N_SAMPLES, N_DIMS, N_BASIS, DURATION = 1000, 3, 50, 1.5
+
+
+def demo_arrays(duration=DURATION):
+    t = np.linspace(0.0, duration, N_SAMPLES)
+    s = t / duration
+    shape = 10 * s**3 - 15 * s**4 + 6 * s**5
+    y = np.outer(shape, [0.4, 0.1, -0.2])
+    y += 0.08 * (np.sin(np.pi * s) ** 2)[:, None] * np.sin(np.outer(2 * np.pi * s, [1, 2, 3]) + 0.3)
+    return t, y
+
+
+def median_time(fn, repeat=15, number=None, budget=0.4):
+    """Median seconds per call over ``repeat`` rounds of ``number`` calls."""
+    fn()  # warm up
+    if number is None:
+        t0 = time.perf_counter()
+        fn()
+        one = max(time.perf_counter() - t0, 1e-7)
+        number = max(1, int(budget / repeat / one))
+    rounds = []
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        for _ in range(number):
+            fn()
+        rounds.append((time.perf_counter() - t0) / number)
+    return statistics.median(rounds)
+
+
+def bench_dmpkit(t, y):
+    res = {}
+    rng = np.random.default_rng(0)
+    # fit on a new time grid every call: no cache keyed by the demonstration's grid can help
+    grids = [t * f for f in rng.uniform(0.8, 1.25, 64)]
+    k = [0]
+
+    def fit_new_grid():
+        k[0] = (k[0] + 1) % len(grids)
+        dk.DMP(N_BASIS).fit(dk.Trajectory(grids[k[0]], y))
+
+    res["fit"] = median_time(fit_new_grid)
+    dmp = dk.DMP(N_BASIS).fit(dk.Trajectory(t, y))
+    res["rollout"] = median_time(lambda: dmp.rollout())
+    durations = iter(np.linspace(1.0, 2.0, 100000))
+    res["rollout_new_duration"] = median_time(lambda: dmp.rollout(duration=next(durations)))
+    dt = dmp.dt
+    n_steps = int(round(dmp.duration / dt))
+    goals = np.tile([dmp.goal + 0.1, dmp.goal - 0.1], (n_steps, 1))
+    held = dmp.start + 0.01
+
+    def steps(kind):
+        """Seconds per step over one whole movement on a fresh runner (setup not timed)."""
+        run = dmp.runner()
+        step = run.step
+        t0 = time.perf_counter()
+        if kind == "nominal":
+            for _ in range(n_steps):
+                step(dt)
+        elif kind == "goal":
+            run.goal = goals[0]  # the filter stays active for the whole movement
+            for _ in range(n_steps):
+                step(dt)
+        else:
+            for _ in range(n_steps):
+                step(dt, y=held)
+        return (time.perf_counter() - t0) / n_steps
+
+    for kind, key in (
+        ("nominal", "step"),
+        ("goal", "step_goal_filter"),
+        ("held", "step_phase_stop"),
+    ):
+        steps(kind)
+        res[key] = statistics.median(steps(kind) for _ in range(15))
+
+    weights = dmp.weights + 0.01 * rng.standard_normal((1000, N_BASIS, N_DIMS))
+    res["batch_1000"] = median_time(lambda: dmp.rollout(weights=weights), repeat=7, number=1)
+    lmap = dmp._map(dmp.time_grid(), dmp.duration, None)
+    coef = rng.standard_normal((1000, lmap.shape[1], N_DIMS))
+    res["batch_baseline"] = median_time(lambda: np.matmul(lmap, coef), repeat=7, number=1)
+    res["error"] = float(np.max(np.abs(dmp.rollout().y - y)) / np.max(np.ptp(y, axis=0)))
+    return res
+
+
+def bench_movement_primitives(t, y):
+    try:
+        from movement_primitives.dmp import DMP
+    except ImportError as exc:
+        return {"missing": str(exc)}
+    res = {}
+    dt = t[1] - t[0]
+
+    def make():
+        return DMP(n_dims=N_DIMS, execution_time=DURATION, dt=dt, n_weights_per_dim=N_BASIS)
+
+    dmp = make()
+    res["fit"] = median_time(lambda: make().imitate(t, y), repeat=7)
+    dmp.imitate(t, y)
+    dmp.configure(start_y=y[0], goal_y=y[-1])
+    res["rollout"] = median_time(lambda: dmp.open_loop(), repeat=5)
+    _, yy = dmp.open_loop()
+    n = min(len(yy), len(y))
+    res["error"] = float(np.max(np.abs(yy[:n] - y[:n])) / np.max(np.ptp(y, axis=0)))
+    n_steps = int(round(DURATION / dt))
+
+    def steps():
+        dmp.configure(start_y=y[0], goal_y=y[-1])
+        dmp.reset()
+        last_y, last_yd = y[0].copy(), np.zeros(N_DIMS)
+        t0 = time.perf_counter()
+        for _ in range(n_steps):
+            last_y, last_yd = dmp.step(last_y, last_yd)
+        return (time.perf_counter() - t0) / n_steps
+
+    steps()
+    res["step"] = statistics.median(steps() for _ in range(7))
+    return res
+
+
+def bench_pydmps(t, y):
+    try:
+        from pydmps.dmp_discrete import DMPs_discrete
+    except ImportError as exc:
+        return {"missing": str(exc)}
+    res = {}
+    dt = 1.0 / (N_SAMPLES - 1)  # pydmps runs on a unit canonical time
+
+    def make():
+        return DMPs_discrete(n_dmps=N_DIMS, n_bfs=N_BASIS, dt=dt)
+
+    def fit():
+        d = make()
+        d.imitate_path(y_des=y.T)
+        return d
+
+    res["fit"] = median_time(fit, repeat=7)
+    d = fit()
+    res["rollout"] = median_time(lambda: (d.reset_state(), d.rollout()), repeat=5)
+    d.reset_state()
+    yy = d.rollout()[0]
+    n = min(len(yy), len(y))
+    res["error"] = float(np.max(np.abs(yy[:n] - y[:n])) / np.max(np.ptp(y, axis=0)))
+
+    def steps():
+        d.reset_state()
+        t0 = time.perf_counter()
+        for _ in range(N_SAMPLES - 1):
+            d.step()
+        return (time.perf_counter() - t0) / (N_SAMPLES - 1)
+
+    steps()
+    res["step"] = statistics.median(steps() for _ in range(7))
+    return res
+
+
+def fmt(sec):
+    if sec is None:
+        return "n/a"
+    if sec >= 1e-3:
+        return f"{sec * 1e3:.3g} ms"
+    return f"{sec * 1e6:.3g} us"
+
+
+def ratio(other, ours):
+    if other is None or ours is None:
+        return "n/a"
+    return f"{other / ours:.1f}x"
+
+
+def report(ours, mp, pd):
+    lines = [
+        "# Benchmarks",
+        "",
+        f"Made by `make bench` (bench/run.py) on {time.strftime('%Y-%m-%d')}, in one process: "
+        f"Python {platform.python_version()}, numpy {np.__version__}, "
+        f"{platform.machine()}, {platform.processor() or 'cpu'}; 2 cores.",
+        f"Set-up: a {N_SAMPLES}-sample, {N_DIMS}-D demonstration ({DURATION} s), "
+        f"{N_BASIS} basis functions per dimension. Medians of repeated rounds.",
+        "",
+        "| operation | dmpkit | movement_primitives 0.9.1 | speed-up | pydmps 0.2 | speed-up |",
+        "|---|---|---|---|---|---|",
+    ]
+    rows = [
+        ("fit (new time grid every call)", "fit", "fit"),
+        ("one full rollout", "rollout", "rollout"),
+        ("one control step (mean over a whole movement)", "step", "step"),
+    ]
+    for label, key_ours, key in rows:
+        lines.append(
+            f"| {label} | {fmt(ours[key_ours])} | {fmt(mp.get(key))} | {ratio(mp.get(key), ours[key_ours])} "
+            f"| {fmt(pd.get(key))} | {ratio(pd.get(key), ours[key_ours])} |"
+        )
+    lines += [
+        "",
+        "dmpkit only:",
+        "",
+        "| operation | time | note |",
+        "|---|---|---|",
+        f"| rollout with a new duration every call (linear map rebuilt) | {fmt(ours['rollout_new_duration'])} | "
+        f"{ratio(mp.get('rollout'), ours['rollout_new_duration'])} faster than movement_primitives' open_loop |",
+        f"| step with the goal filter active | {fmt(ours['step_goal_filter'])} | "
+        f"{ours['step_goal_filter'] / ours['step']:.1f}x the nominal step |",
+        f"| step with phase stopping (measured position passed) | {fmt(ours['step_phase_stop'])} | "
+        f"{ours['step_phase_stop'] / ours['step']:.1f}x the nominal step |",
+        f"| 1000 rollouts with different weights (y, yd, ydd: 1000 x 3000 x 3) | {fmt(ours['batch_1000'])} | "
+        f"{ours['batch_1000'] / ours['batch_baseline']:.2f}x numpy's matmul writing the same output "
+        f"({fmt(ours['batch_baseline'])}) |",
+        "",
+        "Reproduction error on this demonstration (max position error / extent, each library's own "
+        "defaults and its own rollout):",
+        "",
+        "| dmpkit | movement_primitives 0.9.1 | pydmps 0.2 |",
+        "|---|---|---|",
+        f"| {ours['error']:.2e} | {mp.get('error', float('nan')):.2e} | {pd.get('error', float('nan')):.2e} |",
+        "",
+    ]
+    for name, res in (("movement_primitives", mp), ("pydmps", pd)):
+        if "missing" in res:
+            lines.append(f"{name} was not installed: {res['missing']}")
+    return "\n".join(lines) + "\n"
+
+
+def main():
+    parser = argparse.ArgumentParser()
+    parser.add_argument("--output", default=None)
+    args = parser.parse_args()
+    t, y = demo_arrays()
+    ours = bench_dmpkit(t, y)
+    mp = bench_movement_primitives(t, y)
+    pd = bench_pydmps(t, y)
+    text = report(ours, mp, pd)
+    print(text)
+    if args.output:
+        Path(args.output).write_text(text, encoding="utf-8")
+
+
+if __name__ == "__main__":
+    main()
