@@ -72,7 +72,7 @@ def cmd_demo(args) -> int:
         err = np.max(np.linalg.norm(rep.y - demo.y, axis=1)) / demo.extent
         # generalize: new goals around the demonstrated one, and a slower, longer movement
         goals = demo.goal + rng.uniform(-0.3, 0.3, size=(4, 2)) * demo.extent
-        gen = dmp.rollout(goal=goals, end_time=1.5 * dmp.duration)
+        gen = dmp.rollout(goal=goals, end_time=3.0 * dmp.duration)
         goal_err = np.max(np.linalg.norm(gen.y[:, -1] - goals, axis=1)) / demo.extent
         slow = dmp.rollout(duration=2.0 * dmp.duration)
         # time scaling: the slow movement at twice the time equals the original
