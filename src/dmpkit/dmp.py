@@ -373,6 +373,7 @@ class DMP:
         weights=None,
         t=None,
         end_time: float | None = None,
+        couplings=None,
     ) -> Trajectory:
         """Open-loop movement from ``start`` to ``goal`` lasting ``duration``.
 
@@ -396,6 +397,9 @@ class DMP:
             Explicit non-negative, increasing output times (instead of ``dt``/``end_time``).
         end_time : float, optional
             Last time of the grid when longer (or shorter) than the duration.
+        couplings : sequence of Coupling, optional
+            Coupling terms (obstacles, ...). The rollout then runs through
+            :class:`~dmpkit.runner.Runner` steps on the output grid (single rollouts only).
 
         Returns
         -------
@@ -438,6 +442,8 @@ class DMP:
                 f"batch shapes do not broadcast: start {start.shape}, goal {goal.shape}, "
                 f"start_velocity {v0.shape}, weights {w.shape}"
             ) from None
+        if couplings:
+            return self._coupled_rollout(grid, batch, start, goal, v0, w, duration, couplings)
         nb = math.prod(batch)
         flat = lambda a, tail: np.broadcast_to(a, batch + tail).reshape((nb,) + tail)  # noqa: E731
         coef = self._coefficients(
@@ -452,6 +458,32 @@ class DMP:
         out = np.matmul(lmap, coef)  # (B, 3T, D): one product for the whole batch
         out = out.reshape(batch + (3, n_t, n_dims))
         return Trajectory._trusted(grid, out[..., 0, :, :], out[..., 1, :, :], out[..., 2, :, :])
+
+    def _coupled_rollout(self, grid, batch, start, goal, v0, w, duration, couplings):
+        if batch:
+            raise InvalidInputError("a rollout with couplings takes one start, goal and weights")
+        from .runner import Runner
+
+        run = Runner(
+            self,
+            start=start,
+            goal=goal,
+            duration=duration,
+            start_velocity=v0,
+            couplings=couplings,
+            weights=w,
+        )
+        states = [run.state]
+        for dt in np.diff(grid) if grid[0] == 0 else np.diff(np.concatenate([[0.0], grid])):
+            states.append(run.step(float(dt)))
+        if grid[0] != 0:
+            states = states[1:]
+        return Trajectory._trusted(
+            grid,
+            np.array([s.y for s in states]),
+            np.array([s.yd for s in states]),
+            np.array([s.ydd for s in states]),
+        )
 
     def runner(self, start=None, goal=None, duration=None, *, start_velocity=None, **kwargs):
         """A closed-loop :class:`~dmpkit.runner.Runner` starting at ``start``.

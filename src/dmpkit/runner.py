@@ -28,7 +28,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ._checks import as_vector, positive
+from ._checks import as_array, as_vector, positive
+from .couplings import Context, Coupling
+from .errors import InvalidInputError
 from .dynamics import polynomial_input_matrices, transition
 
 __all__ = ["Runner", "State"]
@@ -69,9 +71,18 @@ class Runner:
         ``alpha_px`` in ``tau x' = -alpha_x x / (1 + alpha_px |y_meas - y|^2)``. Default
         ``1e4 / extent^2``: a tracking error of 1 % of the movement's extent halves the phase
         speed, 10 % slows it a hundredfold.
-    position_gain : float, default 0
+    position_gain : float, default ``dmp.alpha``
         ``alpha_py`` in ``tau y' = z + alpha_py (y_meas - y)``: pulls the commanded position
-        towards the measured one while the robot is held.
+        towards the measured one while the robot is held, so that it does not run away from a
+        blocked robot (and the robot does not jump when released). 0 disables it. Acts only in
+        steps that pass ``y``; the tracking error is held over each step, so a robot that
+        tracks perfectly leaves the movement unchanged. Per step the pull is limited to
+        ``alpha_py * dt / tau <= 1`` (at most closing the whole error), which keeps the loop
+        stable at any control rate.
+    couplings : sequence of Coupling, optional
+        Coupling terms (see :mod:`dmpkit.couplings`); the list can be changed between steps.
+    weights : array_like, shape (N, D), optional
+        Weights to run instead of the DMP's.
     """
 
     def __init__(
@@ -83,7 +94,9 @@ class Runner:
         *,
         start_velocity=None,
         phase_stop_gain: float | None = None,
-        position_gain: float = 0.0,
+        position_gain: float | None = None,
+        couplings=(),
+        weights=None,
     ):
         dmp._require_fitted()
         n = dmp.n_dims
@@ -101,7 +114,11 @@ class Runner:
             if phase_stop_gain is None
             else positive(phase_stop_gain, "phase_stop_gain", allow_zero=True)
         )
-        self.position_gain = positive(position_gain, "position_gain", allow_zero=True)
+        self.position_gain = (
+            dmp.alpha
+            if position_gain is None
+            else positive(position_gain, "position_gain", allow_zero=True)
+        )
         self._tol = 1e-12 * scale
         self._n = n
         table = dmp.table
@@ -111,7 +128,16 @@ class Runner:
         self._alpha_x = dmp.alpha_phase
         self._alpha_g = dmp.alpha_goal
         self._pastor = dmp.formulation == "pastor"
-        self._weights = dmp.weights.copy()
+        if weights is None:
+            self._weights = dmp.weights.copy()
+        else:
+            w = as_array(weights, "weights", ndim=2)
+            if w.shape != dmp.weights.shape:
+                raise InvalidInputError(
+                    f"weights must have shape {dmp.weights.shape}, got {w.shape}"
+                )
+            self._weights = w.copy()
+        self.couplings = couplings
         self._nodes = table._nodes_list
         self._n_int = len(self._nodes) - 1
         self._steps = table.steps
@@ -129,6 +155,7 @@ class Runner:
         self._dt = None
         self._inp = np.zeros((6, n))
         self._shape = (n,)
+        self._z = None  # scaled velocity after a general step (differs from tau yd when pulled)
         self._combine()
         x0 = np.stack([self._y0 - g, self.duration * v0])  # (2, D): e = y - g, z
         hom = np.vstack([x0, self._kd @ x0]) * self._scale
@@ -148,6 +175,22 @@ class Runner:
         self._g_target = self._g if np.array_equal(g, self._g) else g.copy()
         self._amp = self._g_target - self._y0
         self._goal_gap = float(np.max(np.abs(self._g - self._g_target)))
+
+    @property
+    def couplings(self) -> list:
+        """The coupling terms acting on this runner (assign a new list to change them)."""
+        return self._couplings
+
+    @couplings.setter
+    def couplings(self, value) -> None:
+        items = list(value) if value is not None else []
+        for k, c in enumerate(items):
+            if not isinstance(c, Coupling):
+                raise InvalidInputError(f"couplings[{k}] is a {type(c).__name__}, not a Coupling")
+            c.check(self._n)
+        self._couplings = items
+        # dmpkit's own couplings return valid arrays; only user code is checked every step
+        self._trusted = all(getattr(type(c), "_trusted", False) for c in items)
 
     @property
     def current_goal(self) -> np.ndarray:
@@ -174,7 +217,7 @@ class Runner:
             and float(np.max(np.abs(self._out[1]))) * self.duration <= tol
         )
 
-    def step(self, dt: float, y=None) -> State:
+    def step(self, dt: float, y=None, **measurements) -> State:
         """Advance by ``dt`` seconds and return the new state.
 
         Parameters
@@ -183,28 +226,45 @@ class Runner:
             Control period in seconds (may change from call to call).
         y : array_like, shape (D,), optional
             Measured position of the robot. Enables phase stopping (see the class notes).
+        **measurements
+            Other measurements for the couplings, e.g. ``force=F``.
         """
         if dt != self._dt:
             self._set_dt(dt)
         if y is not None:
-            return self._step_general(self._measured(y))
+            return self._step_general(self._measured(y), measurements)
+        acc = None
+        if self._couplings:
+            acc, rate = self._couple(None, measurements)
+            if rate != 1.0:
+                return self._step_general(None, measurements, (acc, rate))
         if self._g is not self._g_target:
-            return self._step_general(None)
+            return self._step_general(None, measurements, (acc, 1.0))
         theta = self._theta + self._h
-        if self._hom is None:  # coming from the general path
-            self._hom = self._out - (
+        if self._hom is None:  # coming from the general path: its z, not tau yd, is the state
+            state = self._out.copy()
+            if self._z is not None:
+                state[1] = self._z * self._inv_tau
+            self._hom = state - (
                 self._forced(self._theta) if self._theta <= self._theta_end else self._rest
             )
         if theta <= self._theta_end:
             hom = self._m3 @ self._hom  # (3, D) homogeneous part of [y; yd; ydd]
+            if acc is not None:  # a coupling term held over the step: exact ZOH response
+                hom += self._hold[:, None] * acc
             out = hom + self._forced(theta)
         else:  # phase below 1e-15: no forcing left, the whole state is homogeneous about g
             if self._theta <= self._theta_end:
                 self._hom = self._out - self._rest
             hom = self._m3 @ self._hom
+            if acc is not None:
+                hom += self._hold[:, None] * acc
             out = hom + self._rest
+        if acc is not None:
+            out[2] += acc * self._inv_tau2
         self._hom = hom
         self._out = out
+        self._z = None
         self._theta = theta
         self.t += dt
         return State(self.t, math.exp(-self._alpha_x * theta), out[0], out[1], out[2])
@@ -240,28 +300,42 @@ class Runner:
         m3[2, :2] = self._kd @ phi
         sc = self._scale[:, 0]
         self._m3 = (sc[:, None] * m3) / sc[None, :]
-        k, d, ag, ap = self._stiffness, self._damping, self._alpha_g, self.position_gain
-        a3 = np.array([[-ap, 1.0, 0.0], [-k, -d, k], [0.0, 0.0, -ag]])
+        a2 = np.array([[0.0, 1.0], [-self._stiffness, -self._damping]])
+        _, hold = polynomial_input_matrices(a2, np.array([0.0, 1.0]), h, 0)
+        hold = hold[:, 0]  # response of [e, z] to a unit input held over the step
+        self._hold = np.array([hold[0], hold[1], self._kd @ hold]) * sc
+        self._goal_decay = math.exp(-self._alpha_g * h)
+        self._general_free = self._general_matrix(h, 0.0)
+        pull = min(self.position_gain, 1.0 / h)  # explicit in the error: stable for pull h <= 1
+        self._general_meas = self._general_free if pull == 0 else self._general_matrix(h, pull)
+
+    def _general_matrix(self, h, ap):
+        """Exact step of ``[y - g*, z, g - g*]`` as one matrix.
+
+        Maps the inputs ``[y - g*, z, g - g*, u_k, u_{k+1}, e_k]`` (6, D) to
+        ``[y - g*, z, yd, ydd]`` (4, D) after the step: first-order hold on the forcing ``u``,
+        zero-order hold on the tracking error ``e_k = y_meas - y_k`` in
+        ``tau y' = z + ap e`` (zero error leaves the movement exactly as it is).
+        """
+        k, d, ag, tau = self._stiffness, self._damping, self._alpha_g, self.duration
+        a3 = np.array([[0.0, 1.0, 0.0], [-k, -d, k], [0.0, 0.0, -ag]])
         phi3, gam = polynomial_input_matrices(a3, np.array([0.0, 1.0, 0.0]), h, 1)
         _, gam_meas = polynomial_input_matrices(a3, np.array([ap, 0.0, 0.0]), h, 0)
-        # One matrix maps the inputs [y - g*, yd, g - g*, u_k, u_{k+1}, y_meas - g*] (6, D) to
-        # the outputs [y - g*, yd, ydd] (3, D) of the exact step (FOH on u, ZOH on y_meas).
         g0, g1 = gam[:, 0], gam[:, 1]  # responses to a constant and to a ramp input
         step = np.zeros((3, 6))
-        step[:, 0] = phi3[:, 0]
-        step[:, 1] = phi3[:, 1] * tau  # input is yd = z / tau
-        step[:, 2] = phi3[:, 2]
+        step[:, 0:3] = phi3
         step[:, 3] = g0 - g1
         step[:, 4] = g1
         step[:, 5] = gam_meas[:, 0]
-        decay = math.exp(-ag * h)
         e = np.eye(6)
-        out = np.zeros((3, 6))
-        out[0] = step[0]
-        out[1] = (step[1] + ap * (e[5] - step[0])) / tau
-        out[2] = (k * (decay * e[2] - step[0]) - d * step[1] + e[4]) / tau**2
-        self._general = out
-        self._goal_decay = decay
+        y_new, z_new = step[0], step[1]
+        dz = k * (math.exp(-ag * h) * e[2] - y_new) - d * z_new + e[4]  # dz/dtheta (+ coupling)
+        out = np.zeros((4, 6))
+        out[0] = y_new
+        out[1] = z_new
+        out[2] = (z_new + ap * e[5]) / tau
+        out[3] = dz / tau**2
+        return out
 
     def _coefficients(self, g):
         amp = g - self._y0
@@ -350,13 +424,54 @@ class Runner:
                 return y
         return as_vector(y, "y", self._n)
 
-    def _step_general(self, y_meas):
+    def _couple(self, y_meas, measurements):
+        """Sum of the couplings' acceleration terms and product of their phase rates."""
+        out = self._out
+        if y_meas is not None:
+            measurements = dict(measurements, y=y_meas)
+        ctx = Context(
+            self.t,
+            math.exp(-self._alpha_x * self._theta),
+            out[0],
+            out[1],
+            out[1] * self.duration,
+            self._g,
+            self.duration,
+            measurements,
+        )
+        acc = None
+        rate = 1.0
+        for c in self._couplings:
+            a = c.acceleration(ctx)
+            if a is not None:
+                acc = a if acc is None else acc + a
+            rate *= c.phase_rate(ctx)
+        if acc is not None and not self._trusted:
+            acc = np.asarray(acc, dtype=float)
+            if acc.shape != self._shape or not np.all(np.isfinite(acc)):
+                raise InvalidInputError(
+                    f"coupling acceleration must be finite with shape {self._shape}, got {acc!r}"
+                )
+        if not (0.0 <= rate <= 1.0):
+            raise InvalidInputError(f"coupling phase rates must lie in [0, 1], got {rate}")
+        return acc, rate
+
+    def _step_general(self, y_meas, measurements=None, coupled=None):
         """Exact step of ``[y - g*, z, g - g*]`` with FOH forcing; goal filter, phase stop."""
+        if coupled is not None:
+            acc, rate = coupled
+        elif self._couplings:
+            acc, rate = self._couple(y_meas, measurements or {})
+        else:
+            acc, rate = None, 1.0
         g_t = self._g_target
         inp = self._inp
         y = self._out[0]
         np.subtract(y, g_t, out=inp[0])
-        inp[1] = self._out[1]
+        if self._z is None:  # the previous step was nominal: z = tau * yd
+            np.multiply(self._out[1], self.duration, out=inp[1])
+        else:
+            inp[1] = self._z
         filtering = self._g is not g_t
         if filtering:
             np.subtract(self._g, g_t, out=inp[2])
@@ -365,17 +480,22 @@ class Runner:
         inp[3] = self._u
         theta = self._theta
         if y_meas is not None:
-            np.subtract(y_meas, g_t, out=inp[5])
-            diff = inp[5] - inp[0]
-            theta += self._h / (1.0 + self.phase_stop_gain * float(diff @ diff))
+            diff = inp[5]
+            np.subtract(y_meas, y, out=diff)  # tracking error, held over the step
+            theta += rate * self._h / (1.0 + self.phase_stop_gain * float(diff @ diff))
         else:
-            inp[5] = inp[0]  # no measurement: no pull (and alpha_py (y_meas - y) = 0)
-            theta += self._h
+            inp[5] = 0.0
+            theta += rate * self._h
         g_new = g_t + self._goal_decay * inp[2] if filtering else g_t
         u1 = self._forcing(theta, g_new)
         inp[4] = u1
-        out = self._general @ inp  # (3, D) = [y - g*, yd, ydd]
+        if acc is not None:  # held over the step (zero-order hold)
+            inp[3] += acc
+            inp[4] += acc
+        full = (self._general_free if y_meas is None else self._general_meas) @ inp  # (4, D)
+        out = full[[0, 2, 3]]  # [y - g*, yd, ydd]
         out[0] += g_t
+        self._z = full[1]
         if filtering:
             self._goal_gap *= self._goal_decay  # max |g - g*| shrinks by exactly this factor
             if self._goal_gap <= self._tol:
