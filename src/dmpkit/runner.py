@@ -30,8 +30,8 @@ import numpy as np
 
 from ._checks import as_array, as_vector, positive
 from .couplings import Context, Coupling
-from .errors import InvalidInputError
 from .dynamics import polynomial_input_matrices, transition
+from .errors import InvalidInputError
 
 __all__ = ["Runner", "State"]
 
