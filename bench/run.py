@@ -175,6 +175,53 @@ def bench_pydmps(t, y):
     return res
 
 
+def bench_obstacle_2d():
+    """Control steps of a 2-D movement with one obstacle coupling, dmpkit and movement_primitives."""
+    from dmpkit.couplings import ObstacleAvoidance
+
+    t, y3 = demo_arrays()
+    y = y3[:, :2]
+    obstacle = y[450] + np.array([0.01, 0.0])
+    dmp = dk.DMP(N_BASIS).fit(dk.Trajectory(t, y))
+    dt = dmp.dt
+    n_steps = int(round(dmp.duration / dt))
+    res = {}
+
+    def steps(couplings):
+        run = dmp.runner(couplings=couplings)
+        step = run.step
+        t0 = time.perf_counter()
+        for _ in range(n_steps):
+            step(dt)
+        return (time.perf_counter() - t0) / n_steps
+
+    coupling = ObstacleAvoidance(obstacle)
+    for key, c in (("plain", []), ("obstacle", [coupling])):
+        steps(c)
+        res[key] = statistics.median(steps(c) for _ in range(15))
+    try:
+        from movement_primitives.dmp import DMP, CouplingTermObstacleAvoidance2D
+    except ImportError:
+        return res
+    mp = DMP(n_dims=2, execution_time=DURATION, dt=dt, n_weights_per_dim=N_BASIS)
+    mp.imitate(t, y)
+    ct = CouplingTermObstacleAvoidance2D(obstacle)
+
+    def mp_steps(term):
+        mp.configure(start_y=y[0], goal_y=y[-1])
+        mp.reset()
+        last_y, last_yd = y[0].copy(), np.zeros(2)
+        t0 = time.perf_counter()
+        for _ in range(n_steps):
+            last_y, last_yd = mp.step(last_y, last_yd, coupling_term=term)
+        return (time.perf_counter() - t0) / n_steps
+
+    for key, term in (("mp_plain", None), ("mp_obstacle", ct)):
+        mp_steps(term)
+        res[key] = statistics.median(mp_steps(term) for _ in range(5))
+    return res
+
+
 def fmt(sec):
     if sec is None:
         return "n/a"
@@ -189,7 +236,7 @@ def ratio(other, ours):
     return f"{other / ours:.1f}x"
 
 
-def report(ours, mp, pd):
+def report(ours, mp, pd, obst):
     lines = [
         "# Benchmarks",
         "",
@@ -228,6 +275,19 @@ def report(ours, mp, pd):
         f"{ours['batch_1000'] / ours['batch_baseline']:.2f}x numpy's matmul writing the same output "
         f"({fmt(ours['batch_baseline'])}) |",
         "",
+        "2-D obstacle avoidance (steering angle, one obstacle, literature defaults), per control "
+        "step over a whole movement:",
+        "",
+        "| | dmpkit | movement_primitives 0.9.1 (CouplingTermObstacleAvoidance2D) | speed-up |",
+        "|---|---|---|---|",
+        f"| step without coupling | {fmt(obst['plain'])} | {fmt(obst.get('mp_plain'))} | "
+        f"{ratio(obst.get('mp_plain'), obst['plain'])} |",
+        f"| step with one obstacle | {fmt(obst['obstacle'])} | {fmt(obst.get('mp_obstacle'))} | "
+        f"{ratio(obst.get('mp_obstacle'), obst['obstacle'])} |",
+        f"| cost of the coupling (with / without) | {obst['obstacle'] / obst['plain']:.1f}x | "
+        + (f"{obst['mp_obstacle'] / obst['mp_plain']:.1f}x |" if "mp_plain" in obst else "n/a |")
+        + " |",
+        "",
         "Reproduction error on this demonstration (max position error / extent, each library's own "
         "defaults and its own rollout):",
         "",
@@ -250,7 +310,8 @@ def main():
     ours = bench_dmpkit(t, y)
     mp = bench_movement_primitives(t, y)
     pd = bench_pydmps(t, y)
-    text = report(ours, mp, pd)
+    obst = bench_obstacle_2d()
+    text = report(ours, mp, pd, obst)
     print(text)
     if args.output:
         Path(args.output).write_text(text, encoding="utf-8")

@@ -89,12 +89,16 @@ def cmd_demo(args) -> int:
     fig.tight_layout()
     fig.savefig(out / "lasa_demo.png", dpi=110)
     plt.close(fig)
+    obstacle_rows = _obstacle_demo(plt, out, args.n_basis)
     lines = [
         "| shape | n_basis | reproduction error / extent | goal error / extent | time-scaling error / extent |",
         "|---|---|---|---|---|",
     ]
     lines += [f"| {n} | {b} | {e:.2e} | {g:.2e} | {s:.2e} |" for n, b, e, g, s in rows]
     table = "\n".join(lines) + "\n"
+    table += "\n| obstacle scene | coupling | min clearance / extent | goal error / extent |\n"
+    table += "|---|---|---|---|\n"
+    table += "".join(f"| {a} | {b} | {c:.3f} | {d:.1e} |\n" for a, b, c, d in obstacle_rows)
     (out / "errors.md").write_text(table, encoding="utf-8")
     with open(out / "errors.csv", "w", encoding="utf-8") as f:
         f.write("shape,n_basis,reproduction_error,goal_error,time_scaling_error\n")
@@ -106,6 +110,51 @@ def cmd_demo(args) -> int:
         f"{len(rows)} models in {out / 'models'}"
     )
     return 0
+
+
+def _obstacle_demo(plt, out, n_basis):
+    """A LASA shape generalized to a new goal around one and around three obstacles."""
+    from . import DMP
+    from .couplings import ObstacleAvoidance, PotentialField
+    from .datasets import lasa
+
+    demo = lasa("Sshape")[0]
+    dmp = DMP(n_basis=n_basis).fit(demo)
+    ext = demo.extent
+    goal = dmp.goal + np.array([0.1, -0.15]) * ext
+    free = dmp.rollout(goal=goal, end_time=3 * dmp.duration)
+    scenes = {
+        "one obstacle": free.y[[450]] + np.array([[0.005, 0.0]]) * ext,
+        "three obstacles": free.y[[250, 450, 700]] + np.array([[0.005, 0.0]] * 3) * ext,
+    }
+    radius = 0.04 * ext
+    rows = []
+    fig, axes = plt.subplots(1, 2, figsize=(9, 4.2))
+    for ax, (scene, centres) in zip(axes, scenes.items(), strict=True):
+        ax.plot(demo.y[:, 0], demo.y[:, 1], color="0.75", lw=2.5, label="demonstration")
+        ax.plot(free.y[:, 0], free.y[:, 1], "k--", lw=1, label="new goal, no coupling")
+        couplings = {
+            "steering angle": ObstacleAvoidance(
+                centres, radius, gamma=1e4, distance_scale=0.2 * ext
+            ),
+            "potential field": PotentialField(centres, radius, strength=0.2 * ext**2),
+        }
+        for name, coupling in couplings.items():
+            path = dmp.rollout(goal=goal, end_time=3 * dmp.duration, couplings=[coupling])
+            ax.plot(path.y[:, 0], path.y[:, 1], lw=1.4, label=name)
+            clearance = min(np.min(np.linalg.norm(path.y - c, axis=1)) for c in centres) - radius
+            rows.append((scene, name, clearance / ext, np.linalg.norm(path.y[-1] - goal) / ext))
+        for c in centres:
+            ax.add_patch(plt.Circle(c, radius, color="tab:red", alpha=0.5))
+        ax.plot(*goal, "k*", ms=9)
+        ax.set_title(f"Sshape, new goal, {scene}", fontsize=9)
+        ax.set_aspect("equal", adjustable="datalim")
+        ax.tick_params(labelsize=7)
+    axes[0].legend(fontsize=7, loc="upper right")
+    fig.tight_layout()
+    fig.savefig(out / "obstacles.png", dpi=110)
+    plt.close(fig)
+    return rows
 
 
 def cmd_fit(args) -> int:

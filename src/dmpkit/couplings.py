@@ -165,6 +165,10 @@ class ObstacleAvoidance(_Obstacles):
     ``exp(-max(|o_j - y| - r_j, 0) / distance_scale)`` so that a sphere of radius ``r_j`` acts
     only nearby.
 
+    The term vanishes when the velocity points exactly at an obstacle (``phi = 0``): an obstacle
+    lying exactly on a straight path is not avoided (any offset or curvature breaks the tie).
+    The term scales with the speed, so its effect does not depend on the units of position.
+
     Parameters
     ----------
     obstacles : array_like, shape (M, D) or (D,), D = 2 or 3
@@ -172,6 +176,8 @@ class ObstacleAvoidance(_Obstacles):
     gamma : float, default 1000
     beta : float, default 20 / pi
     distance_scale : float, optional
+        Length over which the term fades with the distance to the obstacle's surface; about
+        0.1-0.2 of the movement's extent keeps the avoidance local (with ``gamma`` around 1e4).
     """
 
     def __init__(
@@ -279,6 +285,10 @@ class PotentialField(_Obstacles):
         lambda |v| (-c)^(beta-1) / p^2 * [beta v/|v| - (beta + 1) c (y - o)/|y - o|]
 
     (for a point obstacle; with a radius the ``1/p`` factor uses the surface distance).
+
+    ``lambda`` carries units of length squared: if positions are scaled by ``s`` the same
+    behaviour needs ``lambda * s^2``. About ``0.2-0.3 * extent^2`` clears obstacles on the path
+    by a few per cent of the movement's extent.
 
     Parameters
     ----------
