@@ -90,6 +90,7 @@ def cmd_demo(args) -> int:
     fig.savefig(out / "lasa_demo.png", dpi=110)
     plt.close(fig)
     obstacle_rows = _obstacle_demo(plt, out, args.n_basis)
+    extra_rows = _rhythmic_and_sequence_demo(plt, out, args.n_basis)
     lines = [
         "| shape | n_basis | reproduction error / extent | goal error / extent | time-scaling error / extent |",
         "|---|---|---|---|---|",
@@ -99,6 +100,8 @@ def cmd_demo(args) -> int:
     table += "\n| obstacle scene | coupling | min clearance / extent | goal error / extent |\n"
     table += "|---|---|---|---|\n"
     table += "".join(f"| {a} | {b} | {c:.3f} | {d:.1e} |\n" for a, b, c, d in obstacle_rows)
+    table += "\n| primitive | check | value |\n|---|---|---|\n"
+    table += "".join(f"| {a} | {b} | {c:.2e} |\n" for a, b, c in extra_rows)
     (out / "errors.md").write_text(table, encoding="utf-8")
     with open(out / "errors.csv", "w", encoding="utf-8") as f:
         f.write("shape,n_basis,reproduction_error,goal_error,time_scaling_error\n")
@@ -153,6 +156,83 @@ def _obstacle_demo(plt, out, n_basis):
     axes[0].legend(fontsize=7, loc="upper right")
     fig.tight_layout()
     fig.savefig(out / "obstacles.png", dpi=110)
+    plt.close(fig)
+    return rows
+
+
+def _rhythmic_and_sequence_demo(plt, out, n_basis):
+    """A rhythmic movement with online changes, and a pick-and-place sequence."""
+    from .rhythmic import RhythmicDMP
+    from .sequence import pick_and_place
+    from .trajectory import Trajectory
+
+    rng = np.random.default_rng(1)
+    period = 1.2
+    t = np.linspace(0, 3.5 * period, 1200)
+    ph = 2 * np.pi * t / period
+    clean = np.stack([np.sin(ph) + 0.3 * np.sin(2 * ph), 0.6 * np.cos(ph)], 1)
+    demo = Trajectory(t, clean + 0.01 * rng.standard_normal(clean.shape), window=15)
+    dmp = RhythmicDMP(n_basis).fit(demo)
+    rep = dmp.rollout(demo.duration, demo.sample_time)
+    amp = float(np.max(np.ptp(clean, axis=0)) / 2)
+    rows = [
+        ("rhythmic", "period estimation error (relative)", abs(dmp.period - period) / period),
+        ("rhythmic", "reproduction error / amplitude", float(np.max(np.abs(rep.y - clean))) / amp),
+    ]
+    run = dmp.runner()
+    states, marks = [], []
+    for k in range(int(8 * period / 0.002)):
+        if k == 1500:
+            run.period = 0.6 * period
+            marks.append(k)
+        if k == 2500:
+            run.amplitude = 1.6
+            marks.append(k)
+        if k == 3300:
+            run.baseline = dmp.baseline + np.array([0.8, 0.0])
+            marks.append(k)
+        states.append(run.step(0.002))
+    ts = np.array([s.t for s in states])
+    ys = np.array([s.y for s in states])
+    seq = pick_and_place([0.4, 0.2, 0.05], [0.1, -0.3, 0.1], scheme="carry")
+    task, junctions = seq.rollout(0.002, return_junctions=True)
+    rest = pick_and_place([0.4, 0.2, 0.05], [0.1, -0.3, 0.1], scheme="rest").rollout(0.002)
+    ext = float(np.max(np.ptp(task.y, axis=0)))
+    goal_err = max(
+        np.linalg.norm(task.y[j - 1] - sg.goal)
+        for sg, j in zip(seq.segments, junctions, strict=False)
+    )
+    peak_a = float(np.max(np.abs(task.ydd)))
+    acc_jump = max(float(np.max(np.abs(task.ydd[j] - task.ydd[j - 1]))) for j in junctions)
+    rows += [
+        ("pick and place (carry)", "worst sub-goal error / extent", goal_err / ext),
+        (
+            "pick and place (carry)",
+            "worst acceleration step at a junction / peak",
+            acc_jump / peak_a,
+        ),
+    ]
+    fig = plt.figure(figsize=(12, 4))
+    ax1 = fig.add_subplot(1, 3, 1)
+    ax1.plot(demo.t, demo.y[:, 0], color="0.7", lw=2.5, label="noisy demonstration")
+    ax1.plot(rep.t, rep.y[:, 0], lw=1.2, label="rhythmic DMP")
+    ax1.set_title(f"rhythmic: period {dmp.period:.4f} s (true {period})", fontsize=9)
+    ax1.legend(fontsize=7)
+    ax2 = fig.add_subplot(1, 3, 2)
+    ax2.plot(ts, ys[:, 0], lw=1.0)
+    for k, label in zip(marks, ("faster", "larger", "shifted"), strict=True):
+        ax2.axvline(ts[k], color="k", ls=":", lw=0.8)
+        ax2.text(ts[k], 1.9, label, fontsize=7)
+    ax2.set_title("online period, amplitude, baseline changes", fontsize=9)
+    ax3 = fig.add_subplot(1, 3, 3, projection="3d")
+    ax3.plot(*rest.y.T, color="0.7", lw=2.0, label="rest-to-rest")
+    ax3.plot(*task.y.T, lw=1.2, label="carry-over (blended)")
+    for sg in seq.segments:
+        ax3.scatter(*sg.goal, color="k", s=12)
+    ax3.set_title("pick and place: 5 primitives", fontsize=9)
+    ax3.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(out / "rhythmic_sequence.png", dpi=110)
     plt.close(fig)
     return rows
 

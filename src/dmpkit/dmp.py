@@ -98,6 +98,10 @@ class DMP:
             self.alpha / 2.0 if alpha_goal is None else positive(alpha_goal, "alpha_goal")
         )
         self.method = choice(method, "method", METHODS)
+        if self.formulation == "final_velocity" and self.method != "trajectory":
+            raise InvalidInputError(
+                "formulation 'final_velocity' is fitted with method='trajectory' only"
+            )
         self.regularization = positive(regularization, "regularization", allow_zero=True)
         self._weights: np.ndarray | None = None
         self._maps: OrderedDict = OrderedDict()
@@ -195,7 +199,9 @@ class DMP:
         amplitude = goals - starts  # (J, D)
         if self.formulation == "ijspeert":
             self._check_amplitude(amplitude, extent)
-        if self.method == "trajectory":
+        if self.formulation == "final_velocity":
+            w = self._fit_final_velocity(demos)
+        elif self.method == "trajectory":
             w = self._fit_trajectory(demos, amplitude)
         else:
             w = self._fit_forcing(demos, amplitude)
@@ -208,8 +214,37 @@ class DMP:
         self.duration = float(np.mean([d.duration for d in demos]))
         self.dt = float(np.mean([d.sample_time for d in demos]))
         self.extent = float(extent)
+        if self.formulation == "final_velocity":
+            self.goal_velocity = np.mean([d.yd[-1] for d in demos], axis=0)
+            self.start_acceleration = np.mean([d.ydd[0] for d in demos], axis=0)
         self._maps.clear()
         return self
+
+    def _fit_final_velocity(self, demos):
+        """Least squares on ``y - g_m`` with ``eps(1) = eps'(1) = 0`` (see final_velocity)."""
+        from .final_velocity import boundary_basis
+
+        table = self.table
+        k_b = self.n_basis
+        n_dims = demos[0].n_dims
+        gram = np.zeros((k_b, k_b))
+        rhs = np.zeros((k_b, n_dims))
+        for demo in demos:
+            tau = demo.duration
+            theta = (demo.t - demo.t[0]) / tau
+            basis = table.sample_position(theta)[:, :k_b]  # (T, N)
+            bc = np.stack([demo.y[0], demo.yd[0], demo.ydd[0], demo.y[-1], demo.yd[-1]])  # (5, D)
+            moving_goal = boundary_basis(theta, tau)[0] @ bc  # (T, D)
+            gram += basis.T @ basis
+            rhs += basis.T @ (demo.y - moving_goal)
+        end = table.sample(np.array([1.0]))[0, :2, :k_b]  # (2, N): eps(1), eps'(1) per basis
+        scale = np.trace(gram) / k_b
+        kkt = np.zeros((k_b + 2, k_b + 2))
+        kkt[:k_b, :k_b] = gram + self.regularization * scale * np.eye(k_b)
+        kkt[:k_b, k_b:] = end.T * scale
+        kkt[k_b:, :k_b] = end * scale
+        sol = np.linalg.lstsq(kkt, np.vstack([rhs, np.zeros((2, n_dims))]), rcond=None)[0]
+        return np.ascontiguousarray(sol[:k_b])
 
     def _check_amplitude(self, amplitude, extent):
         small = np.abs(amplitude) < 1e-2 * extent  # (J, D)
@@ -374,6 +409,8 @@ class DMP:
         t=None,
         end_time: float | None = None,
         couplings=None,
+        goal_velocity=None,
+        start_acceleration=None,
     ) -> Trajectory:
         """Open-loop movement from ``start`` to ``goal`` lasting ``duration``.
 
@@ -400,6 +437,9 @@ class DMP:
         couplings : sequence of Coupling, optional
             Coupling terms (obstacles, ...). The rollout then runs through
             :class:`~dmpkit.runner.Runner` steps on the output grid (single rollouts only).
+        goal_velocity, start_acceleration : array_like, shape (..., D), optional
+            ``formulation="final_velocity"`` only: the velocity to arrive with at
+            ``t = duration`` and the start acceleration (defaults: the demonstration's).
 
         Returns
         -------
@@ -442,6 +482,27 @@ class DMP:
                 f"batch shapes do not broadcast: start {start.shape}, goal {goal.shape}, "
                 f"start_velocity {v0.shape}, weights {w.shape}"
             ) from None
+        fv = self.formulation == "final_velocity"
+        if not fv and (goal_velocity is not None or start_acceleration is not None):
+            raise InvalidInputError(
+                "goal_velocity and start_acceleration need formulation='final_velocity'"
+            )
+        if fv:
+            gv = (
+                self.goal_velocity
+                if goal_velocity is None
+                else as_vector(goal_velocity, "goal_velocity", n_dims)
+            )
+            a0 = (
+                self.start_acceleration * (self.duration / duration) ** 2
+                if start_acceleration is None
+                else as_vector(start_acceleration, "start_acceleration", n_dims)
+            )
+            if couplings:
+                raise InvalidInputError(
+                    "couplings are not supported with formulation='final_velocity'"
+                )
+            return self._final_velocity_rollout(grid, key, duration, w, start, v0, a0, goal, gv)
         if couplings:
             return self._coupled_rollout(grid, batch, start, goal, v0, w, duration, couplings)
         nb = math.prod(batch)
@@ -457,6 +518,42 @@ class DMP:
         n_t = grid.size
         out = np.matmul(lmap, coef)  # (B, 3T, D): one product for the whole batch
         out = out.reshape(batch + (3, n_t, n_dims))
+        return Trajectory._trusted(grid, out[..., 0, :, :], out[..., 1, :, :], out[..., 2, :, :])
+
+    def _final_velocity_rollout(self, grid, key, duration, w, start, v0, a0, goal, gv):
+        from .final_velocity import final_velocity_map
+
+        key = None if key is None else ("final_velocity",) + key
+        if key is not None and key in self._maps:
+            lmap = self._maps[key]
+        else:
+            lmap = final_velocity_map(self.table, grid, duration)
+            if key is not None:
+                self._maps[key] = lmap
+                if len(self._maps) > _MAP_CACHE_SIZE:
+                    self._maps.popitem(last=False)
+        n_dims = self.n_dims
+        try:
+            batch = np.broadcast_shapes(
+                start.shape[:-1],
+                goal.shape[:-1],
+                v0.shape[:-1],
+                w.shape[:-2],
+                gv.shape[:-1],
+                a0.shape[:-1],
+            )
+        except ValueError:
+            raise InvalidInputError("batch shapes of the arguments do not broadcast") from None
+        nb = math.prod(batch)
+
+        def flat(a, tail):
+            return np.broadcast_to(a, batch + tail).reshape((nb,) + tail)
+
+        coef = np.zeros((nb, self.n_basis + 6, n_dims))
+        coef[:, : self.n_basis] = flat(w, w.shape[-2:])
+        for j, value in enumerate((start, v0, a0, goal, gv)):
+            coef[:, self.n_basis + 1 + j] = flat(value, (n_dims,))
+        out = np.matmul(lmap, coef).reshape(batch + (3, grid.size, n_dims))
         return Trajectory._trusted(grid, out[..., 0, :, :], out[..., 1, :, :], out[..., 2, :, :])
 
     def _coupled_rollout(self, grid, batch, start, goal, v0, w, duration, couplings):
@@ -493,6 +590,10 @@ class DMP:
         """
         from .runner import Runner
 
+        if self.formulation == "final_velocity":
+            raise InvalidInputError(
+                "the runner does not support formulation='final_velocity' yet; use rollout()"
+            )
         return Runner(
             self, start=start, goal=goal, duration=duration, start_velocity=start_velocity, **kwargs
         )

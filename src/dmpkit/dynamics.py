@@ -42,7 +42,7 @@ __all__ = [
     "linear_map",
 ]
 
-FORMULATIONS = ("pastor", "ijspeert")
+FORMULATIONS = ("pastor", "ijspeert", "final_velocity")
 
 #: Hermite basis polynomials h00, h10, h01, h11 as monomial coefficients (rows), degree 0..3.
 _HERMITE = np.array(
@@ -149,7 +149,74 @@ def polynomial_input_matrices(a: np.ndarray, b: np.ndarray, step: float, degree:
     return phi, gamma
 
 
-class ResponseTable:
+def zero_state_response(stiffness, damping, nodes, u, du, initial=None) -> np.ndarray:
+    """State ``[e, z]`` at the nodes of ``e' = z, z' = -K e - D z + u`` started at ``initial``.
+
+    Every interval is integrated exactly for the cubic Hermite input through the node values
+    ``u`` and derivatives ``du`` (one matrix exponential per distinct step length).
+
+    Parameters
+    ----------
+    nodes : ndarray, shape (J,)
+    u, du : ndarray, shape (J, C)
+        Input and its derivative with respect to ``theta``, one column per input.
+    initial : ndarray, shape (2, C), optional (zero)
+
+    Returns
+    -------
+    ndarray, shape (J, 2, C)
+    """
+    a = np.array([[0.0, 1.0], [-stiffness, -damping]])
+    steps = np.diff(nodes)
+    uniq, inverse = np.unique(np.round(steps, 15), return_inverse=True)
+    phis = np.empty((uniq.size, 2, 2))
+    gammas = np.empty((uniq.size, 2, 4))
+    for k, h in enumerate(uniq):
+        phi, gamma_mono = polynomial_input_matrices(a, np.array([0.0, 1.0]), h, 3)
+        phis[k] = phi
+        gammas[k] = gamma_mono @ _HERMITE.T  # columns: h00, h10, h01, h11
+    h = steps[:, None]
+    drive = np.stack([u[:-1], h * du[:-1], u[1:], h * du[1:]], axis=1)  # (J-1, 4, C)
+    forced = np.einsum("jsm,jmc->jsc", gammas[inverse], drive)  # (J-1, 2, C)
+    state = np.zeros((nodes.size, 2, u.shape[1]))
+    if initial is not None:
+        state[0] = initial
+    cur = state[0]
+    phis_j = phis[inverse]
+    for j in range(nodes.size - 1):  # one pass over ~10^3 nodes, once per hyperparameters
+        cur = phis_j[j] @ cur + forced[j]
+        state[j + 1] = cur
+    return state
+
+
+class _HermiteTable:
+    """Tabulated responses ``values (J, 4, C)`` = (e, z, dz, d2z) at ``nodes``, interpolated
+    with cubic Hermite polynomials on the pairs (e, z), (z, dz), (dz, d2z)."""
+
+    def _set_values(self, state, u, du):
+        e, z = state[:, 0], state[:, 1]
+        dz = -self.stiffness * e - self.damping * z + u
+        d2z = -self.stiffness * z - self.damping * dz + du
+        values = np.stack([e, z, dz, d2z], axis=1)  # (J, 4, C)
+        values[np.abs(values) < 1e-200] = 0.0  # subnormals (and near-subnormals) slow BLAS
+        self.values = np.ascontiguousarray(values)
+        # Hermite slots per interval j: rows 4j..4j+3 hold (v_j, v'_j, v_{j+1}, v'_{j+1}) so
+        # that interpolation is one sparse (T x 4(J-1)) product; columns: e, z, dz per column
+        pairs = np.stack(
+            [
+                self.values[:-1, 0:3],
+                self.values[:-1, 1:4],
+                self.values[1:, 0:3],
+                self.values[1:, 1:4],
+            ],
+            axis=1,
+        )  # (J-1, 4, 3, C)
+        n_c = self.values.shape[2]
+        self._pairs = np.ascontiguousarray(pairs.reshape(-1, 3 * n_c))
+        self._pairs_pos = np.ascontiguousarray(self._pairs[:, :n_c])
+
+
+class ResponseTable(_HermiteTable):
     """Zero-state responses of the transformation system to each forcing column.
 
     Columns ``0 .. N-1`` are the basis regressors ``b_i(theta)``, column ``N`` the phase
@@ -185,43 +252,9 @@ class ResponseTable:
         u = np.concatenate([b, x], axis=1)  # (J, C)
         du = np.concatenate([db, -alpha * x], axis=1)  # (J, C)
 
-        # exact propagation over each interval for the cubic Hermite input through the nodes
-        uniq, inverse = np.unique(np.round(self.steps, 15), return_inverse=True)
-        phis = np.empty((uniq.size, 2, 2))
-        gammas = np.empty((uniq.size, 2, 4))
-        for k, h in enumerate(uniq):
-            phi, gamma_mono = polynomial_input_matrices(a, np.array([0.0, 1.0]), h, 3)
-            phis[k] = phi
-            gammas[k] = gamma_mono @ _HERMITE.T  # columns: h00, h10, h01, h11
-        h = self.steps[:, None]
-        drive = np.stack([u[:-1], h * du[:-1], u[1:], h * du[1:]], axis=1)  # (J-1, 4, C)
-        forced = np.einsum("jsm,jmc->jsc", gammas[inverse], drive)  # (J-1, 2, C)
-        state = np.zeros((nodes.size, 2, self.n_columns))
-        cur = state[0]
-        phis_j = phis[inverse]
-        for j in range(nodes.size - 1):  # one pass over ~10^3 nodes, once per hyperparameters
-            cur = phis_j[j] @ cur + forced[j]
-            state[j + 1] = cur
-        e, z = state[:, 0], state[:, 1]
-        dz = -self.stiffness * e - self.damping * z + u
-        d2z = -self.stiffness * z - self.damping * dz + du
-        values = np.stack([e, z, dz, d2z], axis=1)  # (J, 4, C)
-        values[np.abs(values) < 1e-200] = 0.0  # subnormals (and near-subnormals) slow BLAS
-        self.values = np.ascontiguousarray(values)
+        state = zero_state_response(self.stiffness, self.damping, nodes, u, du)
+        self._set_values(state, u, du)
         self.end_state = state[-1]  # (2, C) at theta_end
-        # Hermite slots per interval j: rows 4j..4j+3 hold (v_j, v'_j, v_{j+1}, v'_{j+1}) so
-        # that interpolation is one sparse (T x 4(J-1)) product; columns: e, z, dz per column
-        pairs = np.stack(
-            [
-                self.values[:-1, 0:3],
-                self.values[:-1, 1:4],
-                self.values[1:, 0:3],
-                self.values[1:, 1:4],
-            ],
-            axis=1,
-        )  # (J-1, 4, 3, C)
-        self._pairs = np.ascontiguousarray(pairs.reshape(4 * (nodes.size - 1), 3 * self.n_columns))
-        self._pairs_pos = np.ascontiguousarray(self._pairs[:, : self.n_columns])
         self._nodes_list = nodes.tolist()
 
     def _nodes(self, fine: float, cap: float, alpha: float) -> np.ndarray:

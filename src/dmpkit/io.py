@@ -67,6 +67,14 @@ def dmp_to_dict(dmp) -> dict:
             "duration": dmp.duration,
             "dt": dmp.dt,
             "extent": dmp.extent,
+            **(
+                {
+                    "goal_velocity": dmp.goal_velocity.tolist(),
+                    "start_acceleration": dmp.start_acceleration.tolist(),
+                }
+                if dmp.formulation == "final_velocity"
+                else {}
+            ),
         },
     }
 
@@ -169,9 +177,82 @@ def dmp_from_dict(data) -> object:
     extent = _number(_field(defaults, "extent", "defaults"), "defaults.extent", "pos")
     if dt > duration * 1e6:
         raise ModelFormatError("defaults.dt is implausibly large relative to defaults.duration")
+    if dmp.formulation == "final_velocity":
+        for k in ("goal_velocity", "start_acceleration"):
+            setattr(dmp, k, _array(_field(defaults, k, "defaults"), f"defaults.{k}", (n_dims,)))
     dmp._weights = weights
     dmp.start, dmp.goal, dmp.start_velocity = vec["start"], vec["goal"], vec["start_velocity"]
     dmp.duration, dmp.dt, dmp.extent = duration, dt, extent
+    return dmp
+
+
+RHYTHMIC_FORMAT = "dmpkit.rhythmic_dmp"
+
+
+def rhythmic_to_dict(dmp) -> dict:
+    """JSON-compatible dictionary of a fitted :class:`~dmpkit.rhythmic.RhythmicDMP`."""
+    dmp._require_fitted()
+    return {
+        "format": RHYTHMIC_FORMAT,
+        "version": VERSION,
+        "n_dims": dmp.n_dims,
+        "hyperparameters": {
+            "n_basis": dmp.n_basis,
+            "alpha": dmp.alpha,
+            "beta": dmp.beta,
+            "regularization": dmp.regularization,
+        },
+        "weights": dmp.weights.tolist(),
+        "defaults": {
+            "period": dmp.period,
+            "baseline": dmp.baseline.tolist(),
+            "duration": dmp.duration,
+            "dt": dmp.dt,
+            "extent": dmp.extent,
+        },
+    }
+
+
+def _version_and_dims(data, fmt):
+    got = _field(data, "format", "model")
+    if got != fmt:
+        raise ModelFormatError(f"model format {got!r} is not {fmt!r}")
+    version = _field(data, "version", "model")
+    if isinstance(version, bool) or version != VERSION:
+        raise ModelFormatError(
+            f"model format version {version!r} is not supported (expected {VERSION})"
+        )
+    n_dims = _field(data, "n_dims", "model")
+    if isinstance(n_dims, bool) or not isinstance(n_dims, int) or n_dims < 1:
+        raise ModelFormatError(f"n_dims must be a positive integer, got {n_dims!r}")
+    return n_dims
+
+
+def rhythmic_from_dict(data):
+    """Rebuild a :class:`~dmpkit.rhythmic.RhythmicDMP`; raises ModelFormatError if malformed."""
+    from .rhythmic import RhythmicDMP
+
+    n_dims = _version_and_dims(data, RHYTHMIC_FORMAT)
+    hyper = _field(data, "hyperparameters", "model")
+    n_basis = _field(hyper, "n_basis", "hyperparameters")
+    if isinstance(n_basis, bool) or not isinstance(n_basis, int) or not 1 <= n_basis <= 100000:
+        raise ModelFormatError(
+            f"hyperparameters.n_basis must be an integer in [1, 100000], got {n_basis!r}"
+        )
+    kwargs = {
+        k: _number(_field(hyper, k, "hyperparameters"), f"hyperparameters.{k}", kind)
+        for k, kind in (("alpha", "pos"), ("beta", "pos"), ("regularization", "nonneg"))
+    }
+    dmp = RhythmicDMP(n_basis, **kwargs)
+    dmp._weights = _array(_field(data, "weights", "model"), "weights", (n_basis, n_dims))
+    defaults = _field(data, "defaults", "model")
+    dmp.period = _number(_field(defaults, "period", "defaults"), "defaults.period", "pos")
+    dmp.baseline = _array(_field(defaults, "baseline", "defaults"), "defaults.baseline", (n_dims,))
+    dmp.duration = _number(_field(defaults, "duration", "defaults"), "defaults.duration", "pos")
+    dmp.dt = _number(_field(defaults, "dt", "defaults"), "defaults.dt", "pos")
+    dmp.extent = _number(_field(defaults, "extent", "defaults"), "defaults.extent", "pos")
+    if dmp.dt > dmp.duration * 1e6:
+        raise ModelFormatError("defaults.dt is implausibly large relative to defaults.duration")
     return dmp
 
 
@@ -184,7 +265,7 @@ def save(dmp, path, *, overwrite: bool = False) -> None:
     path = Path(path)
     if path.exists() and not overwrite:
         raise InvalidInputError(f"path {str(path)!r} exists; pass overwrite=True to replace it")
-    text = json.dumps(dmp_to_dict(dmp), indent=1)
+    text = json.dumps(dmp.to_dict(), indent=1)
     tmp = path.with_name(path.name + ".tmp")
     tmp.write_text(text + "\n", encoding="utf-8")
     os.replace(tmp, path)
@@ -209,6 +290,8 @@ def load(path):
         raise ModelFormatError(f"{str(path)!r} is not valid JSON: {exc}") from None
     except RecursionError:
         raise ModelFormatError(f"{str(path)!r} is nested too deeply") from None
+    if isinstance(data, dict) and data.get("format") == RHYTHMIC_FORMAT:
+        return rhythmic_from_dict(data)
     return dmp_from_dict(data)
 
 

@@ -1,0 +1,249 @@
+"""Joining primitives into one movement (seed 000 section 3.3; Pastor et al. 2009).
+
+Two schemes:
+
+* ``"rest"``: every primitive starts and ends at rest. Each one runs from the previous one's
+  final position with zero start velocity until it has settled at its goal (speed below
+  ``1e-6`` of its typical speed), then the next one starts.
+* ``"carry"``: each primitive starts from the previous one's position and velocity at the
+  moment the previous one reaches its goal (``t = duration``, phase 1 %). Its acceleration there
+  generally differs (a DMP's start acceleration is set by its own forcing term), so dmpkit blends:
+  over a window of ``blend`` times the next duration, the command is
+  ``(1 - s) y_prev + s y_next`` with the quintic smoothstep ``s`` (``s' = s'' = 0`` at both ends)
+  while both primitives keep running. Position, velocity and acceleration are then continuous
+  at every junction. This is a simple form of the overlapping schemes of Kulvicius et al. 2012
+  (T-RO 28(1)) and Nemec & Ude 2012 (Robotica 30(5)); unlike them it needs no change to the
+  primitives themselves.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from ._checks import as_vector, choice, positive
+from .errors import InvalidInputError
+from .trajectory import Trajectory
+
+__all__ = ["Segment", "Sequence", "pick_and_place"]
+
+SCHEMES = ("carry", "rest")
+
+
+@dataclass
+class Segment:
+    """One primitive of a sequence: a fitted DMP, its goal and duration (defaults: the DMP's)."""
+
+    dmp: object
+    goal: object = None
+    duration: float | None = None
+    name: str = ""
+
+
+def _smoothstep(s):
+    """Quintic 0 -> 1 with zero first and second derivatives at both ends: s, s', s''."""
+    s = np.clip(s, 0.0, 1.0)
+    return (
+        10 * s**3 - 15 * s**4 + 6 * s**5,
+        30 * s**2 - 60 * s**3 + 30 * s**4,
+        60 * s - 180 * s**2 + 120 * s**3,
+    )
+
+
+class Sequence:
+    """Primitives played one after the other as one movement.
+
+    Parameters
+    ----------
+    segments : sequence of Segment (or (dmp, goal, duration) tuples)
+        All DMPs fitted, with the same number of dimensions.
+    scheme : {"carry", "rest"}, default "carry"
+    blend : float, default 0.3
+        Blend window of the ``"carry"`` scheme, as a fraction of the next primitive's duration.
+    """
+
+    def __init__(self, segments, scheme: str = "carry", *, blend: float = 0.3):
+        items = []
+        for k, seg in enumerate(segments):
+            if not isinstance(seg, Segment):
+                if not isinstance(seg, tuple | list) or not 1 <= len(seg) <= 4:
+                    raise InvalidInputError(
+                        f"segments[{k}] must be a Segment or (dmp, goal, duration)"
+                    )
+                seg = Segment(*seg)
+            if not getattr(seg.dmp, "is_fitted", False):
+                raise InvalidInputError(f"segments[{k}].dmp must be a fitted DMP")
+            items.append(seg)
+        if not items:
+            raise InvalidInputError("segments is empty")
+        n = items[0].dmp.n_dims
+        for k, seg in enumerate(items):
+            if seg.dmp.n_dims != n:
+                raise InvalidInputError(
+                    f"segments[{k}] has {seg.dmp.n_dims} dimensions, segments[0] has {n}"
+                )
+            seg.goal = (
+                seg.dmp.goal.copy()
+                if seg.goal is None
+                else as_vector(seg.goal, f"segments[{k}].goal", n)
+            )
+            seg.duration = (
+                seg.dmp.duration
+                if seg.duration is None
+                else positive(seg.duration, f"segments[{k}].duration")
+            )
+        self.segments = items
+        self.scheme = choice(scheme, "scheme", SCHEMES)
+        self.blend = positive(blend, "blend")
+        self.n_dims = n
+
+    def rollout(self, dt: float, start=None, start_velocity=None, *, return_junctions=False):
+        """The whole movement on a uniform grid of step ``dt``.
+
+        Parameters
+        ----------
+        dt : float
+        start : array_like (D,), optional
+            Start of the first primitive (default: its DMP's start).
+        start_velocity : array_like (D,), optional
+            Default: zero for ``"rest"``, the first DMP's start velocity for ``"carry"``.
+        return_junctions : bool
+            Also return the sample indices where each primitive after the first takes over.
+
+        Returns
+        -------
+        Trajectory, or (Trajectory, list of int)
+        """
+        dt = positive(dt, "dt")
+        first = self.segments[0]
+        y0 = first.dmp.start if start is None else as_vector(start, "start", self.n_dims)
+        if start_velocity is None:
+            v0 = np.zeros(self.n_dims) if self.scheme == "rest" else None
+        else:
+            v0 = as_vector(start_velocity, "start_velocity", self.n_dims)
+        if self.scheme == "rest":
+            parts, junctions = self._rest(dt, y0, v0)
+        else:
+            parts, junctions = self._carry(dt, y0, v0)
+        y = np.concatenate([p[0] for p in parts])
+        yd = np.concatenate([p[1] for p in parts])
+        ydd = np.concatenate([p[2] for p in parts])
+        traj = Trajectory._trusted(dt * np.arange(y.shape[0]), y, yd, ydd)
+        return (traj, junctions) if return_junctions else traj
+
+    def _rest(self, dt, y0, v0):
+        parts, junctions, count = [], [], 0
+        y, v = y0, v0
+        for k, seg in enumerate(self.segments):
+            out = seg.dmp.rollout(
+                start=y,
+                goal=seg.goal,
+                duration=seg.duration,
+                dt=dt,
+                start_velocity=v,
+                end_time=8.0 * seg.duration,
+            )
+            speed = np.linalg.norm(out.yd, axis=1)
+            typical = max(float(speed.max()), 1e-300)
+            n_min = int(math.ceil(seg.duration / dt))
+            settled = np.nonzero((speed < 1e-6 * typical) & (np.arange(speed.size) >= n_min))[0]
+            end = int(settled[0]) if settled.size else speed.size - 1
+            take = slice(0 if k == 0 else 1, end + 1)  # the junction sample belongs to one part
+            parts.append((out.y[take], out.yd[take], out.ydd[take]))
+            if k:
+                junctions.append(count)
+            count += parts[-1][0].shape[0]
+            y, v = out.y[end], np.zeros(self.n_dims)
+        return parts, junctions
+
+    def _carry(self, dt, y0, v0):
+        parts, junctions = [], []
+        segs = self.segments
+        y, v = y0, v0
+        count = 0
+        prev = None  # (y, yd, ydd) of the running previous primitive over the blend window
+        for k, seg in enumerate(segs):
+            n_own = int(round(seg.duration / dt))
+            n_blend = int(round(self.blend * segs[k + 1].duration / dt)) if k + 1 < len(segs) else 0
+            extra = (
+                max(n_blend, int(round(4.0 * seg.duration / dt))) if k + 1 == len(segs) else n_blend
+            )
+            out = seg.dmp.rollout(
+                start=y,
+                goal=seg.goal,
+                duration=seg.duration,
+                dt=dt,
+                start_velocity=v,
+                end_time=dt * (n_own + extra),
+            )
+            cur = (out.y, out.yd, out.ydd)
+            if prev is not None:
+                m = prev[0].shape[0]
+                s, ds, dds = _smoothstep(np.arange(m) / max(m - 1, 1))
+                ds = ds[:, None] / (dt * max(m - 1, 1))
+                dds = dds[:, None] / (dt * max(m - 1, 1)) ** 2
+                s = s[:, None]
+                a, b = prev, (cur[0][:m], cur[1][:m], cur[2][:m])
+                blended = (
+                    (1 - s) * a[0] + s * b[0],
+                    (1 - s) * a[1] + s * b[1] + ds * (b[0] - a[0]),
+                    (1 - s) * a[2] + s * b[2] + 2 * ds * (b[1] - a[1]) + dds * (b[0] - a[0]),
+                )
+                cur = tuple(np.concatenate([bl, c[m:]]) for bl, c in zip(blended, cur, strict=True))
+            last = k + 1 == len(segs)
+            stop = cur[0].shape[0] if last else n_own
+            take = slice(0 if k == 0 else 1, stop if last else n_own + 1)
+            parts.append(tuple(c[take] for c in cur))
+            if k:
+                junctions.append(count)
+            count += parts[-1][0].shape[0]
+            if not last:
+                y, v = out.y[n_own], out.yd[n_own]
+                prev = tuple(c[n_own : n_own + n_blend + 1] for c in (out.y, out.yd, out.ydd))
+        return parts, junctions
+
+
+def _demo(t, start, goal, lift=0.0, wiggle=0.0):
+    """A smooth synthetic demonstration: minimum jerk with an optional arc and wiggle."""
+    s = (t - t[0]) / (t[-1] - t[0])
+    shape = 10 * s**3 - 15 * s**4 + 6 * s**5
+    y = np.asarray(start) + np.outer(shape, np.asarray(goal) - np.asarray(start))
+    bump = np.sin(np.pi * s) ** 2
+    y[:, 2] += lift * bump
+    y[:, 0] += wiggle * bump * np.sin(2 * np.pi * s)
+    return Trajectory(t, y)
+
+
+def pick_and_place(pick, place, *, scheme: str = "carry", hover: float = 0.1, n_basis: int = 30):
+    """A pick-and-place task as a :class:`Sequence` of five primitives.
+
+    approach (to ``hover`` above the object), grasp (down to it), lift, carry (an arc to
+    ``hover`` above ``place``), place (down). Each primitive is learned from a built-in
+    synthetic demonstration and given its own goal.
+
+    Parameters
+    ----------
+    pick, place : array_like, shape (3,)
+        Object and target positions (x, y, z), z up.
+    """
+    from .dmp import DMP
+
+    pick = as_vector(pick, "pick", 3)
+    place = as_vector(place, "place", 3)
+    up = np.array([0.0, 0.0, hover])
+    home = np.array([0.0, 0.0, 0.5])
+    plan = [
+        ("approach", home, pick + up, 1.2, 0.05, 0.02),
+        ("grasp", pick + up, pick, 0.6, 0.0, 0.0),
+        ("lift", pick, pick + up, 0.6, 0.0, 0.0),
+        ("carry", pick + up, place + up, 1.5, 0.1, 0.03),
+        ("place", place + up, place, 0.6, 0.0, 0.0),
+    ]
+    segments = []
+    for name, a, b, duration, lift, wiggle in plan:
+        t = np.linspace(0.0, duration, 300)
+        dmp = DMP(n_basis).fit(_demo(t, a, b, lift, wiggle))
+        segments.append(Segment(dmp, goal=b, duration=duration, name=name))
+    return Sequence(segments, scheme)
