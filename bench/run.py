@@ -87,13 +87,20 @@ def bench_dmpkit(t, y):
                 step(dt, y=held)
         return (time.perf_counter() - t0) / n_steps
 
-    for kind, key in (
-        ("nominal", "step"),
-        ("goal", "step_goal_filter"),
-        ("held", "step_phase_stop"),
-    ):
-        steps(kind)
-        res[key] = statistics.median(steps(kind) for _ in range(15))
+    import gc
+
+    gc.collect()
+    gc.disable()  # no collector pauses inside the timed loops
+    try:
+        for kind, key in (
+            ("nominal", "step"),
+            ("goal", "step_goal_filter"),
+            ("held", "step_phase_stop"),
+        ):
+            steps(kind)
+            res[key] = statistics.median(steps(kind) for _ in range(15))
+    finally:
+        gc.enable()
 
     weights = dmp.weights + 0.01 * rng.standard_normal((1000, N_BASIS, N_DIMS))
     res["batch_1000"] = median_time(lambda: dmp.rollout(weights=weights), repeat=7, number=1)
@@ -222,6 +229,43 @@ def bench_obstacle_2d():
     return res
 
 
+def pose_demo():
+    from dmpkit.spaces import quat_exp, quat_multiply
+
+    t = np.linspace(0.0, DURATION, N_SAMPLES)
+    s = t / DURATION
+    shape = 10 * s**3 - 15 * s**4 + 6 * s**5
+    q = quat_multiply(quat_exp(np.outer(shape, [0.5, 1.0, -1.2])), quat_exp([0.1, 0.2, 0.3]))
+    p = np.outer(shape, [0.3, -0.2, 0.4]) + 0.05 * np.sin(np.pi * s)[:, None]
+    return t, np.concatenate([p, q], axis=1)
+
+
+def bench_pose():
+    """Pose DMPs (position + quaternion, one phase) against movement_primitives' CartesianDMP."""
+    from dmpkit.spaces import Pose
+
+    t, y = pose_demo()
+    res = {}
+    res["fit"] = median_time(lambda: dk.DMP(N_BASIS, space=Pose()).fit((t, y)))
+    dmp = dk.DMP(N_BASIS, space=Pose()).fit((t, y))
+    res["rollout"] = median_time(lambda: dmp.rollout())
+    try:
+        from movement_primitives.dmp import CartesianDMP
+    except ImportError:
+        return res
+    dt = t[1] - t[0]
+
+    def make():
+        return CartesianDMP(execution_time=DURATION, dt=dt, n_weights_per_dim=N_BASIS)
+
+    res["mp_fit"] = median_time(lambda: make().imitate(t, y), repeat=5)
+    mp = make()
+    mp.imitate(t, y)
+    mp.configure(start_y=y[0], goal_y=y[-1])
+    res["mp_rollout"] = median_time(lambda: mp.open_loop(), repeat=3)
+    return res
+
+
 def fmt(sec):
     if sec is None:
         return "n/a"
@@ -236,7 +280,7 @@ def ratio(other, ours):
     return f"{other / ours:.1f}x"
 
 
-def report(ours, mp, pd, obst):
+def report(ours, mp, pd, obst, pose):
     lines = [
         "# Benchmarks",
         "",
@@ -288,6 +332,15 @@ def report(ours, mp, pd, obst):
         + (f"{obst['mp_obstacle'] / obst['mp_plain']:.1f}x |" if "mp_plain" in obst else "n/a |")
         + " |",
         "",
+        "Pose DMP (position + unit quaternion, one shared phase; 1000-sample pose demonstration, "
+        "50 basis functions per dimension):",
+        "",
+        "| operation | dmpkit `DMP(space=Pose())` | movement_primitives 0.9.1 CartesianDMP | speed-up |",
+        "|---|---|---|---|",
+        f"| fit | {fmt(pose['fit'])} | {fmt(pose.get('mp_fit'))} | {ratio(pose.get('mp_fit'), pose['fit'])} |",
+        f"| one full rollout | {fmt(pose['rollout'])} | {fmt(pose.get('mp_rollout'))} | "
+        f"{ratio(pose.get('mp_rollout'), pose['rollout'])} |",
+        "",
         "Reproduction error on this demonstration (max position error / extent, each library's own "
         "defaults and its own rollout):",
         "",
@@ -311,7 +364,8 @@ def main():
     mp = bench_movement_primitives(t, y)
     pd = bench_pydmps(t, y)
     obst = bench_obstacle_2d()
-    text = report(ours, mp, pd, obst)
+    pose = bench_pose()
+    text = report(ours, mp, pd, obst, pose)
     print(text)
     if args.output:
         Path(args.output).write_text(text, encoding="utf-8")

@@ -8,16 +8,41 @@ Quick start::
     out = dmp.rollout(goal=new_goal, duration=2.0, dt=0.002)
 """
 
+from .couplings import (
+    Coupling,
+    ExpectedSignal,
+    ForceFeedback,
+    ForceSlowdown,
+    ObstacleAvoidance,
+    PotentialField,
+)
 from .dmp import DMP
 from .errors import DmpkitError, DmpkitWarning, InvalidInputError, ModelFormatError
 from .io import load, save
+from .rhythmic import RhythmicDMP
 from .runner import Runner, State
+from .sequence import Segment, Sequence
+from .spaces import SO3, SPD, Euclidean, Pose, UnitQuaternion
 from .trajectory import Trajectory
 
 __version__ = "0.1.0"
 
 __all__ = [
     "DMP",
+    "RhythmicDMP",
+    "Sequence",
+    "Segment",
+    "Coupling",
+    "ObstacleAvoidance",
+    "PotentialField",
+    "ForceFeedback",
+    "ForceSlowdown",
+    "ExpectedSignal",
+    "Euclidean",
+    "UnitQuaternion",
+    "SO3",
+    "SPD",
+    "Pose",
     "Trajectory",
     "Runner",
     "State",

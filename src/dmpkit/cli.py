@@ -91,6 +91,7 @@ def cmd_demo(args) -> int:
     plt.close(fig)
     obstacle_rows = _obstacle_demo(plt, out, args.n_basis)
     extra_rows = _rhythmic_and_sequence_demo(plt, out, args.n_basis)
+    extra_rows += _orientation_demo(plt, out, args.n_basis)
     lines = [
         "| shape | n_basis | reproduction error / extent | goal error / extent | time-scaling error / extent |",
         "|---|---|---|---|---|",
@@ -237,11 +238,116 @@ def _rhythmic_and_sequence_demo(plt, out, n_basis):
     return rows
 
 
+def _orientation_demo(plt, out, n_basis):
+    """Ude et al. 2014 experiment 1, and a pose demonstration generalized to a new goal pose."""
+    from . import DMP
+    from .spaces import Pose, UnitQuaternion, quat_exp, quat_multiply
+
+    sp = UnitQuaternion()
+    q0 = np.array([0.3717, -0.4993, -0.6162, 0.4825])
+    g = np.array([0.2471, 0.1797, 0.3182, -0.8974])
+    q0, g = q0 / np.linalg.norm(q0), g / np.linalg.norm(g)
+    t = np.linspace(0, 3.5, 700)
+    s = t / 3.5
+    shape = 10 * s**3 - 15 * s**4 + 6 * s**5
+    demo = quat_multiply(quat_exp(np.outer(shape, sp.log(q0, g))), q0)
+    runs = {}
+    for form in ("ude", "goal_tangent"):
+        dmp = DMP(25, form, space=sp, alpha=48.0, beta=12.0, alpha_phase=2.0).fit((t, demo))
+        runs[form] = dmp.rollout(end_time=2 * 3.5, dt=0.005)
+    rows = [
+        (f"Ude experiment 1 ({f})", "final angle to g [rad]", float(sp.distance(r.y[-1], g)))
+        for f, r in runs.items()
+    ]
+    # a pose demonstration generalized to a new goal pose
+    tp = np.linspace(0, 2.0, 1000)
+    sp_ = tp / 2.0
+    mj = 10 * sp_**3 - 15 * sp_**4 + 6 * sp_**5
+    quats = quat_multiply(quat_exp(np.outer(mj, [0.5, 1.0, -1.2])), quat_exp([0.1, 0.2, 0.3]))
+    pos = np.outer(mj, [0.3, -0.2, 0.4]) + 0.05 * np.sin(np.pi * sp_)[:, None]
+    pose = np.concatenate([pos, quats], axis=1)
+    pdmp = DMP(n_basis, space=Pose()).fit((tp, pose))
+    goal = pose[-1].copy()
+    goal[:3] += [0.15, 0.2, -0.1]
+    goal[3:] = quat_multiply(quat_exp([0.0, 1.2, 0.4]), goal[3:])
+    gen = pdmp.rollout(goal=goal, end_time=2 * pdmp.duration)
+    rep = pdmp.rollout(t=tp)
+    rows.append(
+        (
+            "pose",
+            "reproduction: worst orientation error [rad]",
+            float(np.max(sp.distance(rep.quaternions, quats))),
+        )
+    )
+    rows.append(
+        (
+            "pose",
+            "new goal: final position error",
+            float(np.linalg.norm(gen.positions[-1] - goal[:3])),
+        )
+    )
+    rows.append(
+        (
+            "pose",
+            "new goal: final orientation error [rad]",
+            float(sp.distance(gen.quaternions[-1], goal[3:])),
+        )
+    )
+    fig = plt.figure(figsize=(12, 4))
+    ax = fig.add_subplot(1, 3, 1)
+    g_shown = g if float(runs["ude"].y[-1] @ g) >= 0 else -g  # q and -q: the same rotation
+    for k, name in enumerate("wxyz"):
+        ax.plot(t, demo[:, k], color="0.75", lw=2.5)
+        ax.plot(runs["ude"].t, runs["ude"].y[:, k], lw=1.2, label=f"q{name} (Ude)")
+        ax.plot(runs["goal_tangent"].t, runs["goal_tangent"].y[:, k], "k:", lw=1.0)
+        ax.plot(runs["ude"].t[-1], g_shown[k], "k*", ms=6)
+    ax.set_title("Ude et al. 2014 exp. 1: Ude (colour), goal-tangent (dotted), g (*)", fontsize=9)
+    ax.set_xlabel("t [s]")
+    ax.legend(fontsize=7)
+    ax3 = fig.add_subplot(1, 3, 2, projection="3d")
+    ax3.plot(*pos.T, color="0.7", lw=2.5, label="demonstration")
+    ax3.plot(*gen.positions.T, lw=1.2, label="new goal pose")
+    ax3.scatter(*goal[:3], color="k", s=15)
+    ax3.set_title("pose DMP: positions", fontsize=9)
+    ax3.legend(fontsize=7)
+    ax4 = fig.add_subplot(1, 3, 3)
+    ax4.plot(
+        gen.t, sp.distance(gen.quaternions, goal[3:]), label="angle to the new goal orientation"
+    )
+    ax4.plot(
+        gen.t, np.linalg.norm(gen.angular_velocity, axis=1), label="|angular velocity| [rad/s]"
+    )
+    ax4.set_xlabel("t [s]")
+    ax4.set_title("pose DMP: orientation", fontsize=9)
+    ax4.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(out / "orientation.png", dpi=110)
+    plt.close(fig)
+    return rows
+
+
 def cmd_fit(args) -> int:
     from . import DMP
     from .io import read_demonstration
 
     demos = [read_demonstration(p) for p in args.demo]
+    if args.space != "euclidean":
+        from .spaces import Pose, UnitQuaternion
+
+        space = Pose() if args.space == "pose" else UnitQuaternion()
+        dmp = DMP(n_basis=args.n_basis, space=space).fit(
+            [(d.t - d.t[0], d.y) for d in demos], normalize=True
+        )
+        dmp.save(args.output, overwrite=args.overwrite)
+        rep = dmp.rollout(t=demos[0].t - demos[0].t[0])
+        q = rep.y[:, -4:]
+        qd = demos[0].y[:, -4:] / np.linalg.norm(demos[0].y[:, -4:], axis=1, keepdims=True)
+        angle = float(np.max(UnitQuaternion().distance(q, qd)))
+        print(
+            f"fitted {dmp!r} to {len(demos)} demonstration(s); worst orientation error "
+            f"{angle:.2e} rad; wrote {args.output}"
+        )
+        return 0
     dmp = DMP(n_basis=args.n_basis, formulation=args.formulation, method=args.method).fit(demos)
     dmp.save(args.output, overwrite=args.overwrite)
     rep = dmp.rollout(t=demos[0].t - demos[0].t[0])
@@ -255,17 +361,25 @@ def cmd_fit(args) -> int:
 
 def cmd_rollout(args) -> int:
     from .io import load, write_trajectory_csv
+    from .rhythmic import RhythmicDMP
 
     dmp = load(args.model)
-    out = dmp.rollout(
-        start=None if args.start is None else _floats(args.start),
-        goal=None if args.goal is None else _floats(args.goal),
-        duration=args.duration,
-        dt=args.dt,
-        end_time=args.end_time,
-    )
+    if isinstance(dmp, RhythmicDMP):
+        out = dmp.rollout(
+            duration=args.duration,
+            dt=args.dt,
+            baseline=None if args.goal is None else _floats(args.goal),
+        )
+    else:
+        out = dmp.rollout(
+            start=None if args.start is None else _floats(args.start),
+            goal=None if args.goal is None else _floats(args.goal),
+            duration=args.duration,
+            dt=args.dt,
+            end_time=args.end_time,
+        )
     write_trajectory_csv(out, args.output, overwrite=args.overwrite)
-    print(f"wrote {out.n_samples} samples of {out.n_dims} dimension(s) to {args.output}")
+    print(f"wrote {out.n_samples} samples to {args.output}")
     return 0
 
 
@@ -273,14 +387,22 @@ def cmd_info(args) -> int:
     from .io import load
 
     dmp = load(args.model)
-    h = dmp.hyperparameters()
+    h = (
+        dmp.hyperparameters()
+        if hasattr(dmp, "hyperparameters")
+        else dmp.to_dict()["hyperparameters"]
+    )
     print(f"model:        {args.model}")
+    print(f"kind:         {type(dmp).__name__} {getattr(dmp, 'space', '')}")
     print(f"dimensions:   {dmp.n_dims}")
     for key, value in h.items():
         print(f"{key + ':':<14}{value}")
     np.set_printoptions(precision=5, suppress=True)
-    print(f"start:        {dmp.start}")
-    print(f"goal:         {dmp.goal}")
+    if hasattr(dmp, "goal"):
+        print(f"start:        {np.asarray(dmp.start).ravel()}")
+        print(f"goal:         {np.asarray(dmp.goal).ravel()}")
+    else:
+        print(f"period:       {dmp.period:.6g} s   baseline: {dmp.baseline}")
     print(f"duration:     {dmp.duration:.6g} s   dt: {dmp.dt:.6g} s   extent: {dmp.extent:.6g}")
     return 0
 
@@ -312,6 +434,12 @@ def build_parser() -> argparse.ArgumentParser:
     f.add_argument("--n-basis", type=int, default=50)
     f.add_argument("--formulation", default="pastor", choices=["pastor", "ijspeert"])
     f.add_argument("--method", default="trajectory", choices=["trajectory", "ridge", "lwr"])
+    f.add_argument(
+        "--space",
+        default="euclidean",
+        choices=["euclidean", "pose", "quaternion"],
+        help="pose: columns t, x, y, z, qw, qx, qy, qz; quaternion: t, qw, qx, qy, qz",
+    )
     f.add_argument("--overwrite", action="store_true", help="replace an existing model file")
     f.set_defaults(func=cmd_fit)
 

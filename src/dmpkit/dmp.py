@@ -77,11 +77,22 @@ class DMP:
         Size of the demonstrated movement (largest range of a dimension).
     """
 
+    def __new__(cls, *args, space=None, **kwargs):
+        # DMP(space=UnitQuaternion()) and friends build a ManifoldDMP with the same API
+        from .spaces import Euclidean
+
+        if space is not None and not isinstance(space, Euclidean):
+            from .manifold import ManifoldDMP
+
+            return ManifoldDMP(*args, space=space, **kwargs)
+        return super().__new__(cls)
+
     def __init__(
         self,
         n_basis: int = 50,
         formulation: str = "pastor",
         *,
+        space=None,
         alpha: float = 25.0,
         beta: float | None = None,
         alpha_phase: float | None = None,

@@ -28,7 +28,6 @@ import math
 from functools import lru_cache
 
 import numpy as np
-import scipy.linalg
 
 from .basis import GaussianBasis
 from .phase import DiscretePhase
@@ -133,6 +132,8 @@ def polynomial_input_matrices(a: np.ndarray, b: np.ndarray, step: float, degree:
     gamma : ndarray, shape (n, degree + 1)
         Column ``p`` is the response to the input ``sigma^p``.
     """
+    import scipy.linalg  # imported on first use: it is slow to import
+
     n = a.shape[0]
     m = degree + 1
     big = np.zeros((n + m, n + m))

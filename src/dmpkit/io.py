@@ -256,6 +256,129 @@ def rhythmic_from_dict(data):
     return dmp
 
 
+MANIFOLD_FORMAT = "dmpkit.manifold_dmp"
+
+
+def _space_to_dict(space) -> dict:
+    from .spaces import SPD
+
+    out = {"name": type(space).__name__}
+    if isinstance(space, SPD):
+        out["n"] = space.n
+    return out
+
+
+def _space_from_dict(data):
+    from .spaces import SO3, SPD, Pose, UnitQuaternion
+
+    name = _field(data, "name", "space")
+    if name == "UnitQuaternion":
+        return UnitQuaternion()
+    if name == "SO3":
+        return SO3()
+    if name == "Pose":
+        return Pose()
+    if name == "SPD":
+        n = _field(data, "n", "space")
+        if isinstance(n, bool) or not isinstance(n, int) or not 1 <= n <= 64:
+            raise ModelFormatError(f"space.n must be an integer in [1, 64], got {n!r}")
+        return SPD(n)
+    raise ModelFormatError(f"space {name!r} is not supported")
+
+
+def manifold_to_dict(dmp) -> dict:
+    """JSON-compatible dictionary of a fitted :class:`~dmpkit.manifold.ManifoldDMP`."""
+    dmp._require_fitted()
+    return {
+        "format": MANIFOLD_FORMAT,
+        "version": VERSION,
+        "space": _space_to_dict(dmp.space),
+        "n_dims": dmp.n_dims,
+        "hyperparameters": dmp.hyperparameters(),
+        "weights": dmp.weights.tolist(),
+        "defaults": {
+            "start": np.asarray(dmp.start).tolist(),
+            "goal": np.asarray(dmp.goal).tolist(),
+            "start_velocity": np.asarray(dmp.start_velocity).tolist(),
+            "duration": dmp.duration,
+            "dt": dmp.dt,
+            "extent": dmp.extent,
+            "tangent_start": dmp._inner.start.tolist(),
+            "tangent_goal": dmp._inner.goal.tolist(),
+            "tangent_start_velocity": dmp._inner.start_velocity.tolist(),
+        },
+    }
+
+
+def manifold_from_dict(data):
+    """Rebuild a :class:`~dmpkit.manifold.ManifoldDMP`; raises ModelFormatError if malformed."""
+    from .manifold import ManifoldDMP
+
+    got = _field(data, "format", "model")
+    if got != MANIFOLD_FORMAT:
+        raise ModelFormatError(f"model format {got!r} is not {MANIFOLD_FORMAT!r}")
+    version = _field(data, "version", "model")
+    if isinstance(version, bool) or version != VERSION:
+        raise ModelFormatError(
+            f"model format version {version!r} is not supported (expected {VERSION})"
+        )
+    space = _space_from_dict(_field(data, "space", "model"))
+    hyper = _field(data, "hyperparameters", "model")
+    n_basis = _field(hyper, "n_basis", "hyperparameters")
+    if isinstance(n_basis, bool) or not isinstance(n_basis, int) or not 1 <= n_basis <= 100000:
+        raise ModelFormatError(
+            f"hyperparameters.n_basis must be an integer in [1, 100000], got {n_basis!r}"
+        )
+    formulation = _field(hyper, "formulation", "hyperparameters")
+    if not isinstance(formulation, str):
+        raise ModelFormatError("hyperparameters.formulation must be a string")
+    kwargs = {
+        k: _number(_field(hyper, k, "hyperparameters"), f"hyperparameters.{k}", kind)
+        for k, kind in (
+            ("alpha", "pos"),
+            ("beta", "pos"),
+            ("alpha_phase", "pos"),
+            ("alpha_goal", "pos"),
+            ("regularization", "nonneg"),
+        )
+    }
+    try:
+        dmp = ManifoldDMP(n_basis, formulation, space=space, **kwargs)
+    except InvalidInputError as exc:
+        raise ModelFormatError(f"invalid hyperparameters: {exc}") from None
+    m = space.n_tangent
+    weights = _array(_field(data, "weights", "model"), "weights", (n_basis, m))
+    d = _field(data, "defaults", "model")
+    shape = space.point_shape
+    try:
+        start = space.validate(
+            _array(_field(d, "start", "defaults"), "defaults.start", shape), "defaults.start"
+        )
+        goal = space.validate(
+            _array(_field(d, "goal", "defaults"), "defaults.goal", shape), "defaults.goal"
+        )
+    except InvalidInputError as exc:
+        raise ModelFormatError(str(exc)) from None
+    vshape = (space.n, space.n) if type(space).__name__ == "SPD" else (6,) if m == 6 else (3,)
+    inner = dmp._inner
+    inner._weights = weights
+    inner.start = _array(_field(d, "tangent_start", "defaults"), "defaults.tangent_start", (m,))
+    inner.goal = _array(_field(d, "tangent_goal", "defaults"), "defaults.tangent_goal", (m,))
+    inner.start_velocity = _array(
+        _field(d, "tangent_start_velocity", "defaults"), "defaults.tangent_start_velocity", (m,)
+    )
+    dmp.start, dmp.goal = start, goal
+    dmp.start_velocity = _array(
+        _field(d, "start_velocity", "defaults"), "defaults.start_velocity", vshape
+    )
+    for key in ("duration", "dt", "extent"):
+        value = _number(_field(d, key, "defaults"), f"defaults.{key}", "pos")
+        setattr(dmp, key, value)
+        setattr(inner, key, value)
+    dmp._fitted = True
+    return dmp
+
+
 def save(dmp, path, *, overwrite: bool = False) -> None:
     """Write ``dmp`` to ``path`` as JSON.
 
@@ -292,6 +415,8 @@ def load(path):
         raise ModelFormatError(f"{str(path)!r} is nested too deeply") from None
     if isinstance(data, dict) and data.get("format") == RHYTHMIC_FORMAT:
         return rhythmic_from_dict(data)
+    if isinstance(data, dict) and data.get("format") == MANIFOLD_FORMAT:
+        return manifold_from_dict(data)
     return dmp_from_dict(data)
 
 
@@ -353,11 +478,13 @@ def write_trajectory_csv(traj: Trajectory, path, *, overwrite: bool = False) -> 
     path = Path(path)
     if path.exists() and not overwrite:
         raise InvalidInputError(f"path {str(path)!r} exists; pass overwrite=True to replace it")
-    d = traj.n_dims
-    header = ",".join(
-        ["t"]
-        + [f"y{i}" for i in range(d)]
-        + [f"yd{i}" for i in range(d)]
-        + [f"ydd{i}" for i in range(d)]
+    n = traj.t.shape[0]
+    cols = [traj.t[:, None]]
+    names = ["t"]
+    for prefix, arr in (("y", traj.y), ("yd", traj.yd), ("ydd", traj.ydd)):
+        flat = np.asarray(arr).reshape(n, -1)
+        cols.append(flat)
+        names += [f"{prefix}{i}" for i in range(flat.shape[1])]
+    np.savetxt(
+        path, np.hstack(cols), delimiter=",", header=",".join(names), comments="", fmt="%.17g"
     )
-    np.savetxt(path, traj.to_array(), delimiter=",", header=header, comments="", fmt="%.17g")

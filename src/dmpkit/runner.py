@@ -416,6 +416,29 @@ class Runner:
         f *= amp
         return f
 
+    def _reanchor(self, y, yd, start, goal):
+        """Continue from position ``y`` and velocity ``yd`` with a new start and goal, at the
+        current phase (used by runners on manifolds when their goal moves)."""
+        n = self._n
+        self._y0 = np.array(start, dtype=float).reshape(n)
+        g = np.array(goal, dtype=float).reshape(n)
+        self._g = g
+        self._g_target = g
+        self._amp = g - self._y0
+        self._goal_gap = 0.0
+        self._combine()
+        u = self._forcing(self._theta, g)
+        out = np.empty((3, n))
+        out[0] = y
+        out[1] = yd
+        out[2] = (
+            self._stiffness * (g - out[0]) - self._damping * self.duration * out[1] + u
+        ) * self._inv_tau2
+        self._out = out
+        self._u = u
+        self._z = None
+        self._hom = None
+
     def _measured(self, y):
         """Validate a measured position; the common case (a float vector) costs ~0.5 us."""
         if type(y) is np.ndarray and y.shape == self._shape and y.dtype == np.float64:

@@ -1,0 +1,609 @@
+"""DMPs on orientations, rotation matrices, SPD matrices and poses (REFERENCES.md section 4).
+
+``DMP(space=UnitQuaternion())`` (or ``SO3()``, ``SPD(n)``, ``Pose()``) returns a
+:class:`ManifoldDMP`, with the same ``fit`` / ``rollout`` / ``runner`` / ``save`` API.
+
+Formulations
+------------
+``"goal_tangent"`` (default for every space)
+    The DMP runs on the tangent coordinates of the point at the goal (rotation vector of
+    ``q * conj(g)``; whitened SPD logarithm; position and rotation vector for poses): an ordinary
+    Euclidean DMP (``"pastor"`` form) with goal 0. This is the formulation of Koutras & Doulgeri
+    2019 for orientations and of Abu-Dakka & Kyrki 2020 for SPD matrices. The exact integrator,
+    batch rollouts and every guarantee of the Euclidean DMP carry over; every output is a valid
+    point by construction (``Exp`` of a tangent vector), so structure cannot drift; generalizing
+    to goals near 180 degrees from the start is well defined (the tangent path is made
+    continuous across the angle pi).
+``"ude"`` (quaternions and rotation matrices)
+    Ude, Nemec, Petric, Morimoto 2014 (ICRA):
+    ``tau eta' = alpha (beta Log(g conj(q)) - eta) + f(x)``, ``q(t + dt) = Exp(dt eta / tau) q(t)``
+    (``Log`` here is the rotation vector, ``= 2 log`` of the paper), ``eta = tau omega``. Its
+    attractor is nonlinear in ``q``, so rollouts integrate it numerically (second-order
+    exponential-map midpoint steps of at most 2e-3 normalized time) and the weights are fitted by
+    ridge regression on the forcing target. It is provided for comparison with the literature.
+
+Velocities: angular velocities and accelerations in the world frame for rotations (so
+``omega = J_l(r) dr/dt`` with ``J_l`` the left Jacobian of SO(3)); ``dX/dt`` (and a numerical
+``d^2X/dt^2``) for SPD; ``[v, omega]`` for poses.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from ._checks import as_array, choice, positive
+from .errors import InvalidInputError
+from .spaces import (
+    SO3,
+    SPD,
+    Euclidean,
+    Pose,
+    UnitQuaternion,
+    _sym_fn,
+    left_jacobian,
+    left_jacobian_rate,
+    make_sign_continuous,
+    quat_conjugate,
+    quat_exp,
+    quat_log,
+    quat_multiply,
+    unmandel,
+)
+from .trajectory import Trajectory
+
+__all__ = ["ManifoldDMP", "ManifoldTrajectory", "ManifoldRunner", "MANIFOLD_FORMULATIONS"]
+
+MANIFOLD_FORMULATIONS = ("goal_tangent", "ude")
+
+
+class ManifoldTrajectory:
+    """Sampled movement on a manifold.
+
+    Attributes
+    ----------
+    t : ndarray, shape (T,)
+    y : ndarray, shape (..., T, *point_shape)
+        Points: quaternions (T, 4), rotation matrices (T, 3, 3), SPD matrices (T, n, n) or
+        poses (T, 7).
+    yd, ydd : ndarray
+        Velocities and accelerations: angular (T, 3) for rotations, (T, n, n) for SPD, (T, 6)
+        ``[linear, angular]`` for poses.
+    space : the space of the points
+    """
+
+    __slots__ = ("t", "y", "yd", "ydd", "space")
+
+    def __init__(self, t, y, yd, ydd, space):
+        self.t, self.y, self.yd, self.ydd, self.space = t, y, yd, ydd, space
+
+    @property
+    def n_samples(self) -> int:
+        return self.t.shape[0]
+
+    @property
+    def quaternions(self) -> np.ndarray:
+        if isinstance(self.space, Pose):
+            return self.y[..., 3:]
+        if isinstance(self.space, UnitQuaternion):
+            return self.y
+        raise InvalidInputError(f"a trajectory on {self.space!r} has no quaternions")
+
+    @property
+    def positions(self) -> np.ndarray:
+        if not isinstance(self.space, Pose):
+            raise InvalidInputError(f"a trajectory on {self.space!r} has no positions")
+        return self.y[..., :3]
+
+    @property
+    def angular_velocity(self) -> np.ndarray:
+        return self.yd[..., 3:] if isinstance(self.space, Pose) else self.yd
+
+    @property
+    def angular_acceleration(self) -> np.ndarray:
+        return self.ydd[..., 3:] if isinstance(self.space, Pose) else self.ydd
+
+    def __repr__(self) -> str:
+        return f"ManifoldTrajectory({self.space!r}, T={self.n_samples})"
+
+
+def _demo_arrays(demo, space, normalize):
+    """(t, points) from a Trajectory (flattened points) or a (t, points) pair."""
+    if isinstance(demo, Trajectory):
+        t, pts = demo.t, demo.y
+        pts = pts.reshape(pts.shape[:-1] + space.point_shape) if len(space.point_shape) > 1 else pts
+    elif isinstance(demo, tuple | list) and len(demo) == 2:
+        t = as_array(demo[0], "t", ndim=1)
+        pts = as_array(demo[1], "points")
+    else:
+        raise InvalidInputError("each demonstration must be a Trajectory or a (t, points) pair")
+    if pts.shape[0] != t.shape[0]:
+        raise InvalidInputError(f"points have {pts.shape[0]} samples but t has {t.shape[0]}")
+    pts = space.validate(pts, "points", normalize=normalize)
+    if isinstance(space, UnitQuaternion):
+        pts = make_sign_continuous(pts)
+    elif isinstance(space, Pose):
+        pts = np.concatenate([pts[:, :3], make_sign_continuous(pts[:, 3:])], axis=1)
+    return t, pts
+
+
+class ManifoldDMP:
+    """A DMP on a :mod:`dmpkit.spaces` space (created by ``DMP(space=...)``).
+
+    Parameters
+    ----------
+    n_basis : int, default 50
+    formulation : {"goal_tangent", "ude"}, default "goal_tangent"
+    space : UnitQuaternion, SO3, SPD or Pose
+    alpha, beta, alpha_phase, alpha_goal, regularization
+        As for :class:`~dmpkit.dmp.DMP`.
+    """
+
+    def __init__(
+        self,
+        n_basis=50,
+        formulation=None,
+        *,
+        space,
+        alpha=25.0,
+        beta=None,
+        alpha_phase=None,
+        alpha_goal=None,
+        regularization=1e-10,
+        method=None,
+    ):
+        from .dmp import DMP
+
+        if isinstance(space, Euclidean) or not isinstance(space, UnitQuaternion | SO3 | SPD | Pose):
+            raise InvalidInputError(
+                f"space must be UnitQuaternion, SO3, SPD or Pose, got {space!r}"
+            )
+        self.space = space
+        self.formulation = choice(
+            formulation or "goal_tangent", "formulation", MANIFOLD_FORMULATIONS
+        )
+        if self.formulation == "ude" and not isinstance(space, UnitQuaternion | SO3):
+            raise InvalidInputError("formulation 'ude' is defined for UnitQuaternion and SO3 only")
+        inner_method = "trajectory" if self.formulation == "goal_tangent" else "ridge"
+        if method is not None and method != inner_method:
+            raise InvalidInputError(
+                f"formulation {self.formulation!r} uses method={inner_method!r}"
+            )
+        self._inner = DMP(
+            n_basis,
+            "pastor" if self.formulation == "goal_tangent" else "ijspeert",
+            alpha=alpha,
+            beta=beta,
+            alpha_phase=alpha_phase,
+            alpha_goal=alpha_goal,
+            method=inner_method,
+            regularization=regularization,
+        )
+        self.n_basis = self._inner.n_basis
+        self.alpha, self.beta = self._inner.alpha, self._inner.beta
+        self.alpha_phase, self.alpha_goal = self._inner.alpha_phase, self._inner.alpha_goal
+        self.regularization = self._inner.regularization
+        self.method = inner_method
+        self._fitted = False
+
+    # -- shared with DMP ---------------------------------------------------------------
+    @property
+    def is_fitted(self) -> bool:
+        return self._fitted
+
+    @property
+    def n_dims(self) -> int:
+        return self.space.n_tangent
+
+    @property
+    def weights(self) -> np.ndarray:
+        self._require_fitted()
+        return self._inner.weights
+
+    @weights.setter
+    def weights(self, value) -> None:
+        self._require_fitted()
+        self._inner.weights = value
+
+    def _require_fitted(self):
+        if not self._fitted:
+            raise InvalidInputError("this DMP is not fitted yet: call fit(demonstration) first")
+
+    def hyperparameters(self) -> dict:
+        h = self._inner.hyperparameters()
+        h["formulation"] = self.formulation
+        return h
+
+    def __repr__(self) -> str:
+        return (
+            f"DMP(space={self.space!r}, n_basis={self.n_basis}, formulation={self.formulation!r})"
+        )
+
+    # -- learning ------------------------------------------------------------------------
+    def fit(self, demonstrations, *, normalize: bool = False) -> ManifoldDMP:
+        """Learn from demonstrations of points on the space.
+
+        Parameters
+        ----------
+        demonstrations : Trajectory, (t, points) pair, or a list of them
+            Quaternions (T, 4) ``(w, x, y, z)``, rotation matrices (T, 3, 3) (or (T, 9) in a
+            Trajectory), SPD matrices (T, n, n), poses (T, 7) ``(x, y, z, qw, qx, qy, qz)``.
+            Quaternion sign flips are removed first.
+        normalize : bool
+            Normalize quaternions (project rotation matrices) instead of rejecting them.
+        """
+        if isinstance(demonstrations, list):
+            demos = [_demo_arrays(d, self.space, normalize) for d in demonstrations]
+        else:
+            demos = [_demo_arrays(demonstrations, self.space, normalize)]
+        if not demos:
+            raise InvalidInputError("demonstrations is empty")
+        tangents = []
+        for t, pts in demos:
+            goal = pts[-1]
+            tangents.append(Trajectory(t, self.space.to_tangent(pts, goal)))
+        if self.formulation == "ude":
+            self._fit_ude(demos, tangents)
+        else:
+            self._inner.fit(tangents)
+        self.start = demos[0][1][0].copy()
+        self.goal = demos[0][1][-1].copy()
+        self.duration = float(np.mean([d.duration for d in tangents]))
+        self.dt = float(np.mean([d.sample_time for d in tangents]))
+        self.extent = float(max(d.extent for d in tangents))
+        self.start_velocity = self._space_velocity(
+            tangents[0].y[0], tangents[0].start_velocity, self.goal
+        )
+        self._fitted = True
+        return self
+
+    # -- velocity maps ---------------------------------------------------------------------
+    def _space_velocity(self, r, rd, goal):
+        """Space velocity (angular, dX/dt, [v, omega]) of tangent coordinates ``r`` moving at ``rd``."""
+        sp = self.space
+        if isinstance(sp, UnitQuaternion | SO3):
+            return left_jacobian(r) @ rd
+        if isinstance(sp, Pose):
+            return np.concatenate([rd[:3], left_jacobian(r[3:]) @ rd[3:]])
+        return self._spd_rates(r[None], rd[None], goal)[0][0]
+
+    def _tangent_velocity(self, r, v, goal):
+        sp = self.space
+        if isinstance(sp, UnitQuaternion | SO3):
+            return np.linalg.solve(left_jacobian(r), v)
+        if isinstance(sp, Pose):
+            return np.concatenate([v[:3], np.linalg.solve(left_jacobian(r[3:]), v[3:])])
+        x = sp.from_tangent(r, goal)
+        eps = 1e-6 / max(float(np.max(np.abs(v))), 1e-12)
+        return (sp.to_tangent(x + eps * v, goal) - sp.to_tangent(x - eps * v, goal)) / (2 * eps)
+
+    def _spd_rates(self, r, rd, goal, t=None):
+        """dX/dt of X = G^1/2 expm(U) G^1/2 by the eigen form of the Frechet derivative."""
+        n = self.space.n
+        u = unmandel(r, n)
+        ud = unmandel(rd, n)
+        lam, vec = np.linalg.eigh(u)
+        el = np.exp(lam)
+        diff = lam[..., :, None] - lam[..., None, :]
+        close = np.abs(diff) < 1e-9
+        gamma = np.where(
+            close,
+            el[..., :, None],
+            (el[..., :, None] - el[..., None, :]) / np.where(close, 1.0, diff),
+        )
+        vt = np.swapaxes(vec, -1, -2)
+        inner = vec @ (gamma * (vt @ ud @ vec)) @ vt
+        half = _sym_fn(goal, np.sqrt)
+        xd = half @ inner @ half
+        xdd = np.gradient(xd, t, axis=-3) if t is not None and t.size > 2 else np.zeros_like(xd)
+        return xd, xdd
+
+    def _outputs(self, tangent: Trajectory, goal):
+        sp = self.space
+        r, rd, rdd = tangent.y, tangent.yd, tangent.ydd
+        if isinstance(sp, UnitQuaternion | SO3):
+            jac = left_jacobian(r)
+            omega = np.einsum("...ij,...j->...i", jac, rd)
+            alpha = np.einsum("...ij,...j->...i", jac, rdd) + np.einsum(
+                "...ij,...j->...i", left_jacobian_rate(r, rd), rd
+            )
+            return sp.from_tangent(r, goal), omega, alpha
+        if isinstance(sp, Pose):
+            rot = r[..., 3:]
+            jac = left_jacobian(rot)
+            omega = np.einsum("...ij,...j->...i", jac, rd[..., 3:])
+            alpha = np.einsum("...ij,...j->...i", jac, rdd[..., 3:]) + np.einsum(
+                "...ij,...j->...i", left_jacobian_rate(rot, rd[..., 3:]), rd[..., 3:]
+            )
+            return (
+                sp.from_tangent(r, goal),
+                np.concatenate([rd[..., :3], omega], -1),
+                np.concatenate([rdd[..., :3], alpha], -1),
+            )
+        xd, xdd = self._spd_rates(r, rd, goal, tangent.t)
+        return sp.from_tangent(r, goal), xd, xdd
+
+    # -- rollout -------------------------------------------------------------------------
+    def _point(self, value, name):
+        p = self.space.validate(value, name, normalize=True)
+        if p.shape != self.space.point_shape:
+            raise InvalidInputError(
+                f"{name} must be one point of shape {self.space.point_shape}, got {p.shape}"
+            )
+        return p
+
+    def rollout(
+        self,
+        start=None,
+        goal=None,
+        duration=None,
+        dt=None,
+        *,
+        start_velocity=None,
+        weights=None,
+        t=None,
+        end_time=None,
+    ) -> ManifoldTrajectory:
+        """Open-loop movement on the manifold.
+
+        Parameters
+        ----------
+        start, goal : one point each, optional (defaults: the demonstration's)
+        start_velocity : space velocity, optional
+            Angular velocity (3,) for rotations, dX/dt (n, n) for SPD, (6,) for poses. Default:
+            the demonstration's, scaled by ``demo duration / duration``.
+        duration, dt, t, end_time : as for :meth:`DMP.rollout`
+        weights : array_like, shape (..., N, m), optional
+            A batch of weights gives a batch of trajectories.
+
+        Returns
+        -------
+        ManifoldTrajectory
+        """
+        self._require_fitted()
+        start = self.start if start is None else self._point(start, "start")
+        goal = self.goal if goal is None else self._point(goal, "goal")
+        duration = self.duration if duration is None else positive(duration, "duration")
+        if start_velocity is None:
+            v0 = self.start_velocity * (self.duration / duration)
+        else:
+            v0 = as_array(start_velocity, "start_velocity")
+            if v0.shape != np.shape(self.start_velocity):
+                raise InvalidInputError(
+                    f"start_velocity must have shape {np.shape(self.start_velocity)}, got {v0.shape}"
+                )
+        r0 = self.space.to_tangent(start, goal)
+        rd0 = self._tangent_velocity(r0, v0, goal)
+        tgoal = self.space.tangent_goal(goal)
+        if self.formulation == "ude":
+            if weights is not None:
+                raise InvalidInputError("formulation 'ude' rolls out one weight set at a time")
+            grid = (
+                self._inner.time_grid(duration, dt, end_time)
+                if t is None
+                else as_array(t, "t", ndim=1)
+            )
+            return self._ude_rollout(grid, start, goal, v0, duration)
+        tangent = self._inner.rollout(
+            start=r0,
+            goal=tgoal,
+            duration=duration,
+            dt=dt,
+            start_velocity=rd0,
+            weights=weights,
+            t=t,
+            end_time=end_time,
+        )
+        y, yd, ydd = self._outputs(tangent, goal)
+        return ManifoldTrajectory(tangent.t, y, yd, ydd, self.space)
+
+    def runner(self, start=None, goal=None, duration=None, *, start_velocity=None, **kwargs):
+        """A :class:`ManifoldRunner` (goal_tangent formulation)."""
+        self._require_fitted()
+        if self.formulation != "goal_tangent":
+            raise InvalidInputError("the runner supports formulation='goal_tangent'")
+        return ManifoldRunner(
+            self, start=start, goal=goal, duration=duration, start_velocity=start_velocity, **kwargs
+        )
+
+    # -- Ude et al. 2014 -----------------------------------------------------------------
+    def _fit_ude(self, demos, tangents):
+        """Ridge regression on Ude's forcing target (angular velocity from the tangent path)."""
+        inner = self._inner
+        basis = inner.basis
+        k, d = inner.stiffness, inner.damping
+        rows, targets = [], []
+        for (t, _points), tan in zip(demos, tangents, strict=True):
+            tau = tan.duration
+            r, rd, rdd = tan.y, tan.yd, tan.ydd
+            omega = np.einsum("tij,tj->ti", left_jacobian(r), rd)
+            omega_dot = np.einsum("tij,tj->ti", left_jacobian(r), rdd) + np.einsum(
+                "tij,tj->ti", left_jacobian_rate(r, rd), rd
+            )
+            # Log(g conj(q)) = -r; eta = tau omega
+            f = tau**2 * omega_dot - (k * (-r) - d * tau * omega)
+            x = basis.phase.value((t - t[0]) / tau)
+            rows.append(basis.features(x))
+            targets.append(f)
+        from . import regression
+
+        inner._weights = regression.ridge(
+            np.concatenate(rows), np.concatenate(targets), inner.regularization
+        )
+        inner.start = tangents[0].y[0]
+        inner.goal = np.zeros(3)
+        inner.start_velocity = tangents[0].start_velocity
+        inner.duration = float(np.mean([tn.duration for tn in tangents]))
+        inner.dt = float(np.mean([tn.sample_time for tn in tangents]))
+        inner.extent = float(max(tn.extent for tn in tangents))
+
+    def _ude_rollout(self, grid, start, goal, omega0, duration):
+        inner = self._inner
+        k, d = inner.stiffness, inner.damping
+        alpha_x = inner.alpha_phase
+        w = inner.weights
+        basis = inner.basis
+        so3 = isinstance(self.space, SO3)
+        q = _as_quat(start, so3)
+        g = _as_quat(goal, so3)
+        eta = duration * np.asarray(omega0, dtype=float)
+        theta_grid = grid / duration
+        h_max = 2e-3
+        qs = np.empty((grid.size, 4))
+        etas = np.empty((grid.size, 3))
+        accs = np.empty((grid.size, 3))
+
+        def rate(qq, ee, th):
+            f = basis.features(math.exp(-alpha_x * th)) @ w
+            return k * quat_log(quat_multiply(g, quat_conjugate(qq))) - d * ee + f
+
+        th = 0.0
+        for i, target in enumerate(theta_grid):
+            while th < target - 1e-15:
+                h = min(h_max, target - th)
+                k1 = rate(q, eta, th)
+                e_half = eta + 0.5 * h * k1
+                q_half = quat_multiply(quat_exp(0.5 * h * eta), q)
+                k2 = rate(q_half, e_half, th + 0.5 * h)
+                q = quat_multiply(quat_exp(h * e_half), q)
+                q /= np.linalg.norm(q)
+                eta = eta + h * k2
+                th += h
+            qs[i] = q
+            etas[i] = eta
+            accs[i] = rate(q, eta, th)
+        qs = make_sign_continuous(qs)
+        omega = etas / duration
+        domega = accs / duration**2
+        if so3:
+            from .spaces import quat_to_rotation
+
+            return ManifoldTrajectory(
+                grid, quat_to_rotation(qs).as_matrix(), omega, domega, self.space
+            )
+        return ManifoldTrajectory(grid, qs, omega, domega, self.space)
+
+    # -- persistence --------------------------------------------------------------------
+    def to_dict(self) -> dict:
+        from .io import manifold_to_dict
+
+        return manifold_to_dict(self)
+
+    def save(self, path, *, overwrite: bool = False) -> None:
+        from .io import save
+
+        save(self, path, overwrite=overwrite)
+
+
+def _as_quat(point, so3):
+    if so3:
+        from .spaces import _rotation_class, rotation_to_quat
+
+        return rotation_to_quat(_rotation_class().from_matrix(point))
+    return np.asarray(point, dtype=float)
+
+
+class ManifoldRunner:
+    """Closed-loop stepping of a goal-tangent :class:`ManifoldDMP`.
+
+    Runs a :class:`~dmpkit.runner.Runner` on the tangent coordinates. Setting ``goal`` starts a
+    goal filter on the manifold: the goal moves along the geodesic to the new one,
+    ``g_{k+1} = Exp_{g*}(exp(-alpha_g dt / tau) Log_{g*}(g_k))``, and the runner's state is
+    re-expressed at the moving goal each step, so the point and its velocity stay continuous.
+    Passing the measured point to :meth:`step` enables phase stopping as in the core.
+    """
+
+    def __init__(
+        self,
+        dmp: ManifoldDMP,
+        start=None,
+        goal=None,
+        duration=None,
+        *,
+        start_velocity=None,
+        **kwargs,
+    ):
+        self.dmp = dmp
+        self.space = dmp.space
+        self._start = dmp.start if start is None else dmp._point(start, "start")
+        self._g = dmp.goal if goal is None else dmp._point(goal, "goal")
+        self._g_target = self._g
+        self.duration = dmp.duration if duration is None else positive(duration, "duration")
+        v0 = (
+            dmp.start_velocity * (dmp.duration / self.duration)
+            if start_velocity is None
+            else as_array(start_velocity, "start_velocity")
+        )
+        r0 = self.space.to_tangent(self._start, self._g)
+        rd0 = dmp._tangent_velocity(r0, v0, self._g)
+        self._inner = dmp._inner.runner(
+            start=r0,
+            goal=self.space.tangent_goal(self._g),
+            duration=self.duration,
+            start_velocity=rd0,
+            **kwargs,
+        )
+        self._state = self._convert(self._inner.state)
+
+    @property
+    def goal(self):
+        return self._g_target.copy()
+
+    @goal.setter
+    def goal(self, value):
+        self._g_target = self.dmp._point(value, "goal")
+
+    @property
+    def t(self) -> float:
+        return self._inner.t
+
+    @property
+    def done(self) -> bool:
+        return self._inner.done and self._g is self._g_target
+
+    @property
+    def state(self):
+        return self._state
+
+    def _convert(self, s):
+        from .runner import State
+
+        tan = Trajectory._trusted(np.array([s.t]), s.y[None], s.yd[None], s.ydd[None])
+        y, yd, ydd = self.dmp._outputs(tan, self._g)
+        return State(s.t, s.phase, y[0], yd[0], ydd[0])
+
+    def step(self, dt: float, y=None):
+        """Advance by ``dt``; ``y`` (a measured point) enables phase stopping."""
+        if self._g is not self._g_target:
+            self._move_goal(dt)
+        meas = None
+        if y is not None:
+            meas = self.space.to_tangent(self.dmp._point(y, "y"), self._g)
+        s = self._inner.step(dt, y=meas)
+        self._state = self._convert(s)
+        return self._state
+
+    def _move_goal(self, dt):
+        sp = self.space
+        target = self._g_target
+        decay = math.exp(-self.dmp.alpha_goal * dt / self.duration)
+        gap = sp.to_tangent(self._g, target)
+        if isinstance(sp, Pose):
+            gap = np.concatenate([self._g[:3] - target[:3], gap[3:]])
+            new_g = np.concatenate(
+                [
+                    target[:3] + decay * gap[:3],
+                    sp.from_tangent(np.concatenate([np.zeros(3), decay * gap[3:]]), target)[3:],
+                ]
+            )
+        else:
+            new_g = sp.from_tangent(decay * gap, target)
+        if float(np.max(np.abs(gap))) * decay < 1e-12:
+            new_g = target
+        # re-express the current state and the start at the moved goal
+        point, velocity = self._state.y, self._state.yd
+        r = sp.to_tangent(point, new_g)
+        rd = self.dmp._tangent_velocity(r, velocity, new_g)
+        self._inner._reanchor(r, rd, sp.to_tangent(self._start, new_g), sp.tangent_goal(new_g))
+        self._g = new_g

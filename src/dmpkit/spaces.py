@@ -1,0 +1,509 @@
+"""Where a DMP lives: Euclidean space, unit quaternions, rotation matrices, SPD matrices, poses.
+
+Conventions (stated once, used everywhere):
+
+* Quaternions are ``(w, x, y, z)``, scalar first, shape ``(..., 4)``. ``q`` and ``-q`` are the
+  same rotation. :func:`quat_to_rotation` / :func:`rotation_to_quat` convert to and from
+  :class:`scipy.spatial.transform.Rotation` (which stores ``(x, y, z, w)``).
+* Rotation vectors ``r`` (axis times angle, radians) are the tangent coordinates of rotations:
+  ``Exp(r)`` is the rotation by ``|r|`` about ``r / |r|``; for quaternions ``Exp(r) =
+  (cos(|r|/2), sin(|r|/2) r/|r|)`` and ``Log(q) = 2 log(q)`` of Ude et al. 2014.
+* Angular velocities are expressed in the world (spatial) frame: ``dq/dt = 1/2 (0, omega) q``.
+* SPD matrices use the affine-invariant metric (Pennec 2006; Abu-Dakka & Kyrki 2020):
+  ``Log_X(Y) = X^1/2 logm(X^-1/2 Y X^-1/2) X^1/2``, ``Exp_X(U) = X^1/2 expm(X^-1/2 U X^-1/2)
+  X^1/2``, parallel transport ``E U E^T`` with ``E = (Y X^-1)^1/2``. Symmetric matrices are
+  vectorized in Mandel notation (diagonal, then off-diagonals times sqrt 2).
+
+Each space maps points to *tangent coordinates at a goal* (:meth:`to_tangent`) and back
+(:meth:`from_tangent`). A DMP on those coordinates is an ordinary Euclidean DMP with goal 0
+(the goal-tangent formulation, Koutras & Doulgeri 2019; Abu-Dakka & Kyrki 2020), so the exact
+integrator and batch rollouts apply, and :meth:`from_tangent` returns a valid point for any
+tangent vector (a unit quaternion, an orthonormal matrix, an SPD matrix).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from ._checks import as_array, count
+from .errors import InvalidInputError
+
+__all__ = [
+    "Euclidean",
+    "UnitQuaternion",
+    "SO3",
+    "SPD",
+    "Pose",
+    "quat_multiply",
+    "quat_conjugate",
+    "quat_exp",
+    "quat_log",
+    "quat_to_rotation",
+    "rotation_to_quat",
+    "make_sign_continuous",
+    "left_jacobian",
+    "left_jacobian_rate",
+    "unwrap_rotvec",
+    "mandel",
+    "unmandel",
+]
+
+
+# -- quaternion and rotation-vector algebra (vectorized, (w, x, y, z)) ---------------------
+def quat_multiply(a, b):
+    """Hamilton product ``a b`` of quaternions (..., 4)."""
+    aw, ax, ay, az = np.moveaxis(np.asarray(a, dtype=float), -1, 0)
+    bw, bx, by, bz = np.moveaxis(np.asarray(b, dtype=float), -1, 0)
+    return np.stack(
+        [
+            aw * bw - ax * bx - ay * by - az * bz,
+            aw * bx + ax * bw + ay * bz - az * by,
+            aw * by - ax * bz + ay * bw + az * bx,
+            aw * bz + ax * by - ay * bx + az * bw,
+        ],
+        axis=-1,
+    )
+
+
+def quat_conjugate(q):
+    q = np.asarray(q, dtype=float)
+    return q * np.array([1.0, -1.0, -1.0, -1.0])
+
+
+def quat_exp(rotvec):
+    """Unit quaternion of rotation vectors (..., 3): ``(cos(|r|/2), sin(|r|/2) r/|r|)``."""
+    r = np.asarray(rotvec, dtype=float)
+    angle = np.linalg.norm(r, axis=-1, keepdims=True)
+    half = 0.5 * angle
+    # sin(half)/angle with its limit 1/2 at 0
+    k = np.where(
+        angle > 1e-8, np.sin(half) / np.where(angle > 1e-8, angle, 1.0), 0.5 - angle**2 / 48
+    )
+    return np.concatenate([np.cos(half), k * r], axis=-1)
+
+
+def quat_log(q):
+    """Rotation vector of unit quaternions (..., 4), angle in [0, pi] (shortest rotation)."""
+    q = np.asarray(q, dtype=float)
+    q = np.where(q[..., :1] < 0, -q, q)
+    v = q[..., 1:]
+    s = np.linalg.norm(v, axis=-1, keepdims=True)
+    angle = 2.0 * np.arctan2(s, q[..., :1])
+    k = np.where(
+        s > 1e-12, angle / np.where(s > 1e-12, s, 1.0), 2.0 / np.maximum(q[..., :1], 1e-300)
+    )
+    return k * v
+
+
+def _rotation_class():
+    from scipy.spatial.transform import Rotation  # imported on first use
+
+    return Rotation
+
+
+def quat_to_rotation(q):
+    """scipy Rotation from ``(w, x, y, z)`` quaternions."""
+    Rotation = _rotation_class()
+    q = np.asarray(q, dtype=float)
+    return Rotation.from_quat(q[..., [1, 2, 3, 0]])
+
+
+def rotation_to_quat(rotation) -> np.ndarray:
+    """``(w, x, y, z)`` quaternions (w >= 0) of a scipy Rotation."""
+    xyzw = rotation.as_quat()
+    q = xyzw[..., [3, 0, 1, 2]]
+    return np.where(q[..., :1] < 0, -q, q)
+
+
+def make_sign_continuous(q):
+    """Flip signs so that consecutive quaternions (T, 4) have a positive dot product."""
+    q = np.array(q, dtype=float)
+    dots = np.sum(q[1:] * q[:-1], axis=-1)
+    signs = np.concatenate([[1.0], np.cumprod(np.where(dots < 0, -1.0, 1.0))])
+    return q * signs[:, None]
+
+
+def _hat(v):
+    """Skew matrices [v]x of vectors (..., 3): (..., 3, 3)."""
+    x, y, z = np.moveaxis(v, -1, 0)
+    zero = np.zeros_like(x)
+    return np.stack(
+        [np.stack([zero, -z, y], -1), np.stack([z, zero, -x], -1), np.stack([-y, x, zero], -1)], -2
+    )
+
+
+def _jacobian_coefficients(angle):
+    """a = (1 - cos t)/t^2, b = (t - sin t)/t^3 and their derivatives, with series near 0."""
+    t = angle
+    small = t < 1e-3
+    ts = np.where(small, 1.0, t)
+    a = np.where(small, 0.5 - t**2 / 24, (1 - np.cos(ts)) / ts**2)
+    b = np.where(small, 1 / 6 - t**2 / 120, (ts - np.sin(ts)) / ts**3)
+    da = np.where(small, -t / 12, (ts * np.sin(ts) - 2 * (1 - np.cos(ts))) / ts**3)
+    db = np.where(small, -t / 60, (ts * (1 - np.cos(ts)) - 3 * (ts - np.sin(ts))) / ts**4)
+    return a, b, da, db
+
+
+def left_jacobian(r):
+    """Left Jacobian of SO(3) at rotation vectors (..., 3): ``omega = J_l(r) dr/dt``."""
+    r = np.asarray(r, dtype=float)
+    a, b, _, _ = _jacobian_coefficients(np.linalg.norm(r, axis=-1))
+    h = _hat(r)
+    return np.eye(3) + a[..., None, None] * h + b[..., None, None] * (h @ h)
+
+
+def left_jacobian_rate(r, rd):
+    """Time derivative of ``J_l(r(t))`` given ``dr/dt``: (..., 3, 3)."""
+    r = np.asarray(r, dtype=float)
+    angle = np.linalg.norm(r, axis=-1)
+    a, b, da, db = _jacobian_coefficients(angle)
+    rate = np.sum(r * rd, axis=-1) / np.where(angle > 0, angle, 1.0)  # d|r|/dt
+    h, hd = _hat(r), _hat(rd)
+    e = lambda s: s[..., None, None]  # noqa: E731
+    return e(da * rate) * h + e(a) * hd + e(db * rate) * (h @ h) + e(b) * (hd @ h + h @ hd)
+
+
+def unwrap_rotvec(r):
+    """Make rotation vectors (T, 3) continuous across angle pi.
+
+    ``r`` and ``r - 2 pi r/|r|`` are the same rotation; at every jump (consecutive samples more
+    than pi apart) the later samples take the representation closest to their predecessor.
+    """
+    r = np.array(r, dtype=float)
+    for _ in range(8):  # each pass resolves the first jump; a recording has few of them
+        jumps = np.nonzero(np.linalg.norm(np.diff(r, axis=0), axis=1) > math.pi)[0]
+        if jumps.size == 0:
+            break
+        k = jumps[0] + 1
+        tail = r[k:]
+        ang = np.linalg.norm(tail, axis=1, keepdims=True)
+        unit = tail / np.where(ang > 0, ang, 1.0)
+        best = None
+        for n in (-2, -1, 1, 2):
+            cand = tail + 2 * math.pi * n * unit
+            if best is None or np.linalg.norm(cand[0] - r[k - 1]) < np.linalg.norm(
+                best[0] - r[k - 1]
+            ):
+                best = cand
+        r[k:] = best
+    return r
+
+
+def mandel(s):
+    """Mandel vector of symmetric matrices (..., n, n): diagonal, then off-diagonals * sqrt 2."""
+    s = np.asarray(s, dtype=float)
+    n = s.shape[-1]
+    iu = np.triu_indices(n, 1)
+    return np.concatenate(
+        [np.diagonal(s, axis1=-2, axis2=-1), math.sqrt(2) * s[..., iu[0], iu[1]]], -1
+    )
+
+
+def unmandel(v, n):
+    """Symmetric matrices (..., n, n) from Mandel vectors (..., n (n + 1) / 2)."""
+    v = np.asarray(v, dtype=float)
+    out = np.zeros(v.shape[:-1] + (n, n))
+    idx = np.arange(n)
+    out[..., idx, idx] = v[..., :n]
+    iu = np.triu_indices(n, 1)
+    off = v[..., n:] / math.sqrt(2)
+    out[..., iu[0], iu[1]] = off
+    out[..., iu[1], iu[0]] = off
+    return out
+
+
+def _sym_fn(s, fn):
+    """Apply a scalar function to symmetric matrices through their eigen-decomposition."""
+    lam, vec = np.linalg.eigh(s)
+    return (vec * fn(lam)[..., None, :]) @ np.swapaxes(vec, -1, -2)
+
+
+# -- spaces --------------------------------------------------------------------------------
+class _Space:
+    #: shape of one point, and dimension of the tangent coordinates
+    point_shape: tuple = ()
+    n_tangent: int = 0
+
+    def validate(self, points, name="points", *, normalize=False) -> np.ndarray:
+        raise NotImplementedError
+
+    def to_tangent(self, points, goal) -> np.ndarray:
+        """Tangent coordinates at ``goal`` of ``points`` (T, ...) -> (T, n_tangent)."""
+        raise NotImplementedError
+
+    def from_tangent(self, v, goal) -> np.ndarray:
+        raise NotImplementedError
+
+    def tangent_goal(self, goal) -> np.ndarray:
+        """Tangent coordinates of the goal itself (zero except for positions)."""
+        return np.zeros(self.n_tangent)
+
+    def __eq__(self, other):
+        return type(self) is type(other) and self.point_shape == other.point_shape
+
+    def __hash__(self):
+        return hash((type(self).__name__, self.point_shape))
+
+
+class Euclidean(_Space):
+    """``R^n``: the space of ordinary DMPs."""
+
+    def __init__(self, n: int = 1):
+        self.n = count(n, "n", minimum=1)
+        self.point_shape = (self.n,)
+        self.n_tangent = self.n
+
+    def validate(self, points, name="points", *, normalize=False):
+        p = as_array(points, name)
+        if p.shape[-1:] != (self.n,):
+            raise InvalidInputError(f"{name} must have shape (..., {self.n}), got {p.shape}")
+        return p
+
+    def to_tangent(self, points, goal):
+        return np.asarray(points, dtype=float)
+
+    def from_tangent(self, v, goal):
+        return np.asarray(v, dtype=float)
+
+    def tangent_goal(self, goal):
+        return np.asarray(goal, dtype=float)
+
+    def log(self, x, y):
+        return np.asarray(y, float) - np.asarray(x, float)
+
+    def exp(self, x, v):
+        return np.asarray(x, float) + np.asarray(v, float)
+
+    def distance(self, x, y):
+        return np.linalg.norm(np.asarray(y, float) - np.asarray(x, float), axis=-1)
+
+    def __repr__(self):
+        return f"Euclidean({self.n})"
+
+
+class UnitQuaternion(_Space):
+    """Unit quaternions ``(w, x, y, z)``; tangent coordinates: rotation vectors (rad)."""
+
+    point_shape = (4,)
+    n_tangent = 3
+
+    def validate(self, points, name="points", *, normalize=False):
+        q = as_array(points, name)
+        if q.shape[-1:] != (4,):
+            raise InvalidInputError(
+                f"{name} must be quaternions (w, x, y, z) of shape (..., 4), got {q.shape}"
+            )
+        norm = np.linalg.norm(q, axis=-1)
+        if np.any(norm < 1e-12):
+            raise InvalidInputError(f"{name} contains a zero quaternion")
+        if normalize:
+            q = q / norm[..., None]
+        elif np.any(np.abs(norm - 1.0) > 1e-6):
+            worst = float(np.max(np.abs(norm - 1.0)))
+            raise InvalidInputError(
+                f"{name} holds quaternions that are not unit length (off by {worst:.2g}); "
+                "pass normalize=True to normalize them"
+            )
+        return q
+
+    def to_tangent(self, points, goal):
+        r = quat_log(quat_multiply(points, quat_conjugate(goal)))
+        return unwrap_rotvec(r) if r.ndim == 2 else r
+
+    def from_tangent(self, v, goal):
+        q = quat_multiply(quat_exp(v), goal)
+        return q / np.linalg.norm(q, axis=-1, keepdims=True)
+
+    def log(self, x, y):
+        """Rotation vector taking ``x`` to ``y`` (world frame): ``y = Exp(r) x``."""
+        return quat_log(quat_multiply(y, quat_conjugate(x)))
+
+    def exp(self, x, r):
+        return quat_multiply(quat_exp(r), x)
+
+    def distance(self, x, y):
+        """Rotation angle between ``x`` and ``y`` in [0, pi]."""
+        return np.linalg.norm(self.log(x, y), axis=-1)
+
+    def __repr__(self):
+        return "UnitQuaternion()"
+
+
+class SO3(_Space):
+    """Rotation matrices (3, 3); tangent coordinates: rotation vectors (rad)."""
+
+    point_shape = (3, 3)
+    n_tangent = 3
+
+    def validate(self, points, name="points", *, normalize=False):
+        r = as_array(points, name)
+        if r.shape[-2:] != (3, 3):
+            raise InvalidInputError(
+                f"{name} must be rotation matrices of shape (..., 3, 3), got {r.shape}"
+            )
+        if normalize:
+            u, _, vt = np.linalg.svd(r)
+            r = u @ vt
+        err = np.abs(np.swapaxes(r, -1, -2) @ r - np.eye(3)).max() if r.size else 0.0
+        if err > 1e-6 or np.any(np.linalg.det(r) < 0):
+            raise InvalidInputError(
+                f"{name} holds matrices that are not rotations (orthonormal, det +1)"
+            )
+        return r
+
+    def to_tangent(self, points, goal):
+        rel = np.asarray(points) @ np.swapaxes(np.asarray(goal), -1, -2)
+        r = (
+            _rotation_class()
+            .from_matrix(rel.reshape(-1, 3, 3))
+            .as_rotvec()
+            .reshape(rel.shape[:-2] + (3,))
+        )
+        return unwrap_rotvec(r) if r.ndim == 2 else r
+
+    def from_tangent(self, v, goal):
+        v = np.asarray(v, dtype=float)
+        rot = (
+            _rotation_class()
+            .from_rotvec(v.reshape(-1, 3))
+            .as_matrix()
+            .reshape(v.shape[:-1] + (3, 3))
+        )
+        return rot @ goal
+
+    def log(self, x, y):
+        rel = np.asarray(y) @ np.swapaxes(np.asarray(x), -1, -2)
+        return (
+            _rotation_class()
+            .from_matrix(rel.reshape(-1, 3, 3))
+            .as_rotvec()
+            .reshape(rel.shape[:-2] + (3,))
+        )
+
+    def exp(self, x, r):
+        r = np.asarray(r, dtype=float)
+        return (
+            _rotation_class()
+            .from_rotvec(r.reshape(-1, 3))
+            .as_matrix()
+            .reshape(r.shape[:-1] + (3, 3))
+            @ x
+        )
+
+    def distance(self, x, y):
+        return np.linalg.norm(self.log(x, y), axis=-1)
+
+    def __repr__(self):
+        return "SO3()"
+
+
+class SPD(_Space):
+    """Symmetric positive definite ``n x n`` matrices with the affine-invariant metric.
+
+    Tangent coordinates at ``G``: the Mandel vector of ``logm(G^-1/2 X G^-1/2)`` (the tangent
+    vector ``Log_G(X)`` transported to the identity), length ``n (n + 1) / 2``.
+    """
+
+    def __init__(self, n: int = 3):
+        self.n = count(n, "n", minimum=1)
+        self.point_shape = (self.n, self.n)
+        self.n_tangent = self.n * (self.n + 1) // 2
+
+    def validate(self, points, name="points", *, normalize=False):
+        s = as_array(points, name)
+        if s.shape[-2:] != (self.n, self.n):
+            raise InvalidInputError(
+                f"{name} must have shape (..., {self.n}, {self.n}), got {s.shape}"
+            )
+        scale = np.maximum(np.abs(s).max(axis=(-2, -1), keepdims=True), 1e-300)
+        if np.any(np.abs(s - np.swapaxes(s, -1, -2)) > 1e-9 * scale):
+            raise InvalidInputError(f"{name} holds matrices that are not symmetric")
+        s = 0.5 * (s + np.swapaxes(s, -1, -2))
+        if np.any(np.linalg.eigvalsh(s)[..., 0] <= 0):
+            raise InvalidInputError(f"{name} holds matrices that are not positive definite")
+        return s
+
+    def _whiten(self, goal):
+        inv_half = _sym_fn(goal, lambda lam: 1.0 / np.sqrt(lam))
+        half = _sym_fn(goal, np.sqrt)
+        return inv_half, half
+
+    def to_tangent(self, points, goal):
+        inv_half, _ = self._whiten(goal)
+        return mandel(_sym_fn(inv_half @ points @ inv_half, np.log))
+
+    def from_tangent(self, v, goal):
+        _, half = self._whiten(goal)
+        out = half @ _sym_fn(unmandel(v, self.n), np.exp) @ half
+        return 0.5 * (out + np.swapaxes(out, -1, -2))
+
+    def log(self, x, y):
+        """``Log_X(Y)`` (a symmetric matrix, tangent at ``X``)."""
+        inv_half, half = self._whiten(x)
+        return half @ _sym_fn(inv_half @ y @ inv_half, np.log) @ half
+
+    def exp(self, x, u):
+        inv_half, half = self._whiten(x)
+        return half @ _sym_fn(inv_half @ u @ inv_half, np.exp) @ half
+
+    def distance(self, x, y):
+        inv_half, _ = self._whiten(x)
+        lam = np.linalg.eigvalsh(inv_half @ y @ inv_half)
+        return np.sqrt(np.sum(np.log(lam) ** 2, axis=-1))
+
+    def transport(self, x, y, u):
+        """Parallel transport of the tangent vector ``u`` at ``x`` to ``y``: ``E u E^T``."""
+        e = _sqrtm_general(y @ np.linalg.inv(x))
+        return e @ u @ np.swapaxes(e, -1, -2)
+
+    def __repr__(self):
+        return f"SPD({self.n})"
+
+
+def _sqrtm_general(m):
+    """Principal square root of a matrix with positive real eigenvalues (like Y X^-1)."""
+    lam, vec = np.linalg.eig(m)
+    return np.real((vec * np.sqrt(lam)[..., None, :]) @ np.linalg.inv(vec))
+
+
+class Pose(_Space):
+    """Position (3) and unit quaternion (4): points ``(x, y, z, qw, qx, qy, qz)``.
+
+    Tangent coordinates: the position itself and the rotation vector to the goal orientation.
+    """
+
+    point_shape = (7,)
+    n_tangent = 6
+
+    def __init__(self):
+        self._q = UnitQuaternion()
+
+    def validate(self, points, name="points", *, normalize=False):
+        p = as_array(points, name)
+        if p.shape[-1:] != (7,):
+            raise InvalidInputError(
+                f"{name} must be poses (x, y, z, qw, qx, qy, qz) of shape (..., 7), got {p.shape}"
+            )
+        q = self._q.validate(p[..., 3:], f"{name} (quaternion part)", normalize=normalize)
+        return np.concatenate([p[..., :3], q], axis=-1)
+
+    def to_tangent(self, points, goal):
+        return np.concatenate([points[..., :3], self._q.to_tangent(points[..., 3:], goal[3:])], -1)
+
+    def from_tangent(self, v, goal):
+        return np.concatenate([v[..., :3], self._q.from_tangent(v[..., 3:], goal[3:])], -1)
+
+    def tangent_goal(self, goal):
+        return np.concatenate([np.asarray(goal[:3], float), np.zeros(3)])
+
+    def distance(self, x, y):
+        """(position distance, rotation angle)."""
+        x, y = np.asarray(x, float), np.asarray(y, float)
+        return np.linalg.norm(y[..., :3] - x[..., :3], axis=-1), self._q.distance(
+            x[..., 3:], y[..., 3:]
+        )
+
+    def __repr__(self):
+        return "Pose()"
