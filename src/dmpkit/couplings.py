@@ -27,7 +27,6 @@ Couplings are held constant over one control step.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -45,7 +44,6 @@ __all__ = [
 ]
 
 
-@dataclass(slots=True)
 class Context:
     """What a coupling sees at the start of a control step.
 
@@ -68,14 +66,19 @@ class Context:
         others such as ``force=``).
     """
 
-    t: float
-    phase: float
-    y: np.ndarray
-    yd: np.ndarray
-    z: np.ndarray
-    goal: np.ndarray
-    duration: float
-    measurements: dict = field(default_factory=dict)
+    __slots__ = ("t", "phase", "y", "yd", "_z", "goal", "duration", "measurements")
+
+    def __init__(self, t, phase, y, yd, z, goal, duration, measurements=None):
+        self.t, self.phase, self.y, self.yd, self._z = t, phase, y, yd, z
+        self.goal, self.duration = goal, duration
+        self.measurements = {} if measurements is None else measurements
+
+    @property
+    def z(self) -> np.ndarray:
+        """Scaled velocity ``tau * yd`` (computed on first use)."""
+        if self._z is None:
+            self._z = self.yd * self.duration
+        return self._z
 
 
 class Coupling:
@@ -191,10 +194,14 @@ class ObstacleAvoidance(_Obstacles):
         )
 
     def acceleration(self, ctx: Context):
+        return self._fast(ctx.y, ctx.yd, ctx.duration)
+
+    def _fast(self, y, yd, tau):
+        """The term from position and velocity arrays (the runner's shortcut, no Context)."""
         if self._obstacles.shape[0] <= 4:
-            return self._few(ctx.y.tolist(), ctx.z.tolist())
+            return self._few(y.tolist(), [tau * v for v in yd.tolist()])
         return steering_term(
-            ctx.y, ctx.z, self._obstacles, self.radius, self.gamma, self.beta, self.distance_scale
+            y, tau * yd, self._obstacles, self.radius, self.gamma, self.beta, self.distance_scale
         )
 
     def _few(self, y, v):

@@ -153,8 +153,14 @@ class Runner:
         self._g = g  # current (filtered) goal
         self._g_target = g
         self._dt = None
-        self._inp = np.zeros((6, n))
+        self._h = 0.0
+        self._inp = np.zeros((7, n))
+        self._inp_goal = None
+        self._gap_row = False
+        self._err_row = False
         self._shape = (n,)
+        self._shape3 = (3, n)
+        self._steps_list = table.steps.tolist()
         self._z = None  # scaled velocity after a general step (differs from tau yd when pulled)
         self._combine()
         x0 = np.stack([self._y0 - g, self.duration * v0])  # (2, D): e = y - g, z
@@ -191,6 +197,10 @@ class Runner:
         self._couplings = items
         # dmpkit's own couplings return valid arrays; only user code is checked every step
         self._trusted = all(getattr(type(c), "_trusted", False) for c in items)
+        # couplings with a position/velocity shortcut and no phase rate skip the Context
+        fast = [getattr(c, "_fast", None) for c in items]
+        plain_rate = all(type(c).phase_rate is Coupling.phase_rate for c in items)
+        self._fast_couplings = fast if items and plain_rate and all(fast) else None
 
     @property
     def current_goal(self) -> np.ndarray:
@@ -229,6 +239,53 @@ class Runner:
         **measurements
             Other measurements for the couplings, e.g. ``force=F``.
         """
+        theta = self._theta + self._h
+        if (
+            dt == self._dt
+            and y is None
+            and theta <= self._theta_end
+            and self._hom is not None
+            and self._g is self._g_target
+        ):
+            acc = None
+            if self._couplings:
+                fast = self._fast_couplings
+                if fast is not None and not measurements:
+                    out0 = self._out
+                    acc = fast[0](out0[0], out0[1], self.duration)
+                    for f in fast[1:]:
+                        acc = acc + f(out0[0], out0[1], self.duration)
+                else:
+                    acc, rate = self._couple(None, measurements)
+                    if rate != 1.0:
+                        return self._step_general(None, measurements, (acc, rate))
+            # the nominal step, inlined: Hermite weights of the combined table at theta
+            nodes = self._nodes
+            i = bisect_right(nodes, theta) - 1
+            if i >= self._n_int:
+                i = self._n_int - 1
+            h = self._steps_list[i]
+            s = (theta - nodes[i]) / h
+            s2 = s * s
+            s3 = s2 * s
+            w = np.array(
+                (1 - 3 * s2 + 2 * s3, (s - 2 * s2 + s3) * h, 3 * s2 - 2 * s3, (s3 - s2) * h)
+            )
+            hom = self._m3 @ self._hom
+            if acc is not None:  # coupling held over the step: exact ZOH response (+ its ydd)
+                hom += self._hold_out[:, None] * acc
+            out = hom + (w @ self._comb[i]).reshape(self._shape3)
+            self._hom = hom
+            self._out = out
+            self._z = None
+            self._theta = theta
+            self.t += dt
+            return State(self.t, math.exp(-self._alpha_x * theta), out[0], out[1], out[2])
+        return self._step_other(dt, y, measurements)
+
+    def _step_other(self, dt, y, measurements) -> State:
+        """Every step that is not the plain nominal one (first step, new dt, feedback, goal
+        filter, couplings, the tail past the table)."""
         if dt != self._dt:
             self._set_dt(dt)
         if y is not None:
@@ -304,6 +361,9 @@ class Runner:
         _, hold = polynomial_input_matrices(a2, np.array([0.0, 1.0]), h, 0)
         hold = hold[:, 0]  # response of [e, z] to a unit input held over the step
         self._hold = np.array([hold[0], hold[1], self._kd @ hold]) * sc
+        # the same with the instantaneous coupling acceleration in the ydd row (output only:
+        # propagation ignores that row)
+        self._hold_out = self._hold + np.array([0.0, 0.0, self._inv_tau2])
         self._goal_decay = math.exp(-self._alpha_g * h)
         self._general_free = self._general_matrix(h, 0.0)
         pull = min(self.position_gain, 1.0 / h)  # explicit in the error: stable for pull h <= 1
@@ -312,8 +372,8 @@ class Runner:
     def _general_matrix(self, h, ap):
         """Exact step of ``[y - g*, z, g - g*]`` as one matrix.
 
-        Maps the inputs ``[y - g*, z, g - g*, u_k, u_{k+1}, e_k]`` (6, D) to
-        ``[y - g*, z, yd, ydd]`` (4, D) after the step: first-order hold on the forcing ``u``,
+        Maps the inputs ``[y - g*, z, g - g*, u_k, u_{k+1}, e_k, g*]`` (7, D) to
+        ``[y, yd, ydd, z]`` (4, D) after the step: first-order hold on the forcing ``u``,
         zero-order hold on the tracking error ``e_k = y_meas - y_k`` in
         ``tau y' = z + ap e`` (zero error leaves the movement exactly as it is).
         """
@@ -330,11 +390,12 @@ class Runner:
         e = np.eye(6)
         y_new, z_new = step[0], step[1]
         dz = k * (math.exp(-ag * h) * e[2] - y_new) - d * z_new + e[4]  # dz/dtheta (+ coupling)
-        out = np.zeros((4, 6))
-        out[0] = y_new
-        out[1] = z_new
-        out[2] = (z_new + ap * e[5]) / tau
-        out[3] = dz / tau**2
+        out = np.zeros((4, 7))  # inputs gain a last row g*, which only y needs
+        out[0, :6] = y_new
+        out[0, 6] = 1.0
+        out[1, :6] = (z_new + ap * e[5]) / tau
+        out[2, :6] = dz / tau**2
+        out[3, :6] = z_new
         return out
 
     def _coefficients(self, g):
@@ -457,7 +518,7 @@ class Runner:
             math.exp(-self._alpha_x * self._theta),
             out[0],
             out[1],
-            out[1] * self.duration,
+            None,
             self._g,
             self.duration,
             measurements,
@@ -488,43 +549,50 @@ class Runner:
         else:
             acc, rate = None, 1.0
         g_t = self._g_target
-        inp = self._inp
+        inp = self._inp  # persistent rows: [y - g*, z, g - g*, u_k, u_k+1, e_k, g*]
+        if self._inp_goal is not g_t:
+            inp[6] = g_t
+            self._inp_goal = g_t
         y = self._out[0]
         np.subtract(y, g_t, out=inp[0])
         if self._z is None:  # the previous step was nominal: z = tau * yd
             np.multiply(self._out[1], self.duration, out=inp[1])
-        else:
-            inp[1] = self._z
         filtering = self._g is not g_t
         if filtering:
             np.subtract(self._g, g_t, out=inp[2])
-        else:
+            self._gap_row = True
+        elif self._gap_row:
             inp[2] = 0.0
-        inp[3] = self._u
+            self._gap_row = False
         theta = self._theta
         if y_meas is not None:
             diff = inp[5]
             np.subtract(y_meas, y, out=diff)  # tracking error, held over the step
             theta += rate * self._h / (1.0 + self.phase_stop_gain * float(diff @ diff))
+            self._err_row = True
+            matrix = self._general_meas
         else:
-            inp[5] = 0.0
+            if self._err_row:
+                inp[5] = 0.0
+                self._err_row = False
             theta += rate * self._h
+            matrix = self._general_free
         g_new = g_t + self._goal_decay * inp[2] if filtering else g_t
         u1 = self._forcing(theta, g_new)
+        inp[3] = self._u
         inp[4] = u1
         if acc is not None:  # held over the step (zero-order hold)
             inp[3] += acc
             inp[4] += acc
-        full = (self._general_free if y_meas is None else self._general_meas) @ inp  # (4, D)
-        out = full[[0, 2, 3]]  # [y - g*, yd, ydd]
-        out[0] += g_t
-        self._z = full[1]
+        full = matrix @ inp  # (4, D) = [y, yd, ydd, z]
+        out = full[:3]
+        inp[1] = full[3]
+        self._z = inp[1]
         if filtering:
             self._goal_gap *= self._goal_decay  # max |g - g*| shrinks by exactly this factor
             if self._goal_gap <= self._tol:
                 self._g = g_t  # converged: back to the nominal path with the new goal
                 self._combine()
-                filtering = False
             else:
                 self._g = g_new
         self._out = out
