@@ -69,3 +69,11 @@ def choice(value, name: str, options: tuple[str, ...]) -> str:
             f"{name} must be one of {', '.join(map(repr, options))}, got {value!r}"
         )
     return value
+
+
+def weights_like(value, current: np.ndarray, name: str = "weights") -> np.ndarray:
+    """A finite copy of ``value`` with the shape of ``current`` (for weight setters)."""
+    w = as_array(value, name, ndim=2)
+    if w.shape != current.shape:
+        raise InvalidInputError(f"{name} must have shape {current.shape}, got {w.shape}")
+    return w.copy()

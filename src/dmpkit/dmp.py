@@ -21,7 +21,7 @@ from collections.abc import Sequence
 import numpy as np
 
 from . import regression
-from ._checks import as_array, as_vector, choice, count, positive
+from ._checks import as_array, as_vector, choice, count, positive, weights_like
 from .basis import GaussianBasis
 from .dynamics import FORMULATIONS, linear_map, response_table, transition
 from .errors import DmpkitWarning, InvalidInputError
@@ -154,10 +154,7 @@ class DMP:
     @weights.setter
     def weights(self, value) -> None:
         self._require_fitted()
-        w = as_array(value, "weights", ndim=2)
-        if w.shape != self._weights.shape:
-            raise InvalidInputError(f"weights must have shape {self._weights.shape}, got {w.shape}")
-        self._weights = w.copy()
+        self._weights = weights_like(value, self._weights)
 
     def _require_fitted(self):
         if self._weights is None:

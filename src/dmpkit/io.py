@@ -132,29 +132,18 @@ def dmp_from_dict(data) -> object:
     """
     from .dmp import DMP
 
-    fmt = _field(data, "format", "model")
-    if fmt != FORMAT:
-        raise ModelFormatError(f"not a dmpkit DMP model (format {fmt!r}, expected {FORMAT!r})")
-    version = _field(data, "version", "model")
-    if isinstance(version, bool) or version != VERSION:
-        raise ModelFormatError(
-            f"model format version {version!r} is not supported (expected {VERSION})"
-        )
+    _check_format(data, FORMAT)
     space = _field(data, "space", "model")
     if space != "euclidean":
         raise ModelFormatError(f"space {space!r} is not supported by this version")
-    n_dims = _field(data, "n_dims", "model")
-    if isinstance(n_dims, bool) or not isinstance(n_dims, int) or n_dims < 1:
-        raise ModelFormatError(f"n_dims must be a positive integer, got {n_dims!r}")
+    n_dims = _count(_field(data, "n_dims", "model"), "n_dims", 10**6)
     hyper = _field(data, "hyperparameters", "model")
     kwargs = {}
     for key, kind in _HYPER.items():
         value = _field(hyper, key, "hyperparameters")
         name = f"hyperparameters.{key}"
         if kind == "int":
-            if isinstance(value, bool) or not isinstance(value, int) or not 1 <= value <= 100000:
-                raise ModelFormatError(f"{name} must be an integer in [1, 100000], got {value!r}")
-            kwargs[key] = value
+            kwargs[key] = _count(value, name, 100000)
         elif kind == "str":
             if not isinstance(value, str):
                 raise ModelFormatError(f"{name} must be a string, got {type(value).__name__}")
@@ -213,7 +202,8 @@ def rhythmic_to_dict(dmp) -> dict:
     }
 
 
-def _version_and_dims(data, fmt):
+def _check_format(data, fmt):
+    """The model's format name and version must be ours."""
     got = _field(data, "format", "model")
     if got != fmt:
         raise ModelFormatError(f"model format {got!r} is not {fmt!r}")
@@ -222,10 +212,18 @@ def _version_and_dims(data, fmt):
         raise ModelFormatError(
             f"model format version {version!r} is not supported (expected {VERSION})"
         )
-    n_dims = _field(data, "n_dims", "model")
-    if isinstance(n_dims, bool) or not isinstance(n_dims, int) or n_dims < 1:
-        raise ModelFormatError(f"n_dims must be a positive integer, got {n_dims!r}")
-    return n_dims
+
+
+def _count(value, name, high):
+    """An integer in [1, high] (not a bool)."""
+    if isinstance(value, bool) or not isinstance(value, int) or not 1 <= value <= high:
+        raise ModelFormatError(f"{name} must be an integer in [1, {high}], got {value!r}")
+    return value
+
+
+def _version_and_dims(data, fmt):
+    _check_format(data, fmt)
+    return _count(_field(data, "n_dims", "model"), "n_dims", 10**6)
 
 
 def rhythmic_from_dict(data):
@@ -234,11 +232,7 @@ def rhythmic_from_dict(data):
 
     n_dims = _version_and_dims(data, RHYTHMIC_FORMAT)
     hyper = _field(data, "hyperparameters", "model")
-    n_basis = _field(hyper, "n_basis", "hyperparameters")
-    if isinstance(n_basis, bool) or not isinstance(n_basis, int) or not 1 <= n_basis <= 100000:
-        raise ModelFormatError(
-            f"hyperparameters.n_basis must be an integer in [1, 100000], got {n_basis!r}"
-        )
+    n_basis = _count(_field(hyper, "n_basis", "hyperparameters"), "hyperparameters.n_basis", 100000)
     kwargs = {
         k: _number(_field(hyper, k, "hyperparameters"), f"hyperparameters.{k}", kind)
         for k, kind in (("alpha", "pos"), ("beta", "pos"), ("regularization", "nonneg"))
@@ -314,21 +308,10 @@ def manifold_from_dict(data):
     """Rebuild a :class:`~dmpkit.manifold.ManifoldDMP`; raises ModelFormatError if malformed."""
     from .manifold import ManifoldDMP
 
-    got = _field(data, "format", "model")
-    if got != MANIFOLD_FORMAT:
-        raise ModelFormatError(f"model format {got!r} is not {MANIFOLD_FORMAT!r}")
-    version = _field(data, "version", "model")
-    if isinstance(version, bool) or version != VERSION:
-        raise ModelFormatError(
-            f"model format version {version!r} is not supported (expected {VERSION})"
-        )
+    _check_format(data, MANIFOLD_FORMAT)
     space = _space_from_dict(_field(data, "space", "model"))
     hyper = _field(data, "hyperparameters", "model")
-    n_basis = _field(hyper, "n_basis", "hyperparameters")
-    if isinstance(n_basis, bool) or not isinstance(n_basis, int) or not 1 <= n_basis <= 100000:
-        raise ModelFormatError(
-            f"hyperparameters.n_basis must be an integer in [1, 100000], got {n_basis!r}"
-        )
+    n_basis = _count(_field(hyper, "n_basis", "hyperparameters"), "hyperparameters.n_basis", 100000)
     formulation = _field(hyper, "formulation", "hyperparameters")
     if not isinstance(formulation, str):
         raise ModelFormatError("hyperparameters.formulation must be a string")

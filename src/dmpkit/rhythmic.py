@@ -20,7 +20,7 @@ from functools import lru_cache
 import numpy as np
 
 from . import regression
-from ._checks import as_array, as_vector, count, positive
+from ._checks import as_array, as_vector, count, positive, weights_like
 from .dynamics import ResponseTable, transition, zero_state_response
 from .errors import InvalidInputError
 from .trajectory import Trajectory
@@ -225,10 +225,7 @@ class RhythmicDMP:
     @weights.setter
     def weights(self, value) -> None:
         self._require_fitted()
-        w = as_array(value, "weights", ndim=2)
-        if w.shape != self._weights.shape:
-            raise InvalidInputError(f"weights must have shape {self._weights.shape}, got {w.shape}")
-        self._weights = w.copy()
+        self._weights = weights_like(value, self._weights)
 
     @property
     def n_dims(self) -> int:
