@@ -149,3 +149,18 @@ def test_rhythmic_bad_input(demo):
         dmp.rollout(period=0.0)
     with pytest.raises(dk.InvalidInputError, match="baseline"):
         dmp.rollout(baseline=[1.0])
+
+
+def test_rhythmic_rollout_with_a_coupling(model):
+    pull = dk.Coupling()
+
+    class Spring(dk.Coupling):
+        def acceleration(self, ctx):
+            return -100.0 * (ctx.y - np.array([1.0, -2.0]))
+
+    free = model.rollout(3 * PERIOD, 0.002)
+    same = model.rollout(3 * PERIOD, 0.002, couplings=[pull])  # a coupling that does nothing
+    assert np.max(np.abs(same.y - free.y)) < 1e-9
+    damped = model.rollout(3 * PERIOD, 0.002, couplings=[Spring()])
+    late = damped.t > PERIOD
+    assert np.ptp(damped.y[late, 0]) < 0.9 * np.ptp(free.y[late, 0])  # the spring shrinks it

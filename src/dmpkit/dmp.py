@@ -114,6 +114,7 @@ class DMP:
                 "formulation 'final_velocity' is fitted with method='trajectory' only"
             )
         self.regularization = positive(regularization, "regularization", allow_zero=True)
+        _check_table_size(self)
         self._weights: np.ndarray | None = None
         self._maps: OrderedDict = OrderedDict()
 
@@ -630,6 +631,19 @@ class DMP:
         from .io import save
 
         save(self, path, overwrite=overwrite)
+
+
+def _check_table_size(dmp) -> None:
+    """Refuse hyperparameters whose response table would be enormous, before building it."""
+    from .dynamics import estimate_table_bytes
+
+    size = estimate_table_bytes(dmp.stiffness, dmp.damping, dmp.n_basis, dmp.alpha_phase)
+    if size > 2 * 2**30:
+        raise InvalidInputError(
+            f"n_basis={dmp.n_basis}, alpha={dmp.alpha}, alpha_phase={dmp.alpha_phase:.3g} need a "
+            f"response table of {size / 2**30:.1f} GiB: use fewer basis functions, a faster "
+            f"phase decay or smaller gains"
+        )
 
 
 def _as_demo_list(demonstrations) -> list[Trajectory]:

@@ -30,6 +30,7 @@ from functools import lru_cache
 import numpy as np
 
 from .basis import GaussianBasis
+from .errors import InvalidInputError
 from .phase import DiscretePhase
 
 __all__ = [
@@ -51,6 +52,7 @@ _HERMITE = np.array(
 _PHASE_FLOOR = 1e-15  # the table ends where the phase falls below this
 _NODES_PER_BASIS = 12  # table nodes per spacing of the basis centres
 _CAP = 0.06  # node spacing at most _CAP / (fastest rate of the system)
+_MAX_TABLE_BYTES = 2 * 2**30  # refuse hyperparameters whose table would not fit comfortably
 
 
 def transition(stiffness: float, damping: float, theta) -> np.ndarray:
@@ -243,10 +245,10 @@ class ResponseTable(_HermiteTable):
         cap = _CAP / fastest
         fine = min(basis.theta_spacing / _NODES_PER_BASIS, cap)
         self.theta_end = max(1.0, -math.log(_PHASE_FLOOR) / alpha)
+        self.n_columns = basis.n_basis + 1
         nodes = self._nodes(fine, cap, alpha)
         self.nodes = nodes  # (J,)
         self.steps = np.diff(nodes)  # (J-1,)
-        self.n_columns = basis.n_basis + 1
 
         b, db = basis.features_and_rate(nodes)  # (J, N)
         x = basis.phase.value(nodes)[:, None]
@@ -259,22 +261,37 @@ class ResponseTable(_HermiteTable):
         self._nodes_list = nodes.tolist()
 
     def _nodes(self, fine: float, cap: float, alpha: float) -> np.ndarray:
+        segments = self._segments(fine, cap, alpha)
+        count = sum(n for _, _, n in segments)
+        size = count * self.n_columns * 8 * 20  # values, Hermite pairs and work arrays
+        if size > _MAX_TABLE_BYTES:
+            raise InvalidInputError(
+                f"these hyperparameters need a response table of {count} nodes x "
+                f"{self.n_columns} columns ({size / 2**30:.1f} GiB): use fewer basis functions, "
+                f"a faster phase decay (alpha_phase) or smaller gains (alpha)"
+            )
+        parts = [np.linspace(0.0, 1.0, segments[0][2])]
+        parts += [start + step * np.arange(1, n + 1) for start, step, n in segments[1:]]
+        nodes = np.concatenate(parts)
+        self.theta_end = float(nodes[-1])
+        return nodes
+
+    def _segments(self, fine, cap, alpha):
+        """Uniform pieces (start, spacing, count) of the node grid, without building it."""
         n_fine = int(math.ceil(1.0 / fine))
-        parts = [np.linspace(0.0, 1.0, n_fine + 1)]
+        segments = [(0.0, 1.0 / n_fine, n_fine + 1)]  # linspace(0, 1, n_fine + 1)
         theta, spacing = 1.0, 1.0 / n_fine
         # past theta = 1 the bases vary ever more slowly (their rate falls with x): widen the
-        # spacing by doubling, up to the cap
+        # spacing by doubling, up to the cap; about 50 pieces whatever the hyperparameters
         while theta < self.theta_end:
-            allowed = min(cap, (1.0 / n_fine) * math.exp(alpha * (theta - 1.0)))
+            allowed = min(cap, (1.0 / n_fine) * math.exp(min(alpha * (theta - 1.0), 700.0)))
             while spacing * 2 <= allowed:
                 spacing *= 2
             seg_end = min(self.theta_end, theta + math.log(2.0) / alpha)
             n = max(1, int(math.ceil((seg_end - theta) / spacing - 1e-9)))
-            parts.append(theta + spacing * np.arange(1, n + 1))
+            segments.append((theta, spacing, n))
             theta = theta + spacing * n
-        nodes = np.concatenate(parts)
-        self.theta_end = float(nodes[-1])
-        return nodes
+        return segments
 
     @property
     def nbytes(self) -> int:
@@ -350,6 +367,20 @@ class ResponseTable(_HermiteTable):
         out[~inside, 0:2] = ez
         out[~inside, 2] = -self.stiffness * ez[:, 0] - self.damping * ez[:, 1]
         return out
+
+
+def estimate_table_bytes(stiffness, damping, n_basis, alpha_phase) -> int:
+    """Memory the :class:`ResponseTable` of these hyperparameters would take (bytes)."""
+    probe = ResponseTable.__new__(ResponseTable)
+    alpha = float(alpha_phase)
+    a = np.array([[0.0, 1.0], [-stiffness, -damping]])
+    fastest = max(float(np.max(np.abs(np.linalg.eigvals(a)))), alpha)
+    cap = _CAP / fastest
+    spacing = 1.0 / (n_basis - 1) if n_basis > 1 else 1.0
+    fine = min(spacing / _NODES_PER_BASIS, cap)
+    probe.theta_end = max(1.0, -math.log(_PHASE_FLOOR) / alpha)
+    count = sum(n for _, _, n in probe._segments(fine, cap, alpha))
+    return count * (n_basis + 1) * 8 * 20
 
 
 @lru_cache(maxsize=16)

@@ -33,10 +33,13 @@ def ridge_normal(gram, rhs, regularization: float, prior=None) -> np.ndarray:
     ndarray, shape (..., K, D)
     """
     k = gram.shape[-1]
-    scale = np.trace(gram, axis1=-2, axis2=-1)[..., None, None] / k  # (..., 1, 1)
-    scale = np.where(scale > 0, scale, 1.0)
+    lhs = np.array(gram, dtype=float)  # a copy: the diagonal is shifted in place
+    diag = np.einsum("...ii->...i", lhs)  # a writable view of the diagonals
+    scale = diag.sum(axis=-1, keepdims=True) / k  # (..., 1) mean diagonal
+    scale[scale <= 0] = 1.0
     lam = regularization * scale
-    lhs = gram + lam * np.eye(k)
+    diag += lam
+    lam = lam[..., None]
     b = rhs if prior is None else rhs + lam * prior
     try:
         return np.linalg.solve(lhs, b)

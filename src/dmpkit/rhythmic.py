@@ -203,6 +203,13 @@ class RhythmicDMP:
         self.alpha = positive(alpha, "alpha")
         self.beta = self.alpha / 4.0 if beta is None else positive(beta, "beta")
         self.regularization = positive(regularization, "regularization", allow_zero=True)
+        fastest = max(self.alpha, 1.0)  # the largest rate of the transformation system
+        nodes = TWO_PI / min(TWO_PI / self.n_basis / 12.0, 0.06 / fastest)
+        if nodes * self.n_basis * 8 * 20 > 2 * 2**30:
+            raise InvalidInputError(
+                f"n_basis={self.n_basis} with alpha={self.alpha} needs a periodic table larger "
+                "than 2 GiB: use fewer basis functions or smaller gains"
+            )
         self._weights = None
 
     @property
@@ -318,6 +325,7 @@ class RhythmicDMP:
         start_velocity=None,
         phase=0.0,
         weights=None,
+        couplings=None,
     ) -> Trajectory:
         """Open-loop rhythmic movement, exact for any ``dt``.
 
@@ -339,6 +347,8 @@ class RhythmicDMP:
         phase : float, default 0
             Initial phase in radians.
         weights : array_like (N, D), optional
+        couplings : sequence of Coupling, optional
+            Coupling terms; the rollout then runs through :class:`RhythmicRunner` steps.
 
         Returns
         -------
@@ -365,6 +375,26 @@ class RhythmicDMP:
         v0 = orbit_v if start_velocity is None else as_vector(start_velocity, "start_velocity", n)
         steps = int(math.floor(duration / dt + 1e-7))
         t = dt * np.arange(steps + 1)
+        if couplings:
+            if weights is not None:
+                raise InvalidInputError("a rollout with couplings uses the learned weights")
+            run = RhythmicRunner(
+                self,
+                period=period,
+                amplitude=amp,
+                baseline=g,
+                phase=phase,
+                start=y0,
+                start_velocity=v0,
+                couplings=couplings,
+            )
+            states = [run.state] + [run.step(dt) for _ in range(steps)]
+            return Trajectory._trusted(
+                t,
+                np.array([s.y for s in states]),
+                np.array([s.yd for s in states]),
+                np.array([s.ydd for s in states]),
+            )
         theta = t / tau
         table = self.table
         ss = table.sample(theta + phase) @ (w * amp)  # (T, 3, D) steady state

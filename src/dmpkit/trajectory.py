@@ -156,7 +156,7 @@ class Trajectory:
         scale = dt[-1]
         offsets = dt / scale
         uniform = _START_ROWS.get(w)
-        if uniform is not None and np.allclose(offsets, uniform[0], rtol=0, atol=1e-12):
+        if uniform is not None and float(np.max(np.abs(offsets - uniform[0]))) <= 1e-12:
             row = uniform[1]
         else:
             vander = offsets[:, None] ** np.arange(min(3, w - 1) + 1)  # (W, P)
@@ -222,7 +222,7 @@ class Trajectory:
     @property
     def extent(self) -> float:
         """Largest range of the positions over any dimension (the movement's size)."""
-        return float(np.max(np.ptp(self.y, axis=-2)))
+        return float(np.max(self.y.max(axis=-2) - self.y.min(axis=-2)))
 
     def __len__(self) -> int:
         return self.n_samples
