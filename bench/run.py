@@ -249,6 +249,17 @@ def bench_pose():
     res["fit"] = median_time(lambda: dk.DMP(N_BASIS, space=Pose()).fit((t, y)))
     dmp = dk.DMP(N_BASIS, space=Pose()).fit((t, y))
     res["rollout"] = median_time(lambda: dmp.rollout())
+    n_steps = int(round(dmp.duration / dmp.dt))
+
+    def steps():
+        run = dmp.runner()
+        t0 = time.perf_counter()
+        for _ in range(n_steps):
+            run.step(dmp.dt)
+        return (time.perf_counter() - t0) / n_steps
+
+    steps()
+    res["step"] = statistics.median(steps() for _ in range(5))
     try:
         from movement_primitives.dmp import CartesianDMP
     except ImportError:
@@ -263,6 +274,18 @@ def bench_pose():
     mp.imitate(t, y)
     mp.configure(start_y=y[0], goal_y=y[-1])
     res["mp_rollout"] = median_time(lambda: mp.open_loop(), repeat=3)
+
+    def mp_steps():
+        mp.configure(start_y=y[0], goal_y=y[-1])
+        mp.reset()
+        last_y, last_yd = y[0].copy(), np.zeros(6)
+        t0 = time.perf_counter()
+        for _ in range(n_steps):
+            last_y, last_yd = mp.step(last_y, last_yd)
+        return (time.perf_counter() - t0) / n_steps
+
+    mp_steps()
+    res["mp_step"] = statistics.median(mp_steps() for _ in range(3))
     return res
 
 
@@ -340,6 +363,8 @@ def report(ours, mp, pd, obst, pose):
         f"| fit | {fmt(pose['fit'])} | {fmt(pose.get('mp_fit'))} | {ratio(pose.get('mp_fit'), pose['fit'])} |",
         f"| one full rollout | {fmt(pose['rollout'])} | {fmt(pose.get('mp_rollout'))} | "
         f"{ratio(pose.get('mp_rollout'), pose['rollout'])} |",
+        f"| one control step | {fmt(pose['step'])} | {fmt(pose.get('mp_step'))} | "
+        f"{ratio(pose.get('mp_step'), pose['step'])} |",
         "",
         "Reproduction error on this demonstration (max position error / extent, each library's own "
         "defaults and its own rollout):",

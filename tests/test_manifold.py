@@ -277,3 +277,19 @@ def test_unnormalized_quaternions_are_normalized_on_request(quats):
         dmp.rollout(goal=[np.nan, 0, 0, 1])
     with pytest.raises(dk.InvalidInputError, match="ude"):
         dk.DMP(10, "ude", space=SPD(2))
+
+
+@pytest.mark.parametrize("space", ["quaternion", "so3", "pose"])
+def test_manifold_runner_agrees_with_rollout(quats, space):
+    if space == "quaternion":
+        dmp = dk.DMP(30, space=UnitQuaternion()).fit((T, quats))
+    elif space == "so3":
+        dmp = dk.DMP(30, space=SO3()).fit((T, quat_to_rotation(quats).as_matrix()))
+    else:
+        dmp = dk.DMP(30, space=Pose()).fit((T, pose_demo()))
+    out = dmp.rollout(dt=0.002, end_time=1.5 * dmp.duration)
+    run = dmp.runner()
+    states = [run.state] + [run.step(0.002) for _ in range(out.n_samples - 1)]
+    assert np.abs(np.array([s.y for s in states]) - out.y).max() < 1e-9
+    assert np.abs(np.array([s.yd for s in states]) - out.yd).max() < 1e-9
+    assert np.abs(np.array([s.ydd for s in states]) - out.ydd).max() < 1e-7

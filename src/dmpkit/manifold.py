@@ -496,6 +496,62 @@ class ManifoldDMP:
         save(self, path, overwrite=overwrite)
 
 
+def _rotation_sample(r, rd, rdd, g):
+    """Quaternion ``Exp(r) g``, angular velocity ``J_l(r) rd`` and acceleration
+    ``J_l rdd + (d/dt J_l) rd`` for one sample, in plain floats (lists of 3 / 4)."""
+    rx, ry, rz = r
+    vx, vy, vz = rd
+    t2 = rx * rx + ry * ry + rz * rz
+    t = math.sqrt(t2)
+    if t < 1e-3:
+        a, b = 0.5 - t2 / 24, 1 / 6 - t2 / 120
+        da, db = -t / 12, -t / 60
+    else:
+        c, sn = math.cos(t), math.sin(t)
+        a, b = (1 - c) / t2, (t - sn) / (t2 * t)
+        da = (t * sn - 2 * (1 - c)) / (t2 * t)
+        db = (t * (1 - c) - 3 * (t - sn)) / (t2 * t2)
+    # cross products r x rd and r x (r x rd)
+    cx, cy, cz = ry * vz - rz * vy, rz * vx - rx * vz, rx * vy - ry * vx
+    ccx, ccy, ccz = ry * cz - rz * cy, rz * cx - rx * cz, rx * cy - ry * cx
+    w = (vx + a * cx + b * ccx, vy + a * cy + b * ccy, vz + a * cz + b * ccz)
+    ax_, ay_, az_ = rdd
+    dx, dy, dz = ry * az_ - rz * ay_, rz * ax_ - rx * az_, rx * ay_ - ry * ax_
+    ddx, ddy, ddz = ry * dz - rz * dy, rz * dx - rx * dz, rx * dy - ry * dx
+    rate = (rx * vx + ry * vy + rz * vz) / t if t > 0 else 0.0
+    # rd x (r x rd)
+    ex, ey, ez = vy * cz - vz * cy, vz * cx - vx * cz, vx * cy - vy * cx
+    acc = (
+        ax_ + a * dx + b * ddx + da * rate * cx + db * rate * ccx + b * ex,
+        ay_ + a * dy + b * ddy + da * rate * cy + db * rate * ccy + b * ey,
+        az_ + a * dz + b * ddz + da * rate * cz + db * rate * ccz + b * ez,
+    )
+    half = 0.5 * t
+    k = math.sin(half) / t if t > 1e-8 else 0.5 - t2 / 48
+    pw, px, py, pz = math.cos(half), k * rx, k * ry, k * rz
+    gw, gx, gy, gz = g
+    q = (
+        pw * gw - px * gx - py * gy - pz * gz,
+        pw * gx + px * gw + py * gz - pz * gy,
+        pw * gy - px * gz + py * gw + pz * gx,
+        pw * gz + px * gy - py * gx + pz * gw,
+    )
+    n = math.sqrt(sum(v * v for v in q))
+    return np.array(q) / n, np.array(w), np.array(acc)
+
+
+def _quat_matrix(q):
+    """Rotation matrix of a unit quaternion (w, x, y, z)."""
+    w, x, y, z = q
+    return np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+        ]
+    )
+
+
 def _as_quat(point, so3):
     if so3:
         from .spaces import _rotation_class, rotation_to_quat
@@ -537,6 +593,7 @@ class ManifoldRunner:
         )
         r0 = self.space.to_tangent(self._start, self._g)
         rd0 = dmp._tangent_velocity(r0, v0, self._g)
+        self._gq_of = None
         self._inner = dmp._inner.runner(
             start=r0,
             goal=self.space.tangent_goal(self._g),
@@ -569,9 +626,39 @@ class ManifoldRunner:
     def _convert(self, s):
         from .runner import State
 
+        sp = self.space
+        if isinstance(sp, UnitQuaternion | SO3 | Pose):  # one sample: plain floats are faster
+            if isinstance(sp, Pose):
+                q, w, a = _rotation_sample(
+                    s.y[3:].tolist(), s.yd[3:].tolist(), s.ydd[3:].tolist(), self._g_quat
+                )
+                return State(
+                    s.t,
+                    s.phase,
+                    np.concatenate([s.y[:3], q]),
+                    np.concatenate([s.yd[:3], w]),
+                    np.concatenate([s.ydd[:3], a]),
+                )
+            q, w, a = _rotation_sample(s.y.tolist(), s.yd.tolist(), s.ydd.tolist(), self._g_quat)
+            if isinstance(sp, SO3):
+                q = _quat_matrix(q)
+            return State(s.t, s.phase, np.asarray(q), w, a)
         tan = Trajectory._trusted(np.array([s.t]), s.y[None], s.yd[None], s.ydd[None])
         y, yd, ydd = self.dmp._outputs(tan, self._g)
         return State(s.t, s.phase, y[0], yd[0], ydd[0])
+
+    @property
+    def _g_quat(self):
+        """The current goal's orientation as a quaternion list (cached per goal)."""
+        if self._gq_of is not self._g:
+            g = self._g
+            if isinstance(self.space, Pose):
+                g = g[3:]
+            elif isinstance(self.space, SO3):
+                g = _as_quat(g, True)
+            self._gq = [float(v) for v in g]
+            self._gq_of = self._g
+        return self._gq
 
     def step(self, dt: float, y=None):
         """Advance by ``dt``; ``y`` (a measured point) enables phase stopping."""
