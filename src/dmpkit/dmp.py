@@ -217,11 +217,17 @@ class DMP:
         if self.formulation == "ijspeert":
             w[:, np.all(np.abs(amplitude) <= 1e-12 * extent, axis=0)] = 0.0
         self._weights = w
-        self.start = starts.mean(axis=0)
-        self.goal = goals.mean(axis=0)
-        self.start_velocity = np.mean([d.start_velocity for d in demos], axis=0)
-        self.duration = float(np.mean([d.duration for d in demos]))
-        self.dt = float(np.mean([d.sample_time for d in demos]))
+        if len(demos) == 1:  # the common case, without the averaging machinery
+            d = demos[0]
+            self.start, self.goal = starts[0], goals[0]
+            self.start_velocity = d.start_velocity
+            self.duration, self.dt = d.duration, d.sample_time
+        else:
+            self.start = starts.mean(axis=0)
+            self.goal = goals.mean(axis=0)
+            self.start_velocity = np.mean([d.start_velocity for d in demos], axis=0)
+            self.duration = float(np.mean([d.duration for d in demos]))
+            self.dt = float(np.mean([d.sample_time for d in demos]))
         self.extent = float(extent)
         if self.formulation == "final_velocity":
             self.goal_velocity = np.mean([d.yd[-1] for d in demos], axis=0)
@@ -303,15 +309,15 @@ class DMP:
             y0, g = demo.y[0], demo.y[-1]
             e0 = y0 - g
             z0 = tau * demo.start_velocity
-            # B^T (y - g - Phi_00 e0 - Phi_01 z0 [+ K (g - y0) p_x])
-            proj = (
-                prod[:, n_c + 3 :]
-                - np.outer(prod[:, n_c + 2], g)
-                - np.outer(prod[:, n_c], e0)
-                - np.outer(prod[:, n_c + 1], z0)
-            )  # (N, D)
+            # B^T (y - [p_x, Phi_00, Phi_01, 1] @ [-K (g - y0), e0, z0, g]): the known part of
+            # the rollout (the phase term only in the pastor form) in one small product
             if pastor:
-                proj += np.outer(prod[:, k_b], stiffness * amp)
+                proj = prod[:, n_c + 3 :] - prod[:, k_b : n_c + 3] @ np.stack(
+                    [-stiffness * amp, e0, z0, g]
+                )
+            else:
+                proj = prod[:, n_c + 3 :] - prod[:, n_c : n_c + 3] @ np.stack([e0, z0, g])
+            if pastor:
                 gram += stiffness**2 * bb
                 rhs += stiffness * proj
             else:

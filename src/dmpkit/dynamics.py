@@ -369,6 +369,7 @@ class ResponseTable(_HermiteTable):
         return out
 
 
+@lru_cache(maxsize=64)
 def estimate_table_bytes(stiffness, damping, n_basis, alpha_phase) -> int:
     """Memory the :class:`ResponseTable` of these hyperparameters would take (bytes)."""
     probe = ResponseTable.__new__(ResponseTable)
