@@ -305,20 +305,13 @@ class Runner:
             self._hom = state - (
                 self._forced(self._theta) if self._theta <= self._theta_end else self._rest
             )
-        if theta <= self._theta_end:
-            hom = self._m3 @ self._hom  # (3, D) homogeneous part of [y; yd; ydd]
-            if acc is not None:  # a coupling term held over the step: exact ZOH response
-                hom += self._hold[:, None] * acc
-            out = hom + self._forced(theta)
-        else:  # phase below 1e-15: no forcing left, the whole state is homogeneous about g
-            if self._theta <= self._theta_end:
-                self._hom = self._out - self._rest
-            hom = self._m3 @ self._hom
-            if acc is not None:
-                hom += self._hold[:, None] * acc
-            out = hom + self._rest
-        if acc is not None:
-            out[2] += acc * self._inv_tau2
+        if theta > self._theta_end and self._theta <= self._theta_end:
+            # entering the tail (phase below 1e-15): the whole state is homogeneous about g
+            self._hom = self._hom + self._forced(self._theta) - self._rest
+        hom = self._m3 @ self._hom  # (3, D) homogeneous part of [y; yd; ydd]
+        if acc is not None:  # a coupling term held over the step: exact ZOH response (+ ydd)
+            hom += self._hold_out[:, None] * acc
+        out = hom + (self._forced(theta) if theta <= self._theta_end else self._rest)
         self._hom = hom
         self._out = out
         self._z = None
