@@ -298,13 +298,14 @@ class DMP:
             tau = demo.duration
             theta = (demo.t - demo.t[0]) / tau
             n_t = theta.shape[0]
-            # one product gives every inner product the normal equations need
-            cols = np.empty((n_t, n_c + n_dims + 3))
-            cols[:, :n_c] = table.sample_position(theta)  # (T, N + 1)
-            cols[:, n_c : n_c + 2] = transition(stiffness, self.damping, theta)[:, 0, :]
-            cols[:, n_c + 2] = 1.0
-            cols[:, n_c + 3 :] = demo.y
-            prod = cols[:, :k_b].T @ cols  # (N, N + 1 + 3 + D)
+            # two products give every inner product the normal equations need
+            pos = table.sample_position(theta)  # (T, N + 1)
+            rest = np.empty((n_t, n_dims + 3))  # [Phi_00, Phi_01, 1, y]
+            rest[:, 0:2] = transition(stiffness, self.damping, theta)[:, 0, :]
+            rest[:, 2] = 1.0
+            rest[:, 3:] = demo.y
+            bases = pos[:, :k_b]
+            prod = np.concatenate([bases.T @ pos, bases.T @ rest], axis=1)  # (N, N + 1 + 3 + D)
             bb = prod[:, :k_b]
             y0, g = demo.y[0], demo.y[-1]
             e0 = y0 - g
