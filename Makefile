@@ -20,11 +20,11 @@ test: $(STAMP)  ## the whole test suite
 	$(BIN)/python -m pytest -q
 
 lint: $(STAMP)
-	$(BIN)/ruff check src tests bench docs/scripts
-	$(BIN)/ruff format --check src tests bench docs/scripts
+	$(BIN)/ruff check src tests bench docs/scripts examples
+	$(BIN)/ruff format --check src tests bench docs/scripts examples
 
 format: $(STAMP)
-	$(BIN)/ruff format src tests bench docs/scripts
+	$(BIN)/ruff format src tests bench docs/scripts examples
 
 $(VENV)/.bench: $(STAMP)
 	$(BIN)/pip install --quiet -e '.[bench]'
