@@ -27,3 +27,16 @@ def demo():
 
 def relative_error(a, b, extent):
     return float(np.max(np.linalg.norm(np.asarray(a) - np.asarray(b), axis=-1)) / extent)
+
+
+# CI runs the property tests with a fixed seed so that a green main stays green; locally they
+# explore new examples every run (raise HYPOTHESIS_PROFILE=thorough for a longer search).
+import os  # noqa: E402
+
+from hypothesis import settings  # noqa: E402
+
+settings.register_profile("ci", derandomize=True, print_blob=True)
+settings.register_profile("thorough", max_examples=2000)
+settings.load_profile(
+    os.environ.get("HYPOTHESIS_PROFILE", "ci" if os.environ.get("CI") else "default")
+)

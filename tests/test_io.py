@@ -162,3 +162,72 @@ def test_read_demonstration_formats(tmp_path):
         read_demonstration(bad)
     with pytest.raises(dk.InvalidInputError, match="does not exist"):
         read_demonstration(tmp_path / "missing.csv")
+
+
+def _fuzz_models():
+    from test_manifold import T, orientation_demo
+
+    from dmpkit.rhythmic import RhythmicDMP
+
+    t = np.linspace(0, 4, 400)
+    spd = np.array([np.diag([1 + s, 2 - s]) for s in np.linspace(0, 1, T.size)])
+    return {
+        "quaternion": dk.DMP(10, space=dk.UnitQuaternion()).fit((T, orientation_demo())),
+        "spd": dk.DMP(10, space=dk.SPD(2)).fit((T, spd)),
+        "rhythmic": RhythmicDMP(10).fit(
+            dk.Trajectory(t, np.sin(2 * np.pi * t)[:, None]), period=1.0
+        ),
+    }
+
+
+_FUZZ = {}
+
+
+@pytest.mark.parametrize("kind", ["quaternion", "spd", "rhythmic"])
+@settings(max_examples=150, deadline=None, suppress_health_check=list(HealthCheck))
+@given(data=st.data())
+def test_fuzzed_manifold_and_rhythmic_models(kind, data):
+    if not _FUZZ:
+        _FUZZ.update(_fuzz_models())
+    model = _FUZZ[kind]
+    base = model.to_dict()
+    keys = [(k,) for k in base]
+    keys += [("hyperparameters", k) for k in base["hyperparameters"]]
+    keys += [("defaults", k) for k in base["defaults"]]
+    mutated = copy.deepcopy(base)
+    for _ in range(data.draw(st.integers(1, 3))):
+        path = data.draw(st.sampled_from(keys))
+        node = mutated
+        for key in path[:-1]:
+            node = node.get(key) if isinstance(node, dict) else None
+        if isinstance(node, dict):
+            node[path[-1]] = data.draw(json_values)
+    try:
+        loaded = _load_any(mutated)
+    except dk.ModelFormatError:
+        return
+    out = (
+        loaded.rollout(duration=2.0, dt=0.05)
+        if kind == "rhythmic"
+        else loaded.rollout(dt=loaded.duration / 20)
+    )
+    assert np.all(np.isfinite(out.y))
+
+
+def _load_any(data):
+    from dmpkit.io import manifold_from_dict, rhythmic_from_dict
+
+    if data.get("format") == "dmpkit.rhythmic_dmp":
+        return rhythmic_from_dict(data)
+    return manifold_from_dict(data)
+
+
+def test_absurd_times_are_rejected(model, tmp_path):
+    data = model.to_dict()
+    data["defaults"]["duration"] = 1e200
+    with pytest.raises(dk.ModelFormatError, match="duration"):
+        dmp_from_dict(data)
+    with pytest.raises(dk.InvalidInputError, match="duration"):
+        model.rollout(duration=1e12)
+    with pytest.raises(dk.InvalidInputError, match="dt"):
+        model.rollout(dt=1e-12)

@@ -53,6 +53,20 @@ def positive(value, name: str, *, allow_zero: bool = False) -> float:
     return v
 
 
+#: times dmpkit accepts, in seconds (durations, sample times, periods)
+MIN_SECONDS, MAX_SECONDS = 1e-9, 1e9
+
+
+def seconds(value, name: str) -> float:
+    """A time in seconds within [1e-9, 1e9] (beyond that, squares of it overflow or vanish)."""
+    v = positive(value, name)
+    if not MIN_SECONDS <= v <= MAX_SECONDS:
+        raise InvalidInputError(
+            f"{name} must lie between {MIN_SECONDS:g} and {MAX_SECONDS:g} s, got {v:g}"
+        )
+    return v
+
+
 def count(value, name: str, *, minimum: int = 1) -> int:
     """An integer of at least ``minimum``."""
     if isinstance(value, bool) or not isinstance(value, numbers.Integral):

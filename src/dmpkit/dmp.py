@@ -21,7 +21,7 @@ from collections.abc import Sequence
 import numpy as np
 
 from . import regression
-from ._checks import as_array, as_vector, choice, count, positive, weights_like
+from ._checks import as_array, as_vector, choice, count, positive, seconds, weights_like
 from .basis import GaussianBasis
 from .dynamics import FORMULATIONS, linear_map, response_table, transition
 from .errors import DmpkitWarning, InvalidInputError
@@ -200,6 +200,7 @@ class DMP:
                 raise InvalidInputError(
                     f"demonstrations[{j}] has {d.n_dims} dimensions, demonstrations[0] has {n_dims}"
                 )
+            seconds(d.duration, f"demonstrations[{j}] duration")
         starts = np.array([d.y[0] for d in demos])  # (J, D)
         goals = np.array([d.y[-1] for d in demos])  # (J, D)
         extent = max(d.extent for d in demos)
@@ -394,9 +395,9 @@ class DMP:
     def time_grid(self, duration=None, dt=None, end_time=None) -> np.ndarray:
         """Uniform grid ``0, dt, 2 dt, ...`` up to ``end_time`` (default: the duration)."""
         self._require_fitted()
-        duration = self.duration if duration is None else positive(duration, "duration")
-        dt = self.dt if dt is None else positive(dt, "dt")
-        end = duration if end_time is None else positive(end_time, "end_time")
+        duration = self.duration if duration is None else seconds(duration, "duration")
+        dt = self.dt if dt is None else seconds(dt, "dt")
+        end = duration if end_time is None else seconds(end_time, "end_time")
         n = int(math.floor(end / dt + 1e-7)) + 1
         if n < 2:
             raise InvalidInputError(f"dt={dt} is longer than the rollout ({end} s)")
@@ -464,7 +465,7 @@ class DMP:
         """
         self._require_fitted()
         n_dims = self.n_dims
-        duration = self.duration if duration is None else positive(duration, "duration")
+        duration = self.duration if duration is None else seconds(duration, "duration")
         start = self.start if start is None else as_vector(start, "start", n_dims)
         goal = self.goal if goal is None else as_vector(goal, "goal", n_dims)
         if start_velocity is None:  # keep the demonstration's scaled velocity tau * yd0

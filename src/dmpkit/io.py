@@ -93,6 +93,8 @@ def _number(value, name, kind):
     v = float(value)
     if not math.isfinite(v):
         raise ModelFormatError(f"{name} must be finite, got {value!r}")
+    if kind == "time" and not 1e-9 <= v <= 1e9:
+        raise ModelFormatError(f"{name} must lie between 1e-9 and 1e9 s, got {v!r}")
     if kind == "pos" and v <= 0:
         raise ModelFormatError(f"{name} must be positive, got {v}")
     if kind == "nonneg" and v < 0:
@@ -161,8 +163,8 @@ def dmp_from_dict(data) -> object:
         k: _array(_field(defaults, k, "defaults"), f"defaults.{k}", (n_dims,))
         for k in ("start", "goal", "start_velocity")
     }
-    duration = _number(_field(defaults, "duration", "defaults"), "defaults.duration", "pos")
-    dt = _number(_field(defaults, "dt", "defaults"), "defaults.dt", "pos")
+    duration = _number(_field(defaults, "duration", "defaults"), "defaults.duration", "time")
+    dt = _number(_field(defaults, "dt", "defaults"), "defaults.dt", "time")
     extent = _number(_field(defaults, "extent", "defaults"), "defaults.extent", "pos")
     if dt > duration * 1e6:
         raise ModelFormatError("defaults.dt is implausibly large relative to defaults.duration")
@@ -237,13 +239,16 @@ def rhythmic_from_dict(data):
         k: _number(_field(hyper, k, "hyperparameters"), f"hyperparameters.{k}", kind)
         for k, kind in (("alpha", "pos"), ("beta", "pos"), ("regularization", "nonneg"))
     }
-    dmp = RhythmicDMP(n_basis, **kwargs)
+    try:
+        dmp = RhythmicDMP(n_basis, **kwargs)
+    except InvalidInputError as exc:
+        raise ModelFormatError(f"invalid hyperparameters: {exc}") from None
     dmp._weights = _array(_field(data, "weights", "model"), "weights", (n_basis, n_dims))
     defaults = _field(data, "defaults", "model")
-    dmp.period = _number(_field(defaults, "period", "defaults"), "defaults.period", "pos")
+    dmp.period = _number(_field(defaults, "period", "defaults"), "defaults.period", "time")
     dmp.baseline = _array(_field(defaults, "baseline", "defaults"), "defaults.baseline", (n_dims,))
-    dmp.duration = _number(_field(defaults, "duration", "defaults"), "defaults.duration", "pos")
-    dmp.dt = _number(_field(defaults, "dt", "defaults"), "defaults.dt", "pos")
+    dmp.duration = _number(_field(defaults, "duration", "defaults"), "defaults.duration", "time")
+    dmp.dt = _number(_field(defaults, "dt", "defaults"), "defaults.dt", "time")
     dmp.extent = _number(_field(defaults, "extent", "defaults"), "defaults.extent", "pos")
     if dmp.dt > dmp.duration * 1e6:
         raise ModelFormatError("defaults.dt is implausibly large relative to defaults.duration")
@@ -355,7 +360,8 @@ def manifold_from_dict(data):
         _field(d, "start_velocity", "defaults"), "defaults.start_velocity", vshape
     )
     for key in ("duration", "dt", "extent"):
-        value = _number(_field(d, key, "defaults"), f"defaults.{key}", "pos")
+        kind = "pos" if key == "extent" else "time"
+        value = _number(_field(d, key, "defaults"), f"defaults.{key}", kind)
         setattr(dmp, key, value)
         setattr(inner, key, value)
     dmp._fitted = True

@@ -33,7 +33,7 @@ import math
 
 import numpy as np
 
-from ._checks import as_array, choice, positive
+from ._checks import as_array, choice, seconds
 from .errors import InvalidInputError
 from .spaces import (
     SO3,
@@ -364,7 +364,7 @@ class ManifoldDMP:
         self._require_fitted()
         start = self.start if start is None else self._point(start, "start")
         goal = self.goal if goal is None else self._point(goal, "goal")
-        duration = self.duration if duration is None else positive(duration, "duration")
+        duration = self.duration if duration is None else seconds(duration, "duration")
         if start_velocity is None:
             v0 = self.start_velocity * (self.duration / duration)
         else:
@@ -585,7 +585,7 @@ class ManifoldRunner:
         self._start = dmp.start if start is None else dmp._point(start, "start")
         self._g = dmp.goal if goal is None else dmp._point(goal, "goal")
         self._g_target = self._g
-        self.duration = dmp.duration if duration is None else positive(duration, "duration")
+        self.duration = dmp.duration if duration is None else seconds(duration, "duration")
         v0 = (
             dmp.start_velocity * (dmp.duration / self.duration)
             if start_velocity is None

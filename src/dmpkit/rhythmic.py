@@ -20,7 +20,7 @@ from functools import lru_cache
 import numpy as np
 
 from . import regression
-from ._checks import as_array, as_vector, count, positive, weights_like
+from ._checks import as_array, as_vector, count, positive, seconds, weights_like
 from .dynamics import ResponseTable, transition, zero_state_response
 from .errors import InvalidInputError
 from .trajectory import Trajectory
@@ -70,13 +70,7 @@ class PeriodicTable(ResponseTable):
         self.stiffness = float(stiffness)
         self.damping = float(damping)
         self.basis = basis
-        fastest = max(
-            float(
-                np.max(np.abs(np.linalg.eigvals(np.array([[0.0, 1.0], [-stiffness, -damping]]))))
-            ),
-            1.0,
-        )
-        spacing = min(TWO_PI / basis.n_basis / 12.0, 0.06 / fastest)
+        spacing = _periodic_spacing(stiffness, damping, basis.n_basis)
         n = int(math.ceil(TWO_PI / spacing))
         nodes = np.linspace(0.0, TWO_PI, n + 1)
         self.nodes = nodes
@@ -100,6 +94,13 @@ class PeriodicTable(ResponseTable):
     def sample_position(self, theta) -> np.ndarray:
         phi = np.mod(np.asarray(theta, dtype=float), TWO_PI)
         return self.interpolation_matrix(phi) @ self._pairs_pos
+
+
+def _periodic_spacing(stiffness, damping, n_basis) -> float:
+    """Node spacing of the periodic table: 12 nodes per basis, and fine enough for the system."""
+    a = np.array([[0.0, 1.0], [-stiffness, -damping]])
+    fastest = max(float(np.max(np.abs(np.linalg.eigvals(a)))), 1.0)
+    return min(TWO_PI / n_basis / 12.0, 0.06 / fastest)
 
 
 @lru_cache(maxsize=8)
@@ -203,8 +204,7 @@ class RhythmicDMP:
         self.alpha = positive(alpha, "alpha")
         self.beta = self.alpha / 4.0 if beta is None else positive(beta, "beta")
         self.regularization = positive(regularization, "regularization", allow_zero=True)
-        fastest = max(self.alpha, 1.0)  # the largest rate of the transformation system
-        nodes = TWO_PI / min(TWO_PI / self.n_basis / 12.0, 0.06 / fastest)
+        nodes = TWO_PI / _periodic_spacing(self.stiffness, self.damping, self.n_basis)
         if nodes * self.n_basis * 8 * 20 > 2 * 2**30:
             raise InvalidInputError(
                 f"n_basis={self.n_basis} with alpha={self.alpha} needs a periodic table larger "
@@ -268,7 +268,7 @@ class RhythmicDMP:
                 raise InvalidInputError(
                     f"demonstrations[{j}] has {d.n_dims} dimensions, not {n_dims}"
                 )
-            p = estimate_period(d) if period is None else positive(period, "period")
+            p = estimate_period(d) if period is None else seconds(period, "period")
             if d.duration < p * (1 - 1e-9):
                 raise InvalidInputError(
                     f"demonstrations[{j}] lasts {d.duration:.4g} s, shorter than one period ({p:.4g} s)"
@@ -299,7 +299,7 @@ class RhythmicDMP:
     def steady_state(self, phase=0.0, *, amplitude=1.0, baseline=None, period=None, weights=None):
         """Position and velocity on the periodic orbit at ``phase`` (radians): two (D,) arrays."""
         self._require_fitted()
-        tau = (self.period if period is None else positive(period, "period")) / TWO_PI
+        tau = (self.period if period is None else seconds(period, "period")) / TWO_PI
         g = self.baseline if baseline is None else as_vector(baseline, "baseline", self.n_dims)
         w = self._weights if weights is None else weights
         s = self.table.sample(np.array([float(phase)]))[0]  # (3, N)
@@ -356,9 +356,9 @@ class RhythmicDMP:
         """
         self._require_fitted()
         n = self.n_dims
-        duration = self.duration if duration is None else positive(duration, "duration")
-        dt = self.dt if dt is None else positive(dt, "dt")
-        period = self.period if period is None else positive(period, "period")
+        duration = self.duration if duration is None else seconds(duration, "duration")
+        dt = self.dt if dt is None else seconds(dt, "dt")
+        period = self.period if period is None else seconds(period, "period")
         tau = period / TWO_PI
         g = self.baseline if baseline is None else as_vector(baseline, "baseline", n)
         w = self._weights if weights is None else as_array(weights, "weights", ndim=2)
@@ -454,7 +454,7 @@ class RhythmicRunner:
         dmp._require_fitted()
         self.dmp = dmp
         self._n = dmp.n_dims
-        self._period = dmp.period if period is None else positive(period, "period")
+        self._period = dmp.period if period is None else seconds(period, "period")
         self._amp = dmp._amplitude(amplitude)
         self._g = (
             dmp.baseline.copy() if baseline is None else as_vector(baseline, "baseline", self._n)
@@ -495,7 +495,7 @@ class RhythmicRunner:
 
     @period.setter
     def period(self, value) -> None:
-        self._period = positive(value, "period")
+        self._period = seconds(value, "period")
         self._dt = None  # rebuild the propagator
 
     @property
@@ -543,7 +543,7 @@ class RhythmicRunner:
         from .runner import State
 
         if dt != self._dt or self._tau != self._period / TWO_PI:
-            self._dt = positive(dt, "dt")
+            self._dt = seconds(dt, "dt")
             self._tau = self._period / TWO_PI
             self._h = dt / self._tau
             self._phi_h = transition(self.dmp.stiffness, self.dmp.damping, self._h)

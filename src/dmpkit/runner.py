@@ -28,7 +28,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ._checks import as_array, as_vector, positive
+from ._checks import as_array, as_vector, positive, seconds
 from .couplings import Context, Coupling
 from .dynamics import polynomial_input_matrices, transition
 from .errors import InvalidInputError
@@ -101,7 +101,7 @@ class Runner:
         dmp._require_fitted()
         n = dmp.n_dims
         self.dmp = dmp
-        self.duration = dmp.duration if duration is None else positive(duration, "duration")
+        self.duration = dmp.duration if duration is None else seconds(duration, "duration")
         self._y0 = dmp.start.copy() if start is None else as_vector(start, "start", n).copy()
         g = dmp.goal.copy() if goal is None else as_vector(goal, "goal", n).copy()
         if start_velocity is None:
@@ -324,8 +324,8 @@ class Runner:
         :class:`~dmpkit.trajectory.Trajectory` including the initial state."""
         from .trajectory import Trajectory
 
-        dt = positive(dt, "dt")
-        end = self.duration if end_time is None else positive(end_time, "end_time")
+        dt = seconds(dt, "dt")
+        end = self.duration if end_time is None else seconds(end_time, "end_time")
         n = int(math.floor((end - self.t) / dt + 1e-7))
         states = [self.state] + [self.step(dt) for _ in range(n)]
         return Trajectory._trusted(
@@ -337,7 +337,7 @@ class Runner:
 
     # -- internals ----------------------------------------------------------------------
     def _set_dt(self, dt):
-        dt = positive(dt, "dt")
+        dt = seconds(dt, "dt")
         tau = self.duration
         h = dt / tau
         self._dt = dt

@@ -23,7 +23,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ._checks import as_vector, choice, positive
+from ._checks import as_vector, choice, positive, seconds
 from .errors import InvalidInputError
 from .trajectory import Trajectory
 
@@ -92,7 +92,7 @@ class Sequence:
             seg.duration = (
                 seg.dmp.duration
                 if seg.duration is None
-                else positive(seg.duration, f"segments[{k}].duration")
+                else seconds(seg.duration, f"segments[{k}].duration")
             )
         self.segments = items
         self.scheme = choice(scheme, "scheme", SCHEMES)
@@ -116,7 +116,7 @@ class Sequence:
         -------
         Trajectory, or (Trajectory, list of int)
         """
-        dt = positive(dt, "dt")
+        dt = seconds(dt, "dt")
         first = self.segments[0]
         y0 = first.dmp.start if start is None else as_vector(start, "start", self.n_dims)
         if start_velocity is None:

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ._checks import as_array, count
+from ._checks import as_array, count, seconds
 from .errors import InvalidInputError
 
 __all__ = ["Trajectory", "differentiate"]
@@ -264,9 +264,7 @@ class Trajectory:
         if n_samples is not None and dt is not None:
             raise InvalidInputError("give n_samples or dt, not both")
         if dt is not None:
-            from ._checks import positive
-
-            dt = positive(dt, "dt")
+            dt = seconds(dt, "dt")
             n = int(np.floor(self.duration / dt + 1e-9)) + 1
             t_new = self.t[0] + dt * np.arange(n)
         else:
