@@ -295,7 +295,8 @@ class UnitQuaternion(_Space):
             raise InvalidInputError(
                 f"{name} must be quaternions (w, x, y, z) of shape (..., 4), got {q.shape}"
             )
-        norm = np.linalg.norm(q, axis=-1)
+        with np.errstate(over="ignore"):  # huge components give inf: rejected just below
+            norm = np.linalg.norm(q, axis=-1)
         if np.any(norm < 1e-12):
             raise InvalidInputError(f"{name} contains a zero quaternion")
         if normalize:
