@@ -57,7 +57,24 @@ def test_final_velocity_bad_input(hit):
     dmp = dk.DMP(10, "final_velocity").fit(hit)
     with pytest.raises(dk.InvalidInputError, match="goal_velocity"):
         dmp.rollout(goal_velocity=[1.0])
-    with pytest.raises(dk.InvalidInputError, match="runner"):
-        dmp.runner()
     with pytest.raises(dk.InvalidInputError, match="final_velocity"):
         dk.DMP(10).fit(hit).rollout(goal_velocity=[1.0, 1.0])
+
+
+def test_runner_agrees_with_rollout_and_replans_goals(hit):
+    dmp = dk.DMP(50, "final_velocity").fit(hit)
+    out = dmp.rollout(dt=0.001, end_time=2.0)
+    run = dmp.runner()
+    states = [run.state] + [run.step(0.001) for _ in range(out.n_samples - 1)]
+    assert np.abs(np.array([s.y for s in states]) - out.y).max() < 1e-9
+    assert np.abs(np.array([s.yd for s in states]) - out.yd).max() < 1e-9
+    assert np.abs(np.array([s.ydd for s in states]) - out.ydd).max() < 1e-6
+    run = dmp.runner()
+    before = [run.step(0.001) for _ in range(400)]
+    run.set_goal([0.8, 0.5], goal_velocity=[1.0, -1.0])
+    after = [run.step(0.001) for _ in range(600)]
+    assert np.allclose(after[-1].y, [0.8, 0.5], atol=1e-9)
+    assert np.allclose(after[-1].yd, [1.0, -1.0], atol=1e-6)
+    # re-planning keeps position and velocity continuous
+    assert np.abs(after[0].y - before[-1].y).max() < 2e-3 * 0.001 * 1e3
+    assert np.abs(after[0].yd - before[-1].yd).max() < 0.05

@@ -608,8 +608,15 @@ class DMP:
         from .runner import Runner
 
         if self.formulation == "final_velocity":
-            raise InvalidInputError(
-                "the runner does not support formulation='final_velocity' yet; use rollout()"
+            from .final_velocity import FinalVelocityRunner
+
+            return FinalVelocityRunner(
+                self,
+                start=start,
+                goal=goal,
+                duration=duration,
+                start_velocity=start_velocity,
+                **kwargs,
             )
         return Runner(
             self, start=start, goal=goal, duration=duration, start_velocity=start_velocity, **kwargs

@@ -15,11 +15,13 @@ arrives at ``g`` with velocity ``g'`` at ``t = tau`` (to rounding).
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from .dynamics import ResponseTable, linear_map, transition
 
-__all__ = ["boundary_basis", "final_velocity_map", "BOUNDARY"]
+__all__ = ["boundary_basis", "final_velocity_map", "BOUNDARY", "FinalVelocityRunner"]
 
 #: boundary conditions of the moving goal, in the order of the map's columns
 BOUNDARY = ("start", "start_velocity", "start_acceleration", "goal", "goal_velocity")
@@ -89,3 +91,166 @@ def final_velocity_map(table: ResponseTable, t: np.ndarray, duration: float) -> 
             -table.stiffness * phi[:, 0, 1] - table.damping * phi[:, 1, 1]
         ) / duration
     return out.reshape(3 * n_t, n_c + 5)
+
+
+class FinalVelocityRunner:
+    """Closed-loop stepping of a ``final_velocity`` DMP.
+
+    A :class:`~dmpkit.runner.Runner` steps ``eps = y - g_m`` (goal 0, started at rest at 0) with
+    the exact propagator; the moving goal ``g_m`` is the quintic evaluated at the runner's
+    normalized time ``theta = -ln(x) / alpha_x``, so phase stopping (``step(dt, y=...)``) holds
+    the polynomial too. Setting ``goal`` (and ``goal_velocity``) re-plans the quintic from the
+    current ``(g_m, g_m', g_m'')`` to the new end conditions, so position, velocity and
+    acceleration stay continuous. After ``t = duration`` the goal rests at ``g`` as in
+    :meth:`DMP.rollout`.
+    """
+
+    def __init__(
+        self,
+        dmp,
+        start=None,
+        goal=None,
+        duration=None,
+        *,
+        start_velocity=None,
+        start_acceleration=None,
+        goal_velocity=None,
+        **kwargs,
+    ):
+        from ._checks import as_vector, seconds
+        from .runner import Runner
+
+        n = dmp.n_dims
+        self.dmp = dmp
+        self.duration = dmp.duration if duration is None else seconds(duration, "duration")
+        scale = dmp.duration / self.duration
+        y0 = dmp.start if start is None else as_vector(start, "start", n)
+        v0 = (
+            dmp.start_velocity * scale
+            if start_velocity is None
+            else as_vector(start_velocity, "start_velocity", n)
+        )
+        a0 = (
+            dmp.start_acceleration * scale**2
+            if start_acceleration is None
+            else as_vector(start_acceleration, "start_acceleration", n)
+        )
+        g = dmp.goal if goal is None else as_vector(goal, "goal", n)
+        gv = (
+            dmp.goal_velocity
+            if goal_velocity is None
+            else as_vector(goal_velocity, "goal_velocity", n)
+        )
+        zero = np.zeros(n)
+        self._inner = Runner(
+            dmp, start=zero, goal=zero, duration=self.duration, start_velocity=zero, **kwargs
+        )
+        self._alpha_x = dmp.alpha_phase
+        self._plan(0.0, np.stack([y0, v0, a0]), g, gv)
+        self._state = self._compose(self._inner.state)
+
+    def _plan(self, s0, start_state, goal, goal_velocity):
+        """Quintic over normalized time [s0, 1] from (p, p', p'') to (goal, goal_velocity, 0)."""
+        self._s0 = s0
+        self._span = max(1.0 - s0, 0.0) * self.duration  # seconds left
+        self._goal = np.array(goal, dtype=float)
+        self._goal_velocity = np.array(goal_velocity, dtype=float)
+        if self._span <= 0:
+            self._coef = None
+            return
+        span = self._span
+        bc = np.stack(
+            [
+                start_state[0],
+                start_state[1] * span,
+                start_state[2] * span**2,
+                self._goal,
+                self._goal_velocity * span,
+                np.zeros_like(self._goal),
+            ]
+        )
+        self._coef = _QUINTIC @ bc  # (6, D) monomial coefficients in u = (s - s0) / (1 - s0)
+
+    def _moving_goal(self, theta):
+        """g_m, g_m', g_m'' (per second) at normalized time theta (before the end)."""
+        u = min((theta - self._s0) / (1.0 - self._s0), 1.0)
+        p = np.array([1.0, u, u**2, u**3, u**4, u**5])
+        d1 = np.array([0.0, 1.0, 2 * u, 3 * u**2, 4 * u**3, 5 * u**4]) / self._span
+        d2 = np.array([0.0, 0.0, 2.0, 6 * u, 12 * u**2, 20 * u**3]) / self._span**2
+        return p @ self._coef, d1 @ self._coef, d2 @ self._coef
+
+    def _theta(self, state):
+        return -math.log(state.phase) / self._alpha_x
+
+    def _compose(self, s):
+        from .runner import State
+
+        theta = self._theta(s)
+        if theta <= 1.0 + 1e-12 and self._coef is not None:  # (theta from the phase: rounding)
+            g, gd, gdd = self._moving_goal(theta)
+            return State(s.t, s.phase, g + s.y, gd + s.yd, gdd + s.ydd)
+        # after the duration: the goal rests at g; its velocity became that of y - g
+        after = (theta - 1.0) if self._coef is not None else 0.0
+        from .dynamics import transition
+
+        phi = transition(self.dmp.stiffness, self.dmp.damping, after)
+        tau = self.duration
+        e = phi[0, 1] * tau * self._goal_velocity
+        v = phi[1, 1] * self._goal_velocity
+        a = (
+            (-self.dmp.stiffness * phi[0, 1] - self.dmp.damping * phi[1, 1])
+            / tau
+            * self._goal_velocity
+        )
+        return State(s.t, s.phase, self._goal + s.y + e, s.yd + v, s.ydd + a)
+
+    @property
+    def state(self):
+        return self._state
+
+    @property
+    def t(self) -> float:
+        return self._inner.t
+
+    @property
+    def done(self) -> bool:
+        return self._inner.done and self._theta(self._state) >= 1.0
+
+    @property
+    def goal(self) -> np.ndarray:
+        return self._goal.copy()
+
+    def set_goal(self, goal, goal_velocity=None) -> None:
+        """Re-plan the moving goal towards ``goal`` (and ``goal_velocity``) from now on."""
+        from ._checks import as_vector
+
+        n = self.dmp.n_dims
+        g = as_vector(goal, "goal", n)
+        gv = (
+            self._goal_velocity
+            if goal_velocity is None
+            else as_vector(goal_velocity, "goal_velocity", n)
+        )
+        theta = self._theta(self._state)
+        if theta >= 1.0 or self._coef is None:
+            self._goal, self._goal_velocity = g, gv
+            self._coef = None
+            return
+        now = np.stack(self._moving_goal(theta))
+        self._plan(theta, now, g, gv)
+
+    @goal.setter
+    def goal(self, value) -> None:
+        self.set_goal(value)
+
+    def step(self, dt: float, y=None):
+        """Advance by ``dt``; ``y`` (measured position) enables phase stopping."""
+        meas = None
+        if y is not None:
+            from ._checks import as_vector
+
+            y = as_vector(y, "y", self.dmp.n_dims)
+            meas = y - (self._state.y - self._inner.state.y)  # measured eps
+        s = self._inner.step(dt, y=meas)
+        self._state = self._compose(s)
+        return self._state

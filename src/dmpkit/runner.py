@@ -128,6 +128,7 @@ class Runner:
         self._alpha_x = dmp.alpha_phase
         self._alpha_g = dmp.alpha_goal
         self._pastor = dmp.formulation == "pastor"
+        self._direct = dmp.formulation == "final_velocity"  # u = f: no amplitude, no phase term
         if weights is None:
             self._weights = dmp.weights.copy()
         else:
@@ -395,6 +396,8 @@ class Runner:
         amp = g - self._y0
         if self._pastor:
             return np.vstack([self._stiffness * self._weights, -self._stiffness * amp])
+        if self._direct:
+            return np.vstack([self._weights, np.zeros((1, self._n))])
         return np.vstack([amp * self._weights, np.zeros((1, self._n))])
 
     def _combine(self):
@@ -467,7 +470,8 @@ class Runner:
         if self._pastor:
             f -= (self._stiffness * math.exp(-self._alpha_x * theta)) * amp
             return f
-        f *= amp
+        if not self._direct:
+            f *= amp
         return f
 
     def _reanchor(self, y, yd, start, goal):
