@@ -7,7 +7,8 @@ at ``t = tau``. With ``eps = y - g_m`` this is the ordinary transformation syste
 ``eps'' = -K eps - D eps' + f`` in normalized time, started at rest at 0 (the polynomial takes
 the start state). So ``y = g_m + sum_i w_i G_i(theta)`` with the tabulated responses ``G_i`` of
 :mod:`dmpkit.dynamics`, exactly. Past ``t = tau`` the moving goal stops at ``g`` (as in
-movement_primitives' DMPWithFinalVelocity) and the system settles there.
+movement_primitives' DMPWithFinalVelocity) and the system settles there; with ``g' != 0`` the
+acceleration therefore jumps by ``D g' / tau`` at ``t = tau``.
 
 The fit constrains ``eps(1) = eps'(1) = 0``, so every rollout, for any goal and final velocity,
 arrives at ``g`` with velocity ``g'`` at ``t = tau`` (to rounding).
