@@ -226,3 +226,15 @@ def test_no_warning_for_ordinary_ijspeert_fit(demo):
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         dk.DMP(20, "ijspeert").fit(demo)
+
+
+def test_trajectory_method_is_robust_to_measurement_noise(demo):
+    rng = np.random.default_rng(0)
+    noisy = demo.y + 1e-3 * demo.extent * rng.standard_normal(demo.y.shape)
+    errors = {}
+    for method in ("trajectory", "ridge"):
+        dmp = dk.DMP(50, method=method).fit(dk.Trajectory(demo.t, noisy))
+        errors[method] = relative_error(dmp.rollout().y, demo.y, demo.extent)
+    # fitting positions needs no second derivative of the noisy recording
+    assert errors["trajectory"] < 0.2 * errors["ridge"]
+    assert errors["trajectory"] < 5e-3
