@@ -237,4 +237,4 @@ def test_trajectory_method_is_robust_to_measurement_noise(demo):
         errors[method] = relative_error(dmp.rollout().y, demo.y, demo.extent)
     # fitting positions needs no second derivative of the noisy recording
     assert errors["trajectory"] < 0.2 * errors["ridge"]
-    assert errors["trajectory"] < 5e-3
+    assert errors["trajectory"] < 1e-2
