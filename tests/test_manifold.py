@@ -81,13 +81,9 @@ def test_sign_flipped_demonstration_is_made_continuous(quats):
 
 def test_ude_experiment_one_reaches_its_goal(tmp_path):
     """Ude et al. 2014, experiment 1: alpha_z=48, beta_z=12, alpha_x=2, N=25, tau=3.5."""
-    q0 = np.array([0.3717, -0.4993, -0.6162, 0.4825])
-    g = np.array([0.2471, 0.1797, 0.3182, -0.8974])
-    q0, g = q0 / np.linalg.norm(q0), g / np.linalg.norm(g)
-    t = np.linspace(0, 3.5, 700)
-    s = t / 3.5
-    shape = 10 * s**3 - 15 * s**4 + 6 * s**5
-    demo = quat_multiply(quat_exp(np.outer(shape, Q.log(q0, g))), q0)
+    from dmpkit.datasets import ude_experiment_1
+
+    t, demo, q0, g = ude_experiment_1()
     for formulation in ("ude", "goal_tangent"):
         dmp = dk.DMP(
             25, formulation, space=UnitQuaternion(), alpha=48.0, beta=12.0, alpha_phase=2.0

@@ -10,6 +10,7 @@ from pathlib import Path
 import numpy as np
 
 from .errors import DmpkitError
+from .plotting import save_figure
 
 DEMO_SHAPES = ("Angle", "GShape", "Sshape", "Worm", "heee", "Snake")
 
@@ -86,9 +87,7 @@ def cmd_demo(args) -> int:
             axes[1, k], [demo], [gen[i] for i in range(len(goals))], goals=goals, title="new goals"
         )
         progress.update(name)
-    fig.tight_layout()
-    fig.savefig(out / "lasa_demo.png", dpi=110)
-    plt.close(fig)
+    save_figure(plt, fig, out / "lasa_demo.png")
     obstacle_rows = _obstacle_demo(plt, out, args.n_basis)
     extra_rows = _rhythmic_and_sequence_demo(plt, out, args.n_basis)
     extra_rows += _orientation_demo(plt, out, args.n_basis)
@@ -155,9 +154,7 @@ def _obstacle_demo(plt, out, n_basis):
         ax.set_aspect("equal", adjustable="datalim")
         ax.tick_params(labelsize=7)
     axes[0].legend(fontsize=7, loc="upper right")
-    fig.tight_layout()
-    fig.savefig(out / "obstacles.png", dpi=110)
-    plt.close(fig)
+    save_figure(plt, fig, out / "obstacles.png")
     return rows
 
 
@@ -232,28 +229,29 @@ def _rhythmic_and_sequence_demo(plt, out, n_basis):
         ax3.scatter(*sg.goal, color="k", s=12)
     ax3.set_title("pick and place: 5 primitives", fontsize=9)
     ax3.legend(fontsize=7)
-    fig.tight_layout()
-    fig.savefig(out / "rhythmic_sequence.png", dpi=110)
-    plt.close(fig)
+    save_figure(plt, fig, out / "rhythmic_sequence.png")
     return rows
 
 
 def _orientation_demo(plt, out, n_basis):
     """Ude et al. 2014 experiment 1, and a pose demonstration generalized to a new goal pose."""
     from . import DMP
+    from .datasets import UDE_EXPERIMENT_1 as UDE
+    from .datasets import ude_experiment_1
     from .spaces import Pose, UnitQuaternion, quat_exp, quat_multiply
 
     sp = UnitQuaternion()
-    q0 = np.array([0.3717, -0.4993, -0.6162, 0.4825])
-    g = np.array([0.2471, 0.1797, 0.3182, -0.8974])
-    q0, g = q0 / np.linalg.norm(q0), g / np.linalg.norm(g)
-    t = np.linspace(0, 3.5, 700)
-    s = t / 3.5
-    shape = 10 * s**3 - 15 * s**4 + 6 * s**5
-    demo = quat_multiply(quat_exp(np.outer(shape, sp.log(q0, g))), q0)
+    t, demo, q0, g = ude_experiment_1()
     runs = {}
     for form in ("ude", "goal_tangent"):
-        dmp = DMP(25, form, space=sp, alpha=48.0, beta=12.0, alpha_phase=2.0).fit((t, demo))
+        dmp = DMP(
+            UDE["n_basis"],
+            form,
+            space=sp,
+            alpha=UDE["alpha"],
+            beta=UDE["beta"],
+            alpha_phase=UDE["alpha_phase"],
+        ).fit((t, demo))
         runs[form] = dmp.rollout(end_time=2 * 3.5, dt=0.005)
     rows = [
         (f"Ude experiment 1 ({f})", "final angle to g [rad]", float(sp.distance(r.y[-1], g)))
@@ -320,9 +318,7 @@ def _orientation_demo(plt, out, n_basis):
     ax4.set_xlabel("t [s]")
     ax4.set_title("pose DMP: orientation", fontsize=9)
     ax4.legend(fontsize=7)
-    fig.tight_layout()
-    fig.savefig(out / "orientation.png", dpi=110)
-    plt.close(fig)
+    save_figure(plt, fig, out / "orientation.png")
     return rows
 
 

@@ -17,7 +17,19 @@ import numpy as np
 from .errors import InvalidInputError
 from .trajectory import Trajectory
 
-__all__ = ["lasa", "lasa_names"]
+__all__ = ["lasa", "lasa_names", "ude_experiment_1", "UDE_EXPERIMENT_1"]
+
+#: Ude et al. 2014 (ICRA), experiment 1 as reproduced by others (REFERENCES.md section 4):
+#: DMP parameters, duration and the start and goal quaternions (w, x, y, z).
+UDE_EXPERIMENT_1 = {
+    "n_basis": 25,
+    "alpha": 48.0,
+    "beta": 12.0,
+    "alpha_phase": 2.0,
+    "duration": 3.5,
+    "start": (0.3717, -0.4993, -0.6162, 0.4825),
+    "goal": (0.2471, 0.1797, 0.3182, -0.8974),
+}
 
 
 @lru_cache(maxsize=1)
@@ -78,3 +90,27 @@ def lasa(name: str) -> list[Trajectory]:
             f"name must be a LASA shape, one of {', '.join(names)}; got {name!r}"
         )
     return [Trajectory(t, y) for t, y, _ in _load(name)]
+
+
+def ude_experiment_1(n_samples: int = 700):
+    """The orientation movement of Ude et al. 2014, experiment 1.
+
+    A minimum-jerk rotation about the fixed axis from ``UDE_EXPERIMENT_1["start"]`` to its
+    ``"goal"`` over 3.5 s (the published start and goal, normalized).
+
+    Returns
+    -------
+    t : ndarray, shape (n_samples,)
+    quaternions : ndarray, shape (n_samples, 4)
+    start, goal : ndarray, shape (4,)
+    """
+    from .spaces import UnitQuaternion, quat_exp, quat_multiply
+
+    q0 = np.array(UDE_EXPERIMENT_1["start"])
+    g = np.array(UDE_EXPERIMENT_1["goal"])
+    q0, g = q0 / np.linalg.norm(q0), g / np.linalg.norm(g)
+    t = np.linspace(0.0, UDE_EXPERIMENT_1["duration"], n_samples)
+    s = t / t[-1]
+    shape = 10 * s**3 - 15 * s**4 + 6 * s**5
+    quats = quat_multiply(quat_exp(np.outer(shape, UnitQuaternion().log(q0, g))), q0)
+    return t, quats, q0, g

@@ -23,7 +23,7 @@ import numpy as np
 from . import regression
 from ._checks import as_array, as_vector, choice, count, positive, seconds, weights_like
 from .basis import GaussianBasis
-from .dynamics import FORMULATIONS, linear_map, response_table, transition
+from .dynamics import FORMULATIONS, Gains, linear_map, response_table, transition
 from .errors import DmpkitWarning, InvalidInputError
 from .phase import DiscretePhase
 from .trajectory import Trajectory
@@ -36,7 +36,7 @@ METHODS = ("trajectory", "ridge", "lwr")
 _MAP_CACHE_SIZE = 8
 
 
-class DMP:
+class DMP(Gains):
     """Discrete DMP in Euclidean space.
 
     Parameters
@@ -119,16 +119,6 @@ class DMP:
         self._maps: OrderedDict = OrderedDict()
 
     # -- hyperparameter-derived quantities ---------------------------------------------
-    @property
-    def stiffness(self) -> float:
-        """``K = alpha * beta``."""
-        return self.alpha * self.beta
-
-    @property
-    def damping(self) -> float:
-        """``D = alpha``."""
-        return self.alpha
-
     @property
     def table(self):
         """The cached :class:`~dmpkit.dynamics.ResponseTable` of these hyperparameters."""

@@ -55,6 +55,20 @@ _CAP = 0.06  # node spacing at most _CAP / (fastest rate of the system)
 _MAX_TABLE_BYTES = 2 * 2**30  # refuse hyperparameters whose table would not fit comfortably
 
 
+class Gains:
+    """Mixin: ``K = alpha * beta`` and ``D = alpha`` from a model's ``alpha`` and ``beta``."""
+
+    @property
+    def stiffness(self) -> float:
+        """``K = alpha * beta``."""
+        return self.alpha * self.beta
+
+    @property
+    def damping(self) -> float:
+        """``D = alpha``."""
+        return self.alpha
+
+
 def transition(stiffness: float, damping: float, theta) -> np.ndarray:
     """State transition matrix ``expm(A theta)`` of ``[e, z]' = A [e, z]``, closed form.
 

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-__all__ = ["require_matplotlib", "plot_paths", "plot_profiles"]
+__all__ = ["require_matplotlib", "plot_paths", "plot_profiles", "save_figure"]
 
 
 def require_matplotlib():
@@ -15,6 +15,13 @@ def require_matplotlib():
     import matplotlib.pyplot as plt
 
     return plt
+
+
+def save_figure(plt, fig, path, dpi: int = 110) -> None:
+    """Lay out, write and close a figure."""
+    fig.tight_layout()
+    fig.savefig(path, dpi=dpi)
+    plt.close(fig)
 
 
 def plot_paths(ax, demos, rollouts, *, title=None, goals=None):

@@ -21,7 +21,7 @@ import numpy as np
 
 from . import regression
 from ._checks import as_array, as_vector, count, positive, seconds, weights_like
-from .dynamics import ResponseTable, transition, zero_state_response
+from .dynamics import Gains, ResponseTable, transition, zero_state_response
 from .errors import InvalidInputError
 from .trajectory import Trajectory
 
@@ -172,7 +172,7 @@ def estimate_period(traj: Trajectory, *, min_period: float | None = None) -> flo
     return float(res.x)
 
 
-class RhythmicDMP:
+class RhythmicDMP(Gains):
     """Periodic DMP learned from one or several periodic demonstrations.
 
     Parameters
@@ -211,14 +211,6 @@ class RhythmicDMP:
                 "than 2 GiB: use fewer basis functions or smaller gains"
             )
         self._weights = None
-
-    @property
-    def stiffness(self) -> float:
-        return self.alpha * self.beta
-
-    @property
-    def damping(self) -> float:
-        return self.alpha
 
     @property
     def table(self) -> PeriodicTable:

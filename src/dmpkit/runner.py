@@ -414,8 +414,6 @@ class Runner:
         self._amp = self._g_target - self._y0
         self._rest = np.zeros((3, n))
         self._rest[0] = self._g  # the state at rest at the goal
-        end = self._table.end_state @ self._coefficients(self._g)  # (2, D) at theta_end
-        self._end = np.vstack([end, self._kd @ end]) * self._scale  # forced part at theta_end
 
     def _forcing_table(self):
         """Hermite pairs of ``f = sum_i w_i b_i(theta)`` (times K for ``pastor``): (J-1, 4, D)."""
@@ -441,18 +439,8 @@ class Runner:
         )
 
     def _forced(self, theta: float) -> np.ndarray:
-        """Forced part of ``[y; yd; ydd]`` at ``theta`` (goal included in ``y``): (3, D)."""
-        if theta >= self._theta_end:
-            # beyond the table the forced part evolves homogeneously from its end state
-            ph = transition(self._stiffness, self._damping, theta - self._theta_end)
-            sc = self._scale[:, 0]
-            m = np.zeros((3, 3))
-            m[:2, :2] = ph
-            m[2, :2] = self._kd @ ph
-            m = (sc[:, None] * m) / sc[None, :]
-            out = m @ self._end
-            out[0] += self._g
-            return out
+        """Forced part of ``[y; yd; ydd]`` at ``theta <= theta_end`` (goal included in ``y``):
+        (3, D). Past the table's end the runner treats the whole state as homogeneous."""
         i, w = self._hermite(theta)
         return (w @ self._comb[i]).reshape(3, self._n)
 
