@@ -61,6 +61,22 @@ def bench_dmpkit(t, y):
         dk.DMP(N_BASIS).fit(dk.Trajectory(grids[k[0]], y))
 
     res["fit"] = median_time(fit_new_grid)
+    # non-uniform grids (every sample time jittered by up to 40 % of the step), new every call
+    step = t[1] - t[0]
+    jittered = []
+    for _ in range(64):
+        tj = t.copy()
+        tj[1:-1] += 0.4 * step * rng.uniform(-1, 1, t.size - 2)
+        jittered.append(tj)
+
+    def fit_jittered():
+        k[0] = (k[0] + 1) % len(jittered)
+        dk.DMP(N_BASIS).fit(dk.Trajectory(jittered[k[0]], y))
+
+    res["fit_jittered"] = median_time(fit_jittered)
+    # seven demonstrations of different durations fitted jointly
+    seven = [dk.Trajectory(g, y) for g in grids[:7]]
+    res["fit_seven"] = median_time(lambda: dk.DMP(N_BASIS).fit(seven))
     dmp = dk.DMP(N_BASIS).fit(dk.Trajectory(t, y))
     res["rollout"] = median_time(lambda: dmp.rollout())
     durations = iter(np.linspace(1.0, 2.0, 100000))
@@ -332,6 +348,11 @@ def report(ours, mp, pd, obst, pose):
         "",
         "| operation | time | note |",
         "|---|---|---|",
+        f"| fit on a non-uniform time grid (sample times jittered by up to 40 %), new every call | "
+        f"{fmt(ours['fit_jittered'])} | {ratio(mp.get('fit'), ours['fit_jittered'])} faster than "
+        f"movement_primitives' imitate (uniform grid) |",
+        f"| fit of 7 demonstrations of different durations jointly | {fmt(ours['fit_seven'])} | "
+        f"{fmt(ours['fit_seven'] / 7)} per demonstration |",
         f"| rollout with a new duration every call (linear map rebuilt) | {fmt(ours['rollout_new_duration'])} | "
         f"{ratio(mp.get('rollout'), ours['rollout_new_duration'])} faster than movement_primitives' open_loop |",
         f"| step with the goal filter active | {fmt(ours['step_goal_filter'])} | "

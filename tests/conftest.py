@@ -10,14 +10,20 @@ def minimum_jerk(t, start, goal):
     return start + np.outer(shape, np.asarray(goal) - np.asarray(start))
 
 
+def smooth_positions(t, duration=1.5, dims=3):
+    """Minimum jerk plus a sum of sines at times ``t`` in ``[0, duration]``: (T, dims)."""
+    s = t / duration
+    bump = np.sin(np.pi * s) ** 2  # zero value and slope at both ends
+    shape = 10 * s**3 - 15 * s**4 + 6 * s**5
+    y = np.outer(shape, np.linspace(0.4, -0.2, dims))
+    y += 0.08 * bump[:, None] * np.sin(np.outer(2 * np.pi * s, np.arange(1, dims + 1)) + 0.3)
+    return y
+
+
 def smooth_demo(n=1000, duration=1.5, dims=3):
     """Minimum jerk plus a sum of sines: a smooth 3-D reach that starts and ends at rest."""
     t = np.linspace(0.0, duration, n)
-    s = t / duration
-    bump = np.sin(np.pi * s) ** 2  # zero value and slope at both ends
-    y = minimum_jerk(t, np.zeros(dims), np.linspace(0.4, -0.2, dims))
-    y += 0.08 * bump[:, None] * np.sin(np.outer(2 * np.pi * s, np.arange(1, dims + 1)) + 0.3)
-    return dk.Trajectory(t, y)
+    return dk.Trajectory(t, smooth_positions(t, duration, dims))
 
 
 @pytest.fixture

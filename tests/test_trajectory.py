@@ -4,7 +4,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 import dmpkit as dk
-from dmpkit.trajectory import differentiate
+from dmpkit.trajectory import differentiate, local_cubic
 
 
 def test_derivatives_of_smooth_signal_on_nonuniform_grid():
@@ -81,3 +81,46 @@ def test_derivatives_are_exact_for_cubics(n, dims, scale):
     yd, ydd = differentiate(t, y)
     assert np.allclose(yd, np.outer(3 * t**2 / scale**3, coef), rtol=1e-6, atol=1e-8 / scale)
     assert np.allclose(ydd, np.outer(6 * t / scale**3, coef), rtol=1e-5, atol=1e-6 / scale**2)
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    st.integers(min_value=4, max_value=80),
+    st.integers(min_value=1, max_value=3),
+    st.floats(min_value=1e-3, max_value=1e3),
+    st.integers(min_value=0, max_value=2**31 - 1),
+)
+def test_local_cubic_reproduces_cubics_on_any_grid(n, dims, scale, seed):
+    rng = np.random.default_rng(seed)
+    t = scale * np.sort(rng.uniform(0, 1, n))
+    t = t[np.concatenate([[True], np.diff(t) > 1e-6 * scale])]  # strictly increasing
+    if t.size < 4:
+        return
+    coef = rng.standard_normal((4, dims))
+    cubic = lambda s: np.stack([np.polyval(coef[:, k], s / scale) for k in range(dims)], 1)  # noqa: E731
+    x = np.linspace(t[0], t[-1], 37)
+    assert np.allclose(
+        local_cubic(t, cubic(t), x), cubic(x), rtol=0, atol=1e-7 * np.abs(coef).sum()
+    )
+    assert np.allclose(
+        local_cubic(t, cubic(t), t), cubic(t), rtol=0, atol=1e-12 * np.abs(coef).sum()
+    )
+
+
+def test_local_cubic_error_falls_with_the_fourth_power_of_the_sample_time():
+    errors = []
+    for n in (50, 100, 200):
+        t = np.linspace(0, 1, n)  # a non-uniform grid: every step jittered by up to 30 %
+        t[1:-1] += 0.3 / (n - 1) * np.random.default_rng(n).uniform(-1, 1, n - 2)
+        x = np.linspace(0, 1, 1001)
+        errors.append(
+            np.max(np.abs(local_cubic(t, np.sin(5 * t)[:, None], x)[:, 0] - np.sin(5 * x)))
+        )
+    assert errors[1] < errors[0] / 10 and errors[2] < errors[1] / 10, errors  # 16 for h^4
+
+
+def test_local_cubic_with_three_samples_is_the_parabola():
+    t = np.array([0.0, 0.3, 1.0])
+    y = (t**2 - t + 2)[:, None]
+    x = np.linspace(0, 1, 11)
+    assert np.allclose(local_cubic(t, y, x)[:, 0], x**2 - x + 2, atol=1e-14)

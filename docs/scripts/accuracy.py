@@ -63,6 +63,21 @@ def ours_by_tau(factor, n_basis=50):
     return err(out.y, demo_function(out.t / factor))
 
 
+def ours_by_method(method, case, n_basis=50):
+    """Error of a fit from a recording of the demonstration, against the exact movement."""
+    rng = np.random.default_rng(0)
+    n = 100 if case == "100 samples" else 1000
+    t = np.linspace(0, DURATION, n)
+    if case == "non-uniform":  # every sample time jittered by up to 40 % of the step
+        t[1:-1] += 0.4 * DURATION / (n - 1) * rng.uniform(-1, 1, n - 2)
+    y = demo_function(t)
+    if case == "noise 0.1 %":
+        y = y + 1e-3 * extent() * rng.standard_normal(y.shape)
+    dmp = dk.DMP(n_basis, method=method).fit(dk.Trajectory(t, y))
+    dense = np.linspace(0, DURATION, 3001)
+    return err(dmp.rollout(t=dense).y, demo_function(dense))
+
+
 def mp_available():
     try:
         import movement_primitives.dmp  # noqa: F401
@@ -139,6 +154,22 @@ def main():
             row += f" {mp_run(dt=0.001 * f, factor=f):.2e} |"
         row += f" {seed_tau[f]} |"
         lines.append(row)
+    cases = ("clean", "100 samples", "non-uniform", "noise 0.1 %")
+    lines += [
+        "",
+        "## By learning method (50 basis functions, error on a dense grid against the exact "
+        "movement)",
+        "",
+        "Recordings of the same movement: 1000 uniform samples; 100 samples; 1000 samples at "
+        "jittered times; 1000 samples with Gaussian noise of 0.1 % of the extent.",
+        "",
+        "| method | " + " | ".join(cases) + " |",
+        "|---|" + "---|" * len(cases),
+    ]
+    for method in ("trajectory", "ridge", "lwr"):
+        lines.append(
+            f"| {method} | " + " | ".join(f"{ours_by_method(method, c):.2e}" for c in cases) + " |"
+        )
     lines += [
         "",
         "dmpkit's error does not change with dt or duration: rollouts are the exact solution of the",

@@ -20,10 +20,10 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from . import regression
+from . import fitting, regression
 from ._checks import as_array, as_vector, choice, count, positive, seconds, weights_like
 from .basis import GaussianBasis
-from .dynamics import FORMULATIONS, Gains, linear_map, response_table, transition
+from .dynamics import FORMULATIONS, Gains, linear_map, response_table
 from .errors import DmpkitWarning, InvalidInputError
 from .phase import DiscretePhase
 from .trajectory import Trajectory
@@ -174,6 +174,16 @@ class DMP(Gains):
         Several demonstrations may differ in duration, sampling rate and start/goal; they are
         fitted jointly in normalized time (one set of weights for all).
 
+        With ``method="trajectory"`` (the default) the weights minimize the mean over the
+        demonstrations of ``int_0^1 |y_w(theta) - y_j(theta)|^2 dtheta``, the squared distance
+        between the exact rollout from each demonstration's start, start velocity and goal and
+        the demonstration itself, integrated over normalized time by a fixed quadrature (see
+        :mod:`dmpkit.fitting`). Every demonstration counts the same, whatever its length and
+        sampling rate, and the result does not depend on the time grid beyond the ``O(h^4)``
+        error of interpolating between samples. ``"ridge"`` and ``"lwr"`` regress the forcing
+        target computed from the demonstration's velocities and accelerations, sample by
+        sample (Ijspeert et al. 2013, Eq. 2.9 and 2.14).
+
         Parameters
         ----------
         demonstrations : Trajectory or sequence of Trajectory
@@ -202,7 +212,7 @@ class DMP(Gains):
         if self.formulation == "final_velocity":
             w = self._fit_final_velocity(demos)
         elif self.method == "trajectory":
-            w = self._fit_trajectory(demos, amplitude)
+            w = self._fit_trajectory(demos)
         else:
             w = self._fit_forcing(demos, amplitude)
         if self.formulation == "ijspeert":
@@ -228,28 +238,15 @@ class DMP(Gains):
 
     def _fit_final_velocity(self, demos):
         """Least squares on ``y - g_m`` with ``eps(1) = eps'(1) = 0`` (see final_velocity)."""
-        from .final_velocity import boundary_basis
-
-        table = self.table
         k_b = self.n_basis
-        n_dims = demos[0].n_dims
-        gram = np.zeros((k_b, k_b))
-        rhs = np.zeros((k_b, n_dims))
-        for demo in demos:
-            tau = demo.duration
-            theta = (demo.t - demo.t[0]) / tau
-            basis = table.sample_position(theta)[:, :k_b]  # (T, N)
-            bc = np.stack([demo.y[0], demo.yd[0], demo.ydd[0], demo.y[-1], demo.yd[-1]])  # (5, D)
-            moving_goal = boundary_basis(theta, tau)[0] @ bc  # (T, D)
-            gram += basis.T @ basis
-            rhs += basis.T @ (demo.y - moving_goal)
-        end = table.sample(np.array([1.0]))[0, :2, :k_b]  # (2, N): eps(1), eps'(1) per basis
+        gram, rhs = fitting.final_velocity_normal_equations(self._trajectory_fit(), demos)
+        end = self.table.sample(np.array([1.0]))[0, :2, :k_b]  # (2, N): eps(1), eps'(1)
         scale = np.trace(gram) / k_b
         kkt = np.zeros((k_b + 2, k_b + 2))
         kkt[:k_b, :k_b] = gram + self.regularization * scale * np.eye(k_b)
         kkt[:k_b, k_b:] = end.T * scale
         kkt[k_b:, :k_b] = end * scale
-        sol = np.linalg.lstsq(kkt, np.vstack([rhs, np.zeros((2, n_dims))]), rcond=None)[0]
+        sol = np.linalg.lstsq(kkt, np.vstack([rhs, np.zeros((2, rhs.shape[1]))]), rcond=None)[0]
         return np.ascontiguousarray(sol[:k_b])
 
     def _check_amplitude(self, amplitude, extent):
@@ -270,55 +267,16 @@ class DMP(Gains):
             return np.broadcast_to(amplitude.mean(axis=0), (self.n_basis, amplitude.shape[1]))
         return None
 
-    def _fit_trajectory(self, demos, amplitude):
-        """Least squares between demonstration positions and the exact rollout's positions.
+    def _trajectory_fit(self) -> fitting.TrajectoryFit:
+        return fitting.trajectory_fit(
+            self.stiffness, self.damping, self.n_basis, self.alpha_phase, self.regularization
+        )
 
-        The rollout is ``y = g + Phi_00 e0 + Phi_01 z0 + P @ c`` (see
-        :func:`~dmpkit.dynamics.linear_map`); with the forcing coefficients ``c`` linear in
-        the weights this is a linear least-squares problem in ``w``.
-        """
-        table = self.table
-        k_b = self.n_basis
-        n_c = k_b + 1
-        stiffness = self.stiffness
-        n_dims = demos[0].n_dims
-        pastor = self.formulation == "pastor"
-        gram = np.zeros((k_b, k_b) if pastor else (n_dims, k_b, k_b))
-        rhs = np.zeros((k_b, n_dims) if pastor else (n_dims, k_b))
-        for demo, amp in zip(demos, amplitude, strict=True):
-            tau = demo.duration
-            theta = (demo.t - demo.t[0]) / tau
-            n_t = theta.shape[0]
-            # two products give every inner product the normal equations need
-            pos = table.sample_position(theta)  # (T, N + 1)
-            rest = np.empty((n_t, n_dims + 3))  # [Phi_00, Phi_01, 1, y]
-            rest[:, 0:2] = transition(stiffness, self.damping, theta)[:, 0, :]
-            rest[:, 2] = 1.0
-            rest[:, 3:] = demo.y
-            bases = pos[:, :k_b]
-            prod = np.concatenate([bases.T @ pos, bases.T @ rest], axis=1)  # (N, N + 1 + 3 + D)
-            bb = prod[:, :k_b]
-            y0, g = demo.y[0], demo.y[-1]
-            e0 = y0 - g
-            z0 = tau * demo.start_velocity
-            # B^T (y - [p_x, Phi_00, Phi_01, 1] @ [-K (g - y0), e0, z0, g]): the known part of
-            # the rollout (the phase term only in the pastor form) in one small product
-            if pastor:
-                proj = prod[:, n_c + 3 :] - prod[:, k_b : n_c + 3] @ np.stack(
-                    [-stiffness * amp, e0, z0, g]
-                )
-            else:
-                proj = prod[:, n_c + 3 :] - prod[:, n_c : n_c + 3] @ np.stack([e0, z0, g])
-            if pastor:
-                gram += stiffness**2 * bb
-                rhs += stiffness * proj
-            else:
-                gram += (amp**2)[:, None, None] * bb
-                rhs += amp[:, None] * proj.T
-        if pastor:
-            return regression.ridge_normal(gram, rhs, self.regularization, self._prior(amplitude))
-        w = regression.ridge_normal(gram, rhs[:, :, None], self.regularization)[:, :, 0]
-        return np.ascontiguousarray(w.T)
+    def _fit_trajectory(self, demos):
+        """Least squares between the demonstrations and the exact rollout (see fitting)."""
+        if self.formulation == "pastor":
+            return fitting.fit_pastor(self._trajectory_fit(), demos, self.stiffness)
+        return fitting.fit_ijspeert(self._trajectory_fit(), demos)
 
     def _fit_forcing(self, demos, amplitude):
         """Regression on the forcing target (Ijspeert 2013 Eq. 2.9; Pastor 2009)."""

@@ -6,9 +6,11 @@ about DMPs. Shapes: ``T`` samples, ``K`` regressors, ``D`` output dimensions.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
-__all__ = ["ridge_normal", "ridge", "locally_weighted"]
+__all__ = ["ridge_normal", "ridge", "ridge_operator", "locally_weighted"]
 
 
 def ridge_normal(gram, rhs, regularization: float, prior=None) -> np.ndarray:
@@ -56,6 +58,42 @@ def ridge(design, target, regularization: float, prior=None) -> np.ndarray:
     target : ndarray, shape (T, D)
     """
     return ridge_normal(design.T @ design, design.T @ target, regularization, prior)
+
+
+def ridge_operator(design, weights, regularization: float):
+    """The linear maps of weighted ridge regression, for solving many right-hand sides.
+
+    The minimizer of ``sum_q weights_q |design_q @ w - y_q|^2 + lam |w - w0|^2`` with
+    ``lam = regularization * trace(A^T W A) / K`` (as in :func:`ridge_normal`) is
+    ``w = solve @ y + prior @ w0``. Both maps come from a QR factorization of the stacked
+    ``[sqrt(W) A; sqrt(lam) I]``, which avoids squaring the condition number the way the
+    normal equations do; without regularization, from the pseudo-inverse (least-norm
+    solution).
+
+    Parameters
+    ----------
+    design : ndarray, shape (Q, K)
+    weights : ndarray, shape (Q,)
+        Non-negative weights of the rows (quadrature weights, for instance).
+    regularization : float
+        Relative ridge strength (``>= 0``).
+
+    Returns
+    -------
+    solve : ndarray, shape (K, Q)
+    prior : ndarray, shape (K, K)
+    """
+    from scipy.linalg import solve_triangular
+
+    n_rows, k = design.shape
+    root = np.sqrt(weights)
+    scaled = root[:, None] * design  # (Q, K)
+    lam = regularization * float(np.sum(scaled * scaled)) / k
+    if lam <= 0:
+        return np.linalg.pinv(scaled) * root, np.zeros((k, k))
+    q, r = np.linalg.qr(np.vstack([scaled, math.sqrt(lam) * np.eye(k)]))  # reduced QR
+    maps = solve_triangular(r, q.T)  # (K, Q + K) = R^-1 Q^T
+    return maps[:, :n_rows] * root, maps[:, n_rows:] * math.sqrt(lam)
 
 
 def locally_weighted(psi, s, target, prior=None) -> np.ndarray:

@@ -14,7 +14,7 @@ import numpy as np
 from ._checks import as_array, count, seconds
 from .errors import InvalidInputError
 
-__all__ = ["Trajectory", "differentiate"]
+__all__ = ["Trajectory", "differentiate", "local_cubic"]
 
 _START_ROWS: dict = {}  # window -> (uniform offsets, derivative row) for start velocities
 
@@ -70,6 +70,43 @@ def differentiate(t: np.ndarray, y: np.ndarray, window: int = 5, degree: int = 3
     else:
         ydd = np.zeros_like(yd)
     return yd, ydd
+
+
+def local_cubic(t: np.ndarray, y: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """Positions at times ``x`` from the cubic through the four samples around each time.
+
+    For ``x`` in ``[t[k], t[k+1]]`` the interpolant is the cubic through ``t[k-1] .. t[k+2]``
+    (the window shifted inwards at both ends; a quadratic when ``T == 3``), evaluated in
+    Newton form from divided differences. It reproduces cubics exactly, passes through every
+    sample, has error ``O(h^4)`` for smooth movements and works on non-uniform time grids.
+
+    Parameters
+    ----------
+    t : ndarray, shape (T,)
+        Strictly increasing sample times, ``T >= 3``.
+    y : ndarray, shape (T, D)
+        Positions.
+    x : ndarray, shape (Q,)
+        Query times in ``[t[0], t[-1]]``.
+
+    Returns
+    -------
+    ndarray, shape (Q, D)
+    """
+    n = t.shape[0]
+    order = min(4, n)
+    start = np.searchsorted(t, x, side="right") - order // 2  # first sample of each window
+    start = np.minimum(np.maximum(start, 0), n - order)
+    level = y.T.copy()  # (D, T): long contiguous rows for the differences below
+    diffs = [level]
+    for k in range(1, order):
+        level = (level[:, 1:] - level[:, :-1]) / (t[k:] - t[:-k])
+        diffs.append(level)
+    out = diffs[-1].take(start, axis=1)  # (D, Q), Horner on the Newton form
+    for k in range(order - 2, -1, -1):
+        out *= x - t[start + k]
+        out += diffs[k].take(start, axis=1)
+    return out.T
 
 
 class Trajectory:
@@ -222,7 +259,8 @@ class Trajectory:
     @property
     def extent(self) -> float:
         """Largest range of the positions over any dimension (the movement's size)."""
-        return float(np.max(self.y.max(axis=-2) - self.y.min(axis=-2)))
+        rows = np.ascontiguousarray(np.swapaxes(self.y, -1, -2))  # reductions along rows: fast
+        return float(np.max(rows.max(axis=-1) - rows.min(axis=-1)))
 
     def __len__(self) -> int:
         return self.n_samples
