@@ -74,6 +74,16 @@ def bench_dmpkit(t, y):
         dk.DMP(N_BASIS).fit(dk.Trajectory(jittered[k[0]], y))
 
     res["fit_jittered"] = median_time(fit_jittered)
+    # the one-time cost per hyperparameters: response table and fit operator built anew
+    from dmpkit.dynamics import response_table
+    from dmpkit.fitting import trajectory_fit
+
+    def fit_cold():
+        response_table.cache_clear()
+        trajectory_fit.cache_clear()
+        dk.DMP(N_BASIS).fit(dk.Trajectory(t, y))
+
+    res["fit_cold"] = median_time(fit_cold, repeat=5, number=1)
     # seven demonstrations of different durations fitted jointly
     seven = [dk.Trajectory(g, y) for g in grids[:7]]
     res["fit_seven"] = median_time(lambda: dk.DMP(N_BASIS).fit(seven))
@@ -351,6 +361,8 @@ def report(ours, mp, pd, obst, pose):
         f"| fit on a non-uniform time grid (sample times jittered by up to 40 %), new every call | "
         f"{fmt(ours['fit_jittered'])} | {ratio(mp.get('fit'), ours['fit_jittered'])} faster than "
         f"movement_primitives' imitate (uniform grid) |",
+        f"| first fit with new hyperparameters (response table and fit operator built, once) | "
+        f"{fmt(ours['fit_cold'])} | then cached (16 tables, 8 operators) |",
         f"| fit of 7 demonstrations of different durations jointly | {fmt(ours['fit_seven'])} | "
         f"{fmt(ours['fit_seven'] / 7)} per demonstration |",
         f"| rollout with a new duration every call (linear map rebuilt) | {fmt(ours['rollout_new_duration'])} | "
