@@ -289,3 +289,62 @@ def test_manifold_runner_agrees_with_rollout(quats, space):
     assert np.abs(np.array([s.y for s in states]) - out.y).max() < 1e-9
     assert np.abs(np.array([s.yd for s in states]) - out.yd).max() < 1e-9
     assert np.abs(np.array([s.ydd for s in states]) - out.ydd).max() < 1e-7
+
+
+def _expm_block_reference(u, ud, udd):
+    """exp(U) and its time derivatives from one exponential of a block Toeplitz matrix."""
+    from scipy.linalg import expm
+
+    n = u.shape[-1]
+    zero = np.zeros_like(u)
+    e = expm(np.block([[u, ud, udd / 2], [zero, u, ud], [zero, zero, u]]))
+    return e[:n, :n], e[:n, n : 2 * n], 2 * e[:n, 2 * n :]
+
+
+@settings(max_examples=150, deadline=None)
+@given(
+    st.integers(min_value=1, max_value=4),
+    st.floats(min_value=-8, max_value=0.7),
+    st.sampled_from([None, 0.0, 1e-13, 1e-8, 1e-3, 0.05, 0.2]),
+    st.integers(min_value=0, max_value=2**31 - 1),
+)
+def test_matrix_exponential_derivatives_match_the_block_formula(n, log_scale, gap, seed):
+    from dmpkit.spaces import expm_symmetric_derivative_inverse, expm_symmetric_derivatives
+
+    rng = np.random.default_rng(seed)
+    lam = rng.standard_normal(n) * 10.0**log_scale
+    if gap is not None and n > 1:  # (nearly) repeated eigenvalues, the delicate case
+        lam[1:] = lam[0] + gap * np.arange(1, n)
+    q = np.linalg.qr(rng.standard_normal((n, n)))[0]
+    u = q @ np.diag(lam) @ q.T
+    u = 0.5 * (u + u.T)
+    ud, udd = (0.5 * (m + m.T) for m in rng.standard_normal((2, n, n)))
+    got = expm_symmetric_derivatives(u, ud, udd)
+    # rounding relative to the size of the terms (they may cancel in d2/dt2)
+    size = n * np.exp(lam.max()) * (1 + np.abs(ud).max() + np.abs(udd).max()) ** 2
+    for a, b in zip(got, _expm_block_reference(u, ud, udd), strict=True):
+        assert np.abs(a - b).max() <= 1e-12 * size
+    cond = np.exp(np.ptp(lam))  # the inverse divides by divided differences down to e^min(l)
+    back = expm_symmetric_derivative_inverse(u, got[1])
+    assert np.abs(back - ud).max() <= 1e-12 * cond * np.abs(ud).max()
+
+
+def test_spd_velocities_and_accelerations_are_exact_at_any_dt():
+    demo = spd_demo()
+    dmp = dk.DMP(30, space=SPD(3)).fit((T, demo))
+    fine = dmp.rollout(dt=1e-4)
+    coarse = dmp.rollout(dt=0.1)
+    idx = np.rint(coarse.t / 1e-4).astype(int)
+    scale = np.abs(fine.ydd).max()
+    assert np.abs(coarse.ydd - fine.ydd[idx]).max() < 1e-10 * scale  # no finite differences
+    ydd_fd = np.gradient(fine.yd, fine.t, axis=0)
+    assert np.abs(ydd_fd - fine.ydd)[2:-2].max() < 1e-3 * scale  # as for Euclidean DMPs
+    # start velocity given in the space (dX/dt) is reproduced exactly
+    v0 = np.array([[0.5, 0.1, 0.0], [0.1, -0.2, 0.3], [0.0, 0.3, 0.4]])
+    out = dmp.rollout(start_velocity=v0, dt=0.01)
+    assert np.abs(out.yd[0] - v0).max() < 1e-12
+    # the runner reports the same accelerations as the rollout
+    run = dmp.runner()
+    steps = [run.step(0.01) for _ in range(50)]
+    ref = dmp.rollout(dt=0.01)
+    assert np.abs(np.array([s.ydd for s in steps]) - ref.ydd[1:51]).max() < 1e-8 * scale

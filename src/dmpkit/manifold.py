@@ -23,8 +23,9 @@ Formulations
     ridge regression on the forcing target. It is provided for comparison with the literature.
 
 Velocities: angular velocities and accelerations in the world frame for rotations (so
-``omega = J_l(r) dr/dt`` with ``J_l`` the left Jacobian of SO(3)); ``dX/dt`` (and a numerical
-``d^2X/dt^2``) for SPD; ``[v, omega]`` for poses.
+``omega = J_l(r) dr/dt`` with ``J_l`` the left Jacobian of SO(3)); ``dX/dt`` and ``d^2X/dt^2``
+for SPD, exact from the tangent derivatives by the Daleckii-Krein formulas
+(:func:`~dmpkit.spaces.expm_symmetric_derivatives`); ``[v, omega]`` for poses.
 """
 
 from __future__ import annotations
@@ -42,9 +43,12 @@ from .spaces import (
     Pose,
     UnitQuaternion,
     _sym_fn,
+    expm_symmetric_derivative_inverse,
+    expm_symmetric_derivatives,
     left_jacobian,
     left_jacobian_rate,
     make_sign_continuous,
+    mandel,
     quat_conjugate,
     quat_exp,
     quat_log,
@@ -266,7 +270,7 @@ class ManifoldDMP:
             return left_jacobian(r) @ rd
         if isinstance(sp, Pose):
             return np.concatenate([rd[:3], left_jacobian(r[3:]) @ rd[3:]])
-        return self._spd_rates(r[None], rd[None], goal)[0][0]
+        return self._spd_rates(r, rd, np.zeros_like(rd), goal)[0]
 
     def _tangent_velocity(self, r, v, goal):
         sp = self.space
@@ -274,30 +278,16 @@ class ManifoldDMP:
             return np.linalg.solve(left_jacobian(r), v)
         if isinstance(sp, Pose):
             return np.concatenate([v[:3], np.linalg.solve(left_jacobian(r[3:]), v[3:])])
-        x = sp.from_tangent(r, goal)
-        eps = 1e-6 / max(float(np.max(np.abs(v))), 1e-12)
-        return (sp.to_tangent(x + eps * v, goal) - sp.to_tangent(x - eps * v, goal)) / (2 * eps)
+        inv_half = _sym_fn(goal, lambda lam: 1.0 / np.sqrt(lam))
+        n = sp.n
+        return mandel(expm_symmetric_derivative_inverse(unmandel(r, n), inv_half @ v @ inv_half))
 
-    def _spd_rates(self, r, rd, goal, t=None):
-        """dX/dt of X = G^1/2 expm(U) G^1/2 by the eigen form of the Frechet derivative."""
+    def _spd_rates(self, r, rd, rdd, goal):
+        """dX/dt and d2X/dt2 of ``X = G^1/2 expm(U) G^1/2``, exactly (Daleckii-Krein)."""
         n = self.space.n
-        u = unmandel(r, n)
-        ud = unmandel(rd, n)
-        lam, vec = np.linalg.eigh(u)
-        el = np.exp(lam)
-        diff = lam[..., :, None] - lam[..., None, :]
-        close = np.abs(diff) < 1e-9
-        gamma = np.where(
-            close,
-            el[..., :, None],
-            (el[..., :, None] - el[..., None, :]) / np.where(close, 1.0, diff),
-        )
-        vt = np.swapaxes(vec, -1, -2)
-        inner = vec @ (gamma * (vt @ ud @ vec)) @ vt
+        _, ud, udd = expm_symmetric_derivatives(unmandel(r, n), unmandel(rd, n), unmandel(rdd, n))
         half = _sym_fn(goal, np.sqrt)
-        xd = half @ inner @ half
-        xdd = np.gradient(xd, t, axis=-3) if t is not None and t.size > 2 else np.zeros_like(xd)
-        return xd, xdd
+        return half @ ud @ half, half @ udd @ half
 
     def _outputs(self, tangent: Trajectory, goal):
         sp = self.space
@@ -321,7 +311,7 @@ class ManifoldDMP:
                 np.concatenate([rd[..., :3], omega], -1),
                 np.concatenate([rdd[..., :3], alpha], -1),
             )
-        xd, xdd = self._spd_rates(r, rd, goal, tangent.t)
+        xd, xdd = self._spd_rates(r, rd, rdd, goal)
         return sp.from_tangent(r, goal), xd, xdd
 
     # -- rollout -------------------------------------------------------------------------

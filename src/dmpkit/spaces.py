@@ -24,6 +24,7 @@ tangent vector (a unit quaternion, an orthonormal matrix, an SPD matrix).
 from __future__ import annotations
 
 import math
+from functools import lru_cache
 
 import numpy as np
 
@@ -218,6 +219,110 @@ def _sym_fn(s, fn):
     """Apply a scalar function to symmetric matrices through their eigen-decomposition."""
     lam, vec = np.linalg.eigh(s)
     return (vec * fn(lam)[..., None, :]) @ np.swapaxes(vec, -1, -2)
+
+
+def _exp_first_divided(hi, lo):
+    """``(e^hi - e^lo) / (hi - lo)`` for ``hi >= lo``, through ``expm1`` (``e^lo`` when equal)."""
+    d = hi - lo
+    zero = d == 0
+    return np.exp(lo) * np.where(zero, 1.0, np.expm1(d) / np.where(zero, 1.0, d))
+
+
+@lru_cache(maxsize=16)
+def _triples(n: int):
+    """Sorted index triples ``i <= k <= j`` of ``range(n)`` and, for every ``(i, k, j)``, the
+    position of its sorted triple (divided differences are symmetric in their arguments)."""
+    import itertools
+
+    combos = list(itertools.combinations_with_replacement(range(n), 3))
+    where = {c: m for m, c in enumerate(combos)}
+    full = np.array(
+        [where[tuple(sorted(c))] for c in itertools.product(range(n), repeat=3)]
+    ).reshape(n, n, n)
+    return np.array(combos).T, full  # (3, M), (n, n, n)
+
+
+def _exp_second_divided(lo, mid, hi):
+    """Second divided difference ``exp[lo, mid, hi]`` for ``lo <= mid <= hi`` (same shapes).
+
+    Within a spread of 0.1 the series ``e^m sum_j h_j(x - m) / (j + 2)!`` (``h_j`` the complete
+    homogeneous symmetric polynomials of the deviations from the mean ``m``, by Newton's
+    identities; 10 terms reach rounding), the recursion elsewhere.
+    """
+    spread = hi - lo
+    out = np.empty_like(spread)
+    far = spread > 0.1
+    out[far] = (
+        _exp_first_divided(hi[far], mid[far]) - _exp_first_divided(mid[far], lo[far])
+    ) / spread[far]
+    near = ~far
+    mean = (lo[near] + mid[near] + hi[near]) / 3.0
+    devs = [lo[near] - mean, mid[near] - mean, hi[near] - mean]
+    runs = [d.copy() for d in devs]
+    power = [None, np.zeros_like(mean)]  # p_1 = 0: the deviations sum to zero
+    for _ in range(2, 11):
+        runs = [r * d for r, d in zip(runs, devs, strict=True)]
+        power.append(runs[0] + runs[1] + runs[2])
+    h = [np.ones_like(mean)]
+    total = h[0] / 2.0
+    for j in range(1, 11):
+        h.append(sum(power[i] * h[j - i] for i in range(2, j + 1)) / j)
+        total = total + h[j] / math.factorial(j + 2)
+    out[near] = np.exp(mean) * total
+    return out
+
+
+def _exp_divided_differences(lam):
+    """First and second divided differences of ``exp`` at ascending eigenvalues ``lam``.
+
+    Returns ``first[..., i, j] = exp[l_i, l_j]`` (..., n, n) and
+    ``second[..., i, k, j] = exp[l_i, l_k, l_j]`` (..., n, n, n), accurate to rounding for
+    coincident and nearly coincident eigenvalues.
+    """
+    n = lam.shape[-1]
+    a = lam[..., :, None]
+    b = lam[..., None, :]
+    first = _exp_first_divided(np.maximum(a, b), np.minimum(a, b))
+    combos, full = _triples(n)
+    second = _exp_second_divided(lam[..., combos[0]], lam[..., combos[1]], lam[..., combos[2]])
+    return first, np.take(second, full, axis=-1)
+
+
+def expm_symmetric_derivatives(u, ud, udd):
+    """``exp(U)`` and its first two time derivatives along a curve of symmetric matrices.
+
+    Daleckii-Krein formulas in the eigenbasis ``U = V diag(l) V^T`` with ``A = V^T U' V``,
+    ``B = V^T U'' V``: ``d/dt exp(U) = V (F1 o A) V^T`` and
+    ``d2/dt2 exp(U) = V (F1 o B + 2 sum_k F2[:, k, :] A[:, k] A[k, :]) V^T``, ``F1``, ``F2`` the
+    first and second divided differences of ``exp`` at the eigenvalues (Bhatia, Matrix
+    Analysis, 1997, Thm. V.3.3 and Eq. V.15).
+
+    Parameters
+    ----------
+    u, ud, udd : ndarray, shape (..., n, n)
+        Symmetric ``U(t)``, ``U'(t)``, ``U''(t)``.
+
+    Returns
+    -------
+    x, xd, xdd : ndarray, shape (..., n, n)
+    """
+    lam, vec = np.linalg.eigh(u)
+    vt = np.swapaxes(vec, -1, -2)
+    first, second = _exp_divided_differences(lam)
+    a = vt @ ud @ vec
+    b = vt @ udd @ vec
+    curv = 2.0 * np.einsum("...ikj,...ik,...kj->...ij", second, a, a)
+    x = (vec * np.exp(lam)[..., None, :]) @ vt
+    return x, vec @ (first * a) @ vt, vec @ (first * b + curv) @ vt
+
+
+def expm_symmetric_derivative_inverse(u, xd):
+    """The ``U'`` with ``d/dt exp(U) = xd``: the inverse of the first formula of
+    :func:`expm_symmetric_derivatives` (its divided differences are positive)."""
+    lam, vec = np.linalg.eigh(u)
+    vt = np.swapaxes(vec, -1, -2)
+    first, _ = _exp_divided_differences(lam)
+    return vec @ ((vt @ xd @ vec) / first) @ vt
 
 
 # -- spaces --------------------------------------------------------------------------------
