@@ -20,7 +20,9 @@ Formulations
     (``Log`` here is the rotation vector, ``= 2 log`` of the paper), ``eta = tau omega``. Its
     attractor is nonlinear in ``q``, so rollouts integrate it numerically (second-order
     exponential-map midpoint steps of at most 2e-3 normalized time) and the weights are fitted by
-    ridge regression on the forcing target. It is provided for comparison with the literature.
+    ridge regression on the forcing target; rollouts take batches of weights and
+    :class:`~dmpkit.ude.UdeRunner` steps it online (goal filter, phase stopping). See
+    :mod:`dmpkit.ude`. It is provided for comparison with the literature.
 
 Velocities: angular velocities and accelerations in the world frame for rotations (so
 ``omega = J_l(r) dr/dt`` with ``J_l`` the left Jacobian of SO(3)); ``dX/dt`` and ``d^2X/dt^2``
@@ -49,13 +51,10 @@ from .spaces import (
     left_jacobian_rate,
     make_sign_continuous,
     mandel,
-    quat_conjugate,
-    quat_exp,
-    quat_log,
-    quat_multiply,
     unmandel,
 )
 from .trajectory import Trajectory
+from .ude import UdeRunner, fit_ude, integrate
 
 __all__ = ["ManifoldDMP", "ManifoldTrajectory", "ManifoldRunner", "MANIFOLD_FORMULATIONS"]
 
@@ -248,7 +247,7 @@ class ManifoldDMP:
             goal = pts[-1]
             tangents.append(Trajectory(t, self.space.to_tangent(pts, goal)))
         if self.formulation == "ude":
-            self._fit_ude(demos, tangents)
+            fit_ude(self._inner, demos, tangents)
         else:
             self._inner.fit(tangents)
         self.start = demos[0][1][0].copy()
@@ -367,14 +366,14 @@ class ManifoldDMP:
         rd0 = self._tangent_velocity(r0, v0, goal)
         tgoal = self.space.tangent_goal(goal)
         if self.formulation == "ude":
-            if weights is not None:
-                raise InvalidInputError("formulation 'ude' rolls out one weight set at a time")
             grid = (
                 self._inner.time_grid(duration, dt, end_time)
                 if t is None
                 else as_array(t, "t", ndim=1)
             )
-            return self._ude_rollout(grid, start, goal, v0, duration)
+            if np.any(np.diff(grid) < 0) or grid[0] < 0:
+                raise InvalidInputError("t must be non-decreasing times from 0")
+            return self._ude_rollout(grid, start, goal, v0, duration, weights)
         tangent = self._inner.rollout(
             start=r0,
             goal=tgoal,
@@ -389,89 +388,45 @@ class ManifoldDMP:
         return ManifoldTrajectory(tangent.t, y, yd, ydd, self.space)
 
     def runner(self, start=None, goal=None, duration=None, *, start_velocity=None, **kwargs):
-        """A :class:`ManifoldRunner` (goal_tangent formulation)."""
+        """A :class:`ManifoldRunner`, or a :class:`~dmpkit.ude.UdeRunner` for ``"ude"``."""
         self._require_fitted()
-        if self.formulation != "goal_tangent":
-            raise InvalidInputError("the runner supports formulation='goal_tangent'")
+        if self.formulation == "ude":
+            return UdeRunner(
+                self,
+                start=start,
+                goal=goal,
+                duration=duration,
+                start_velocity=start_velocity,
+                **kwargs,
+            )
         return ManifoldRunner(
             self, start=start, goal=goal, duration=duration, start_velocity=start_velocity, **kwargs
         )
 
     # -- Ude et al. 2014 -----------------------------------------------------------------
-    def _fit_ude(self, demos, tangents):
-        """Ridge regression on Ude's forcing target (angular velocity from the tangent path)."""
-        inner = self._inner
-        basis = inner.basis
-        k, d = inner.stiffness, inner.damping
-        rows, targets = [], []
-        for (t, _points), tan in zip(demos, tangents, strict=True):
-            tau = tan.duration
-            r, rd, rdd = tan.y, tan.yd, tan.ydd
-            omega = np.einsum("tij,tj->ti", left_jacobian(r), rd)
-            omega_dot = np.einsum("tij,tj->ti", left_jacobian(r), rdd) + np.einsum(
-                "tij,tj->ti", left_jacobian_rate(r, rd), rd
-            )
-            # Log(g conj(q)) = -r; eta = tau omega
-            f = tau**2 * omega_dot - (k * (-r) - d * tau * omega)
-            x = basis.phase.value((t - t[0]) / tau)
-            rows.append(basis.features(x))
-            targets.append(f)
-        from . import regression
-
-        inner._weights = regression.ridge(
-            np.concatenate(rows), np.concatenate(targets), inner.regularization
-        )
-        inner.start = tangents[0].y[0]
-        inner.goal = np.zeros(3)
-        inner.start_velocity = tangents[0].start_velocity
-        inner.duration = float(np.mean([tn.duration for tn in tangents]))
-        inner.dt = float(np.mean([tn.sample_time for tn in tangents]))
-        inner.extent = float(max(tn.extent for tn in tangents))
-
-    def _ude_rollout(self, grid, start, goal, omega0, duration):
-        inner = self._inner
-        k, d = inner.stiffness, inner.damping
-        alpha_x = inner.alpha_phase
-        w = inner.weights
-        basis = inner.basis
+    def _ude_rollout(self, grid, start, goal, omega0, duration, weights):
         so3 = isinstance(self.space, SO3)
-        q = _as_quat(start, so3)
-        g = _as_quat(goal, so3)
-        eta = duration * np.asarray(omega0, dtype=float)
-        theta_grid = grid / duration
-        h_max = 2e-3
-        qs = np.empty((grid.size, 4))
-        etas = np.empty((grid.size, 3))
-        accs = np.empty((grid.size, 3))
-
-        def rate(qq, ee, th):
-            f = basis.features(math.exp(-alpha_x * th)) @ w
-            return k * quat_log(quat_multiply(g, quat_conjugate(qq))) - d * ee + f
-
-        th = 0.0
-        for i, target in enumerate(theta_grid):
-            while th < target - 1e-15:
-                h = min(h_max, target - th)
-                k1 = rate(q, eta, th)
-                e_half = eta + 0.5 * h * k1
-                q_half = quat_multiply(quat_exp(0.5 * h * eta), q)
-                k2 = rate(q_half, e_half, th + 0.5 * h)
-                q = quat_multiply(quat_exp(h * e_half), q)
-                q /= np.linalg.norm(q)
-                eta = eta + h * k2
-                th += h
-            qs[i] = q
-            etas[i] = eta
-            accs[i] = rate(q, eta, th)
-        qs = make_sign_continuous(qs)
-        omega = etas / duration
-        domega = accs / duration**2
+        w = self._inner.weights
+        if weights is not None:
+            w = as_array(weights, "weights")
+            if w.ndim < 2 or w.shape[-2:] != self._inner.weights.shape:
+                raise InvalidInputError(
+                    f"weights must have shape (..., {self.n_basis}, 3), got {w.shape}"
+                )
+        qs, etas, rates = integrate(
+            self._inner,
+            w,
+            _as_quat(start, so3),
+            duration * omega0,
+            _as_quat(goal, so3),
+            grid / duration,
+        )
+        omega, domega = etas / duration, rates / duration**2
         if so3:
             from .spaces import quat_to_rotation
 
-            return ManifoldTrajectory(
-                grid, quat_to_rotation(qs).as_matrix(), omega, domega, self.space
-            )
+            mats = quat_to_rotation(qs.reshape(-1, 4)).as_matrix().reshape(qs.shape[:-1] + (3, 3))
+            return ManifoldTrajectory(grid, mats, omega, domega, self.space)
         return ManifoldTrajectory(grid, qs, omega, domega, self.space)
 
     # -- persistence --------------------------------------------------------------------

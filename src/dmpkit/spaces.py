@@ -119,11 +119,12 @@ def rotation_to_quat(rotation) -> np.ndarray:
 
 
 def make_sign_continuous(q):
-    """Flip signs so that consecutive quaternions (T, 4) have a positive dot product."""
+    """Flip signs so that consecutive quaternions (..., T, 4) have a positive dot product."""
     q = np.array(q, dtype=float)
-    dots = np.sum(q[1:] * q[:-1], axis=-1)
-    signs = np.concatenate([[1.0], np.cumprod(np.where(dots < 0, -1.0, 1.0))])
-    return q * signs[:, None]
+    dots = np.sum(q[..., 1:, :] * q[..., :-1, :], axis=-1)  # (..., T - 1)
+    flips = np.cumprod(np.where(dots < 0, -1.0, 1.0), axis=-1)
+    signs = np.concatenate([np.ones(dots.shape[:-1] + (1,)), flips], axis=-1)
+    return q * signs[..., None]
 
 
 def _hat(v):

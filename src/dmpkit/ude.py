@@ -1,0 +1,336 @@
+"""The orientation DMP of Ude, Nemec, Petric and Morimoto (2014, ICRA), for quaternions.
+
+In normalized time ``theta = t / tau``, with ``eta = tau omega`` (world-frame angular
+velocity) and ``Log`` the rotation vector (``= 2 log`` of the paper):
+
+    d eta / d theta = K Log(g conj(q)) - D eta + f(x),     dq / d theta = 1/2 eta * q,
+    dx / d theta = -alpha_x x
+
+``K = alpha beta``, ``D = alpha``, ``f(x) = b(x) @ w`` as in :mod:`dmpkit.basis`. The attractor is
+nonlinear in ``q``, so there is no exact propagator: each interval of the requested time grid
+(or each control step) is split into equal steps of at most :data:`MAX_STEP` normalized time,
+each a second-order midpoint step on the exponential map, which keeps ``|q| = 1`` and the
+rollout and the runner on the same path. The weights are fitted by ridge regression on the
+forcing target computed from the demonstration's exact tangent derivatives.
+
+:class:`UdeRunner` steps it online with a geodesic goal filter, phase stopping on the angle
+to the measured orientation and a pull towards the measured orientation, as the core
+:class:`~dmpkit.runner.Runner` does for positions.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from . import regression
+from ._checks import as_array, positive, seconds
+from .errors import InvalidInputError
+from .spaces import (
+    SO3,
+    left_jacobian,
+    left_jacobian_rate,
+    make_sign_continuous,
+    quat_conjugate,
+    quat_exp,
+    quat_log,
+    quat_multiply,
+)
+
+__all__ = ["MAX_STEP", "UdeRunner", "fit_ude", "integrate"]
+
+#: largest integration step in normalized time
+MAX_STEP = 2e-3
+
+
+def fit_ude(inner, demos, tangents) -> None:
+    """Ridge regression on Ude's forcing target; sets the weights and defaults of ``inner``.
+
+    ``f = tau^2 omega' - (K Log(g conj(q)) - D tau omega)`` with ``Log(g conj(q)) = -r`` for the
+    tangent coordinates ``r = Log(q conj(g))``, ``omega = J_l(r) r'`` and
+    ``omega' = J_l(r) r'' + (d/dt J_l(r)) r'``.
+    """
+    basis = inner.basis
+    k, d = inner.stiffness, inner.damping
+    rows, targets = [], []
+    for (t, _points), tan in zip(demos, tangents, strict=True):
+        tau = tan.duration
+        r, rd, rdd = tan.y, tan.yd, tan.ydd
+        jac = left_jacobian(r)
+        omega = np.einsum("tij,tj->ti", jac, rd)
+        omega_dot = np.einsum("tij,tj->ti", jac, rdd) + np.einsum(
+            "tij,tj->ti", left_jacobian_rate(r, rd), rd
+        )
+        targets.append(tau**2 * omega_dot - (k * (-r) - d * tau * omega))
+        rows.append(basis.features(basis.phase.value((t - t[0]) / tau)))
+    inner._weights = regression.ridge(
+        np.concatenate(rows), np.concatenate(targets), inner.regularization
+    )
+    inner.start = tangents[0].y[0]
+    inner.goal = np.zeros(3)
+    inner.start_velocity = tangents[0].start_velocity
+    inner.duration = float(np.mean([tn.duration for tn in tangents]))
+    inner.dt = float(np.mean([tn.sample_time for tn in tangents]))
+    inner.extent = float(max(tn.extent for tn in tangents))
+
+
+class _System:
+    """The right-hand side ``d eta / d theta`` for a batch of weights, goal fixed per call."""
+
+    def __init__(self, inner, weights):
+        self.basis = inner.basis
+        self.k, self.d = inner.stiffness, inner.damping
+        self.alpha_x = inner.alpha_phase
+        self.weights = weights  # (..., N, 3)
+
+    def rate(self, q, eta, x, g):
+        """``K Log(g conj(q)) - D eta + f(x)``: shape of ``eta`` (..., 3)."""
+        f = np.einsum("n,...nd->...d", self.basis.features(x), self.weights)
+        return self.k * quat_log(quat_multiply(g, quat_conjugate(q))) - self.d * eta + f
+
+
+def _advance(system, q, eta, x, g, h, phase_decay, pull):
+    """One midpoint step of length ``h`` (normalized time).
+
+    ``phase_decay(s)`` is the phase factor over a fraction ``s`` of the step; ``pull`` (..., 3)
+    the rotation-vector rate added to ``eta`` in ``dq/dtheta`` (the held tracking correction).
+    Returns ``q, eta, x`` after the step.
+    """
+    k1 = system.rate(q, eta, x, g)
+    e_half = eta + 0.5 * h * k1
+    q_half = quat_multiply(quat_exp(0.5 * h * (eta + pull)), q)
+    k2 = system.rate(q_half, e_half, x * phase_decay(0.5), g)
+    q = quat_multiply(quat_exp(h * (e_half + pull)), q)
+    q = q / np.linalg.norm(q, axis=-1, keepdims=True)
+    return q, eta + h * k2, x * phase_decay(1.0)
+
+
+def integrate(inner, weights, q0, eta0, g, theta):
+    """Open-loop integration on a grid of normalized times.
+
+    Parameters
+    ----------
+    inner : DMP
+        The tangent-space DMP holding gains, basis and phase.
+    weights : ndarray, shape (..., N, 3)
+    q0, g : ndarray, shape (4,)
+        Start and goal quaternions ``(w, x, y, z)``.
+    eta0 : ndarray, shape (3,)
+        ``tau omega`` at the start.
+    theta : ndarray, shape (T,)
+        Non-decreasing normalized times from 0.
+
+    Returns
+    -------
+    q : ndarray, shape (..., T, 4)
+    eta, deta : ndarray, shape (..., T, 3)
+        ``tau omega`` and its derivative ``d eta / d theta``.
+    """
+    system = _System(inner, weights)
+    batch = weights.shape[:-2]
+    q = np.broadcast_to(q0, batch + (4,)).astype(float)
+    eta = np.broadcast_to(eta0, batch + (3,)).astype(float)
+    alpha_x = system.alpha_x
+    qs = np.empty(batch + (theta.size, 4))
+    etas = np.empty(batch + (theta.size, 3))
+    rates = np.empty(batch + (theta.size, 3))
+    zero = np.zeros(3)
+    th = 0.0
+    x = 1.0
+    for i, target in enumerate(theta):
+        span = target - th
+        if span > 1e-15:
+            n_sub = max(1, math.ceil(span / MAX_STEP - 1e-9))
+            h = span / n_sub
+            decay = {0.5: math.exp(-0.5 * alpha_x * h), 1.0: math.exp(-alpha_x * h)}.__getitem__
+            for _ in range(n_sub):
+                q, eta, x = _advance(system, q, eta, x, g, h, decay, zero)
+            th = float(target)
+            x = math.exp(-alpha_x * th)  # no drift of the phase over long rollouts
+        qs[..., i, :] = q
+        etas[..., i, :] = eta
+        rates[..., i, :] = system.rate(q, eta, x, g)
+    return make_sign_continuous(qs), etas, rates
+
+
+class UdeRunner:
+    """Closed-loop stepping of a ``formulation="ude"`` :class:`~dmpkit.manifold.ManifoldDMP`.
+
+    Each step integrates the system over ``dt`` with the same midpoint steps as the rollout, so
+    on the rollout's grid the two agree to rounding. Setting ``goal`` moves the goal along the
+    geodesic, ``Log(g_{k+1} conj(g*)) = exp(-alpha_g dt / tau) Log(g_k conj(g*))``. Passing the
+    measured orientation ``y`` to :meth:`step` slows the phase,
+    ``tau x' = -alpha_x x / (1 + alpha_px angle^2)`` with ``angle`` between the measured and
+    the commanded orientation, and pulls the commanded orientation towards the measured one,
+    ``tau q' = 1/2 (eta + alpha_py Log(q_meas conj(q))) q`` (the error held over the step).
+
+    Parameters
+    ----------
+    dmp : ManifoldDMP
+    start, goal : quaternion (4,) or rotation matrix (3, 3), optional
+    duration : float, optional
+    start_velocity : ndarray, shape (3,), optional
+        Angular velocity (world frame).
+    phase_stop_gain : float, optional
+        ``alpha_px`` in 1/rad^2. Default ``1e4 / extent^2`` (extent: the demonstration's
+        largest range of rotation-vector coordinates).
+    position_gain : float, default ``dmp.alpha``
+        ``alpha_py``; 0 disables the pull. Limited per step to ``alpha_py dt / tau <= 1``.
+    """
+
+    def __init__(
+        self,
+        dmp,
+        start=None,
+        goal=None,
+        duration=None,
+        *,
+        start_velocity=None,
+        phase_stop_gain: float | None = None,
+        position_gain: float | None = None,
+    ):
+        from .manifold import _as_quat
+
+        self.dmp = dmp
+        self.space = dmp.space
+        self._so3 = isinstance(dmp.space, SO3)
+        inner = dmp._inner
+        self.duration = dmp.duration if duration is None else seconds(duration, "duration")
+        start = dmp.start if start is None else dmp._point(start, "start")
+        goal = dmp.goal if goal is None else dmp._point(goal, "goal")
+        if start_velocity is None:
+            v0 = dmp.start_velocity * (dmp.duration / self.duration)
+        else:
+            v0 = as_array(start_velocity, "start_velocity")
+            if v0.shape != (3,):
+                raise InvalidInputError(f"start_velocity must have shape (3,), got {v0.shape}")
+        scale = max(inner.extent, 1e-12)
+        self.phase_stop_gain = (
+            1e4 / scale**2
+            if phase_stop_gain is None
+            else positive(phase_stop_gain, "phase_stop_gain", allow_zero=True)
+        )
+        self.position_gain = (
+            dmp.alpha
+            if position_gain is None
+            else positive(position_gain, "position_gain", allow_zero=True)
+        )
+        self._system = _System(inner, inner.weights)
+        self._q = _as_quat(start, self._so3)
+        self._g = _as_quat(goal, self._so3)
+        self._g_target = self._g
+        self._eta = self.duration * np.asarray(v0, dtype=float)
+        self._x = 1.0
+        self._phase_free = True  # never slowed: the phase is exp(-alpha_x theta), as in rollouts
+        self._t = 0.0
+        self._theta = 0.0
+        self._state = self._make_state()
+
+    # -- public -------------------------------------------------------------------------
+    @property
+    def goal(self):
+        return self._point(self._g_target)
+
+    @goal.setter
+    def goal(self, value):
+        from .manifold import _as_quat
+
+        self._g_target = _as_quat(self.dmp._point(value, "goal"), self._so3)
+
+    @property
+    def t(self) -> float:
+        return self._t
+
+    @property
+    def state(self):
+        return self._state
+
+    @property
+    def done(self) -> bool:
+        """True once ``t >= duration`` and the orientation has converged to the goal (angle
+        below 1e-3 of the extent, angular speed below 1e-3 extent / duration)."""
+        tol = 1e-3 * max(self.dmp._inner.extent, 1e-12)
+        angle = float(
+            np.linalg.norm(quat_log(quat_multiply(self._g_target, quat_conjugate(self._q))))
+        )
+        return (
+            self._theta >= 1.0
+            and angle <= tol
+            and float(np.linalg.norm(self._eta)) <= tol
+            and self._g is self._g_target
+        )
+
+    def step(self, dt: float, y=None):
+        """Advance by ``dt`` seconds; ``y`` (the measured orientation) enables phase stopping
+        and the pull towards it. Returns the new :class:`~dmpkit.runner.State`."""
+        from .manifold import _as_quat
+
+        dt = seconds(dt, "dt")
+        h = dt / self.duration
+        if self._g is not self._g_target:
+            self._move_goal(h)
+        slow = 1.0
+        pull = np.zeros(3)
+        if y is not None:
+            meas = _as_quat(self.dmp._point(y, "y"), self._so3)
+            error = quat_log(quat_multiply(meas, quat_conjugate(self._q)))  # (3,)
+            slow = 1.0 / (1.0 + self.phase_stop_gain * float(error @ error))
+            pull = min(self.position_gain, 1.0 / h) * error
+        n_sub = max(1, math.ceil(h / MAX_STEP - 1e-9))
+        sub = h / n_sub
+        rate = self.dmp._inner.alpha_phase * slow
+        decay = {0.5: math.exp(-0.5 * rate * sub), 1.0: math.exp(-rate * sub)}.__getitem__
+        q, eta, x = self._q, self._eta, self._x
+        for _ in range(n_sub):
+            q, eta, x = _advance(self._system, q, eta, x, self._g, sub, decay, pull)
+        if np.dot(q, self._q) < 0:  # keep the sign continuous
+            q = -q
+        self._theta += h
+        self._phase_free = self._phase_free and slow == 1.0
+        if self._phase_free:
+            x = math.exp(-self.dmp._inner.alpha_phase * self._theta)
+        self._q, self._eta, self._x = q, eta, x
+        self._t += dt
+        self._state = self._make_state()
+        return self._state
+
+    def run(self, dt: float, end_time: float | None = None):
+        """Step without feedback until ``end_time`` (default: the duration); returns a
+        :class:`~dmpkit.manifold.ManifoldTrajectory` including the initial state."""
+        from .manifold import ManifoldTrajectory
+
+        dt = seconds(dt, "dt")
+        end = self.duration if end_time is None else seconds(end_time, "end_time")
+        n = int(math.floor((end - self.t) / dt + 1e-7))
+        states = [self.state] + [self.step(dt) for _ in range(n)]
+        return ManifoldTrajectory(
+            np.array([s.t for s in states]),
+            np.array([s.y for s in states]),
+            np.array([s.yd for s in states]),
+            np.array([s.ydd for s in states]),
+            self.space,
+        )
+
+    # -- internals ----------------------------------------------------------------------
+    def _point(self, q):
+        if self._so3:
+            from .spaces import quat_to_rotation
+
+            return quat_to_rotation(q).as_matrix()
+        return q.copy()
+
+    def _make_state(self):
+        from .runner import State
+
+        tau = self.duration
+        deta = self._system.rate(self._q, self._eta, self._x, self._g)
+        return State(self._t, self._x, self._point(self._q), self._eta / tau, deta / tau**2)
+
+    def _move_goal(self, h):
+        decay = math.exp(-self.dmp.alpha_goal * h)
+        gap = quat_log(quat_multiply(self._g, quat_conjugate(self._g_target)))
+        if float(np.max(np.abs(gap))) * decay < 1e-12:
+            self._g = self._g_target
+            return
+        self._g = quat_multiply(quat_exp(decay * gap), self._g_target)
