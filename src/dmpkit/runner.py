@@ -57,6 +57,31 @@ class State:
     ydd: np.ndarray
 
 
+def feedback_gains(extent, alpha, phase_stop_gain=None, position_gain=None):
+    """Validated ``(phase_stop_gain, position_gain)`` with their defaults ``1e4 / extent^2``
+    and ``alpha`` (see :class:`Runner`)."""
+    stop = (
+        1e4 / extent**2
+        if phase_stop_gain is None
+        else positive(phase_stop_gain, "phase_stop_gain", allow_zero=True)
+    )
+    pull = (
+        alpha
+        if position_gain is None
+        else positive(position_gain, "position_gain", allow_zero=True)
+    )
+    return stop, pull
+
+
+def steps_until(runner, dt, end_time=None) -> list:
+    """The runner's current state and those of steps of ``dt`` without feedback until
+    ``end_time`` (default: its duration)."""
+    dt = seconds(dt, "dt")
+    end = runner.duration if end_time is None else seconds(end_time, "end_time")
+    n = int(math.floor((end - runner.t) / dt + 1e-7))
+    return [runner.state] + [runner.step(dt) for _ in range(n)]
+
+
 class Runner:
     """Step a fitted DMP online.
 
@@ -109,15 +134,8 @@ class Runner:
         else:
             v0 = as_vector(start_velocity, "start_velocity", n)
         scale = max(dmp.extent, 1e-12)
-        self.phase_stop_gain = (
-            1e4 / scale**2
-            if phase_stop_gain is None
-            else positive(phase_stop_gain, "phase_stop_gain", allow_zero=True)
-        )
-        self.position_gain = (
-            dmp.alpha
-            if position_gain is None
-            else positive(position_gain, "position_gain", allow_zero=True)
+        self.phase_stop_gain, self.position_gain = feedback_gains(
+            scale, dmp.alpha, phase_stop_gain, position_gain
         )
         self._tol = 1e-12 * scale
         self._n = n
@@ -325,10 +343,7 @@ class Runner:
         :class:`~dmpkit.trajectory.Trajectory` including the initial state."""
         from .trajectory import Trajectory
 
-        dt = seconds(dt, "dt")
-        end = self.duration if end_time is None else seconds(end_time, "end_time")
-        n = int(math.floor((end - self.t) / dt + 1e-7))
-        states = [self.state] + [self.step(dt) for _ in range(n)]
+        states = steps_until(self, dt, end_time)
         return Trajectory._trusted(
             np.array([s.t for s in states]),
             np.array([s.y for s in states]),

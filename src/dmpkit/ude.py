@@ -25,7 +25,7 @@ import math
 import numpy as np
 
 from . import regression
-from ._checks import as_array, positive, seconds
+from ._checks import as_array, seconds
 from .errors import InvalidInputError
 from .spaces import (
     SO3,
@@ -191,6 +191,7 @@ class UdeRunner:
         position_gain: float | None = None,
     ):
         from .manifold import _as_quat
+        from .runner import feedback_gains
 
         self.dmp = dmp
         self.space = dmp.space
@@ -205,16 +206,8 @@ class UdeRunner:
             v0 = as_array(start_velocity, "start_velocity")
             if v0.shape != (3,):
                 raise InvalidInputError(f"start_velocity must have shape (3,), got {v0.shape}")
-        scale = max(inner.extent, 1e-12)
-        self.phase_stop_gain = (
-            1e4 / scale**2
-            if phase_stop_gain is None
-            else positive(phase_stop_gain, "phase_stop_gain", allow_zero=True)
-        )
-        self.position_gain = (
-            dmp.alpha
-            if position_gain is None
-            else positive(position_gain, "position_gain", allow_zero=True)
+        self.phase_stop_gain, self.position_gain = feedback_gains(
+            max(inner.extent, 1e-12), dmp.alpha, phase_stop_gain, position_gain
         )
         self._system = _System(inner, inner.weights)
         self._q = _as_quat(start, self._so3)
@@ -299,11 +292,9 @@ class UdeRunner:
         """Step without feedback until ``end_time`` (default: the duration); returns a
         :class:`~dmpkit.manifold.ManifoldTrajectory` including the initial state."""
         from .manifold import ManifoldTrajectory
+        from .runner import steps_until
 
-        dt = seconds(dt, "dt")
-        end = self.duration if end_time is None else seconds(end_time, "end_time")
-        n = int(math.floor((end - self.t) / dt + 1e-7))
-        states = [self.state] + [self.step(dt) for _ in range(n)]
+        states = steps_until(self, dt, end_time)
         return ManifoldTrajectory(
             np.array([s.t for s in states]),
             np.array([s.y for s in states]),
