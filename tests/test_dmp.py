@@ -180,6 +180,11 @@ def test_weights_are_settable_and_validated(demo):
         ({"formulation": "foo"}, "formulation"),
         ({"alpha": -1.0}, "alpha"),
         ({"alpha_phase": 0.0}, "alpha_phase"),
+        ({"alpha_phase": 1000.0}, "alpha_phase"),  # the basis centres would underflow
+        ({"alpha_phase": 2.2e-311}, "alpha_phase"),  # a subnormal: the table would be endless
+        ({"alpha": 3e307}, "alpha"),  # alpha * beta would overflow
+        ({"beta": 1e7}, "beta"),
+        ({"alpha_goal": float("inf")}, "alpha_goal"),
         ({"regularization": float("nan")}, "regularization"),
         ({"method": "magic"}, "method"),
     ],

@@ -53,6 +53,19 @@ def positive(value, name: str, *, allow_zero: bool = False) -> float:
     return v
 
 
+#: largest gain (alpha, beta, alpha_goal) accepted: beyond it the system's time constants are
+#: below 1e-6 of the duration and products of gains overflow long before they matter
+MAX_GAIN = 1e6
+
+
+def gain(value, name: str) -> float:
+    """A positive gain of at most :data:`MAX_GAIN`."""
+    v = positive(value, name)
+    if v > MAX_GAIN:
+        raise InvalidInputError(f"{name} must be at most {MAX_GAIN:g}, got {v:.3g}")
+    return v
+
+
 #: times dmpkit accepts, in seconds (durations, sample times, periods)
 MIN_SECONDS, MAX_SECONDS = 1e-9, 1e9
 

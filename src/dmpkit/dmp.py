@@ -21,7 +21,7 @@ from collections.abc import Sequence
 import numpy as np
 
 from . import fitting, regression
-from ._checks import as_array, as_vector, choice, count, positive, seconds, weights_like
+from ._checks import as_array, as_vector, choice, count, gain, positive, seconds, weights_like
 from .basis import GaussianBasis
 from .dynamics import FORMULATIONS, Gains, linear_map, response_table
 from .errors import DmpkitWarning, InvalidInputError
@@ -102,12 +102,10 @@ class DMP(Gains):
     ):
         self.n_basis = count(n_basis, "n_basis", minimum=1)
         self.formulation = choice(formulation, "formulation", FORMULATIONS)
-        self.alpha = positive(alpha, "alpha")
-        self.beta = self.alpha / 4.0 if beta is None else positive(beta, "beta")
+        self.alpha = gain(alpha, "alpha")
+        self.beta = self.alpha / 4.0 if beta is None else gain(beta, "beta")
         self.alpha_phase = DiscretePhase(alpha_phase).alpha
-        self.alpha_goal = (
-            self.alpha / 2.0 if alpha_goal is None else positive(alpha_goal, "alpha_goal")
-        )
+        self.alpha_goal = self.alpha / 2.0 if alpha_goal is None else gain(alpha_goal, "alpha_goal")
         self.method = choice(method, "method", METHODS)
         if self.formulation == "final_velocity" and self.method != "trajectory":
             raise InvalidInputError(

@@ -42,9 +42,11 @@ from .spaces import (
     SO3,
     SPD,
     Euclidean,
+    ManifoldTrajectory,
     Pose,
     UnitQuaternion,
     _sym_fn,
+    as_quaternion,
     expm_symmetric_derivative_inverse,
     expm_symmetric_derivatives,
     left_jacobian,
@@ -59,56 +61,6 @@ from .ude import UdeRunner, fit_ude, integrate
 __all__ = ["ManifoldDMP", "ManifoldTrajectory", "ManifoldRunner", "MANIFOLD_FORMULATIONS"]
 
 MANIFOLD_FORMULATIONS = ("goal_tangent", "ude")
-
-
-class ManifoldTrajectory:
-    """Sampled movement on a manifold.
-
-    Attributes
-    ----------
-    t : ndarray, shape (T,)
-    y : ndarray, shape (..., T, *point_shape)
-        Points: quaternions (T, 4), rotation matrices (T, 3, 3), SPD matrices (T, n, n) or
-        poses (T, 7).
-    yd, ydd : ndarray
-        Velocities and accelerations: angular (T, 3) for rotations, (T, n, n) for SPD, (T, 6)
-        ``[linear, angular]`` for poses.
-    space : the space of the points
-    """
-
-    __slots__ = ("t", "y", "yd", "ydd", "space")
-
-    def __init__(self, t, y, yd, ydd, space):
-        self.t, self.y, self.yd, self.ydd, self.space = t, y, yd, ydd, space
-
-    @property
-    def n_samples(self) -> int:
-        return self.t.shape[0]
-
-    @property
-    def quaternions(self) -> np.ndarray:
-        if isinstance(self.space, Pose):
-            return self.y[..., 3:]
-        if isinstance(self.space, UnitQuaternion):
-            return self.y
-        raise InvalidInputError(f"a trajectory on {self.space!r} has no quaternions")
-
-    @property
-    def positions(self) -> np.ndarray:
-        if not isinstance(self.space, Pose):
-            raise InvalidInputError(f"a trajectory on {self.space!r} has no positions")
-        return self.y[..., :3]
-
-    @property
-    def angular_velocity(self) -> np.ndarray:
-        return self.yd[..., 3:] if isinstance(self.space, Pose) else self.yd
-
-    @property
-    def angular_acceleration(self) -> np.ndarray:
-        return self.ydd[..., 3:] if isinstance(self.space, Pose) else self.ydd
-
-    def __repr__(self) -> str:
-        return f"ManifoldTrajectory({self.space!r}, T={self.n_samples})"
 
 
 def _demo_arrays(demo, space, normalize):
@@ -416,9 +368,9 @@ class ManifoldDMP:
         qs, etas, rates = integrate(
             self._inner,
             w,
-            _as_quat(start, so3),
+            as_quaternion(start, so3),
             duration * omega0,
-            _as_quat(goal, so3),
+            as_quaternion(goal, so3),
             grid / duration,
         )
         omega, domega = etas / duration, rates / duration**2
@@ -495,14 +447,6 @@ def _quat_matrix(q):
             [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
         ]
     )
-
-
-def _as_quat(point, so3):
-    if so3:
-        from .spaces import _rotation_class, rotation_to_quat
-
-        return rotation_to_quat(_rotation_class().from_matrix(point))
-    return np.asarray(point, dtype=float)
 
 
 class ManifoldRunner:
@@ -600,7 +544,7 @@ class ManifoldRunner:
             if isinstance(self.space, Pose):
                 g = g[3:]
             elif isinstance(self.space, SO3):
-                g = _as_quat(g, True)
+                g = as_quaternion(g, True)
             self._gq = [float(v) for v in g]
             self._gq_of = self._g
         return self._gq

@@ -13,11 +13,14 @@ import math
 import numpy as np
 
 from ._checks import positive
+from .errors import InvalidInputError
 
 __all__ = ["DiscretePhase", "PHASE_AT_END"]
 
 #: Phase value reached at ``t = tau`` with the default decay rate (1 %).
 PHASE_AT_END = 0.01
+#: decay rates accepted (the phase is exp(-alpha) at t = tau)
+MIN_ALPHA, MAX_ALPHA = 1e-3, 100.0
 
 
 class DiscretePhase:
@@ -32,6 +35,12 @@ class DiscretePhase:
 
     def __init__(self, alpha: float | None = None):
         self.alpha = -math.log(PHASE_AT_END) if alpha is None else positive(alpha, "alpha_phase")
+        if not MIN_ALPHA <= self.alpha <= MAX_ALPHA:
+            raise InvalidInputError(
+                f"alpha_phase must be in [{MIN_ALPHA:g}, {MAX_ALPHA:g}] (the phase at t = duration "
+                f"is exp(-alpha_phase): below, it has barely decayed; above, the basis centres "
+                f"underflow), got {self.alpha:.3g}"
+            )
 
     def value(self, theta):
         """Phase ``x`` at normalized times ``theta`` (any shape)."""

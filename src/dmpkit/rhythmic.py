@@ -20,7 +20,7 @@ from functools import lru_cache
 import numpy as np
 
 from . import regression
-from ._checks import as_array, as_vector, count, positive, seconds, weights_like
+from ._checks import as_array, as_vector, count, gain, positive, seconds, weights_like
 from .dynamics import Gains, ResponseTable, transition, zero_state_response
 from .errors import InvalidInputError
 from .trajectory import Trajectory
@@ -201,8 +201,8 @@ class RhythmicDMP(Gains):
         regularization: float = 1e-10,
     ):
         self.n_basis = count(n_basis, "n_basis", minimum=1)
-        self.alpha = positive(alpha, "alpha")
-        self.beta = self.alpha / 4.0 if beta is None else positive(beta, "beta")
+        self.alpha = gain(alpha, "alpha")
+        self.beta = self.alpha / 4.0 if beta is None else gain(beta, "beta")
         self.regularization = positive(regularization, "regularization", allow_zero=True)
         nodes = TWO_PI / _periodic_spacing(self.stiffness, self.damping, self.n_basis)
         if nodes * self.n_basis * 8 * 20 > 2 * 2**30:

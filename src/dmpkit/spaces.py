@@ -49,6 +49,10 @@ __all__ = [
     "unwrap_rotvec",
     "mandel",
     "unmandel",
+    "expm_symmetric_derivatives",
+    "expm_symmetric_derivative_inverse",
+    "as_quaternion",
+    "ManifoldTrajectory",
 ]
 
 
@@ -614,3 +618,61 @@ class Pose(_Space):
 
     def __repr__(self):
         return "Pose()"
+
+
+def as_quaternion(point, so3: bool) -> np.ndarray:
+    """The unit quaternion ``(w, x, y, z)`` of a point of :class:`UnitQuaternion` (itself) or
+    of :class:`SO3` (a rotation matrix), shape (4,)."""
+    if so3:
+        return rotation_to_quat(_rotation_class().from_matrix(point))
+    return np.asarray(point, dtype=float)
+
+
+class ManifoldTrajectory:
+    """Sampled movement on a manifold.
+
+    Attributes
+    ----------
+    t : ndarray, shape (T,)
+    y : ndarray, shape (..., T, *point_shape)
+        Points: quaternions (T, 4), rotation matrices (T, 3, 3), SPD matrices (T, n, n) or
+        poses (T, 7).
+    yd, ydd : ndarray
+        Velocities and accelerations: angular (T, 3) for rotations, (T, n, n) for SPD, (T, 6)
+        ``[linear, angular]`` for poses.
+    space : the space of the points
+    """
+
+    __slots__ = ("t", "y", "yd", "ydd", "space")
+
+    def __init__(self, t, y, yd, ydd, space):
+        self.t, self.y, self.yd, self.ydd, self.space = t, y, yd, ydd, space
+
+    @property
+    def n_samples(self) -> int:
+        return self.t.shape[0]
+
+    @property
+    def quaternions(self) -> np.ndarray:
+        if isinstance(self.space, Pose):
+            return self.y[..., 3:]
+        if isinstance(self.space, UnitQuaternion):
+            return self.y
+        raise InvalidInputError(f"a trajectory on {self.space!r} has no quaternions")
+
+    @property
+    def positions(self) -> np.ndarray:
+        if not isinstance(self.space, Pose):
+            raise InvalidInputError(f"a trajectory on {self.space!r} has no positions")
+        return self.y[..., :3]
+
+    @property
+    def angular_velocity(self) -> np.ndarray:
+        return self.yd[..., 3:] if isinstance(self.space, Pose) else self.yd
+
+    @property
+    def angular_acceleration(self) -> np.ndarray:
+        return self.ydd[..., 3:] if isinstance(self.space, Pose) else self.ydd
+
+    def __repr__(self) -> str:
+        return f"ManifoldTrajectory({self.space!r}, T={self.n_samples})"

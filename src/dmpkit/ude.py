@@ -29,6 +29,8 @@ from ._checks import as_array, seconds
 from .errors import InvalidInputError
 from .spaces import (
     SO3,
+    ManifoldTrajectory,
+    as_quaternion,
     left_jacobian,
     left_jacobian_rate,
     make_sign_continuous,
@@ -190,7 +192,6 @@ class UdeRunner:
         phase_stop_gain: float | None = None,
         position_gain: float | None = None,
     ):
-        from .manifold import _as_quat
         from .runner import feedback_gains
 
         self.dmp = dmp
@@ -210,8 +211,8 @@ class UdeRunner:
             max(inner.extent, 1e-12), dmp.alpha, phase_stop_gain, position_gain
         )
         self._system = _System(inner, inner.weights)
-        self._q = _as_quat(start, self._so3)
-        self._g = _as_quat(goal, self._so3)
+        self._q = as_quaternion(start, self._so3)
+        self._g = as_quaternion(goal, self._so3)
         self._g_target = self._g
         self._eta = self.duration * np.asarray(v0, dtype=float)
         self._x = 1.0
@@ -227,9 +228,7 @@ class UdeRunner:
 
     @goal.setter
     def goal(self, value):
-        from .manifold import _as_quat
-
-        self._g_target = _as_quat(self.dmp._point(value, "goal"), self._so3)
+        self._g_target = as_quaternion(self.dmp._point(value, "goal"), self._so3)
 
     @property
     def t(self) -> float:
@@ -257,8 +256,6 @@ class UdeRunner:
     def step(self, dt: float, y=None):
         """Advance by ``dt`` seconds; ``y`` (the measured orientation) enables phase stopping
         and the pull towards it. Returns the new :class:`~dmpkit.runner.State`."""
-        from .manifold import _as_quat
-
         dt = seconds(dt, "dt")
         h = dt / self.duration
         if self._g is not self._g_target:
@@ -266,7 +263,7 @@ class UdeRunner:
         slow = 1.0
         pull = np.zeros(3)
         if y is not None:
-            meas = _as_quat(self.dmp._point(y, "y"), self._so3)
+            meas = as_quaternion(self.dmp._point(y, "y"), self._so3)
             error = quat_log(quat_multiply(meas, quat_conjugate(self._q)))  # (3,)
             slow = 1.0 / (1.0 + self.phase_stop_gain * float(error @ error))
             pull = min(self.position_gain, 1.0 / h) * error
@@ -290,8 +287,7 @@ class UdeRunner:
 
     def run(self, dt: float, end_time: float | None = None):
         """Step without feedback until ``end_time`` (default: the duration); returns a
-        :class:`~dmpkit.manifold.ManifoldTrajectory` including the initial state."""
-        from .manifold import ManifoldTrajectory
+        :class:`~dmpkit.spaces.ManifoldTrajectory` including the initial state."""
         from .runner import steps_until
 
         states = steps_until(self, dt, end_time)
