@@ -348,3 +348,23 @@ def test_spd_velocities_and_accelerations_are_exact_at_any_dt():
     steps = [run.step(0.01) for _ in range(50)]
     ref = dmp.rollout(dt=0.01)
     assert np.abs(np.array([s.ydd for s in steps]) - ref.ydd[1:51]).max() < 1e-8 * scale
+
+
+def test_spd_inputs_beyond_floating_point_fail_clearly():
+    sp = SPD(2)
+    with pytest.raises(dk.InvalidInputError, match="singular"):
+        sp.validate(np.diag([1e-14, 1e2]))
+    with pytest.raises(dk.InvalidInputError, match="floating point"):
+        sp.to_tangent(np.diag([1e-9, 1.0]), np.diag([1.0, 1e-9]))
+    demo = np.array([sp.exp(np.eye(2), s * np.diag([1.0, -1.0])) for s in MJ])
+    dmp = dk.DMP(10, space=sp).fit((T, demo))
+    with pytest.raises(dk.InvalidInputError, match="log-eigenvalues"):
+        dmp.rollout(start_velocity=np.diag([1e6, 0.0]))  # a runaway start
+
+
+def test_ijspeert_fit_of_huge_coordinates_stays_finite():
+    t = np.linspace(0, 1, 200)
+    y = 1e200 * np.stack([MJ[::5], np.sin(3 * t) + MJ[::5]], 1)
+    dmp = dk.DMP(20, "ijspeert").fit(dk.Trajectory(t, y))
+    out = dmp.rollout(t=t)
+    assert np.all(np.isfinite(dmp.weights)) and np.abs(out.y - y).max() < 1e-3 * 1e200

@@ -142,14 +142,15 @@ def fit_ijspeert(op: TrajectoryFit, demos: list[Trajectory]) -> np.ndarray:
     ``w_d = solve @ (sum_j a_jd r_jd) / sum_j a_jd^2`` with ``r_jd`` the residual of the known
     part. A dimension with ``g == y0`` in every demonstration gets zero weights.
     """
+    amps = np.array([demo.y[-1] - demo.y[0] for demo in demos])  # (J, D)
+    scale = np.abs(amps).max(axis=0)  # amplitudes scaled to at most 1: no overflow
+    unit = amps / np.where(scale > 0, scale, 1.0)
     num = 0.0
-    den = 0.0
-    for demo in demos:
-        amp = demo.y[-1] - demo.y[0]
+    for demo, a in zip(demos, unit, strict=True):
         coef = _known_coefficients(demo, 0.0)
         residual = op.solve @ positions_at_nodes(op, demo) - op.solve_known[:, :3] @ coef[:3]
-        num = num + amp * residual
-        den = den + amp * amp
+        num = num + a * residual
+    den = np.sum(unit * unit, axis=0) * scale
     return np.divide(num, den, out=np.zeros(np.shape(num)), where=den > 0)
 
 

@@ -262,6 +262,16 @@ class ManifoldDMP:
                 np.concatenate([rd[..., :3], omega], -1),
                 np.concatenate([rdd[..., :3], alpha], -1),
             )
+        # |eigenvalues of log(G^-1/2 X G^-1/2)| <= |Mandel vector|: beyond ~700 exp overflows
+        reach = float(np.max(np.linalg.norm(r, axis=-1))) + float(
+            np.max(np.abs(np.log(np.linalg.eigvalsh(goal))))
+        )
+        if reach > 700.0:
+            raise InvalidInputError(
+                f"this rollout reaches SPD matrices with log-eigenvalues up to {reach:.3g}, beyond "
+                "what floating point represents (about 700): check the demonstration (a very "
+                "jagged recording gives huge start velocities), the start and the goal"
+            )
         xd, xdd = self._spd_rates(r, rd, rdd, goal)
         return sp.from_tangent(r, goal), xd, xdd
 

@@ -227,10 +227,11 @@ def _sym_fn(s, fn):
 
 
 def _exp_first_divided(hi, lo):
-    """``(e^hi - e^lo) / (hi - lo)`` for ``hi >= lo``, through ``expm1`` (``e^lo`` when equal)."""
+    """``(e^hi - e^lo) / (hi - lo) = e^hi (1 - e^-(hi - lo)) / (hi - lo)`` for ``hi >= lo``,
+    through ``expm1`` (``e^hi`` when equal); overflows only where ``e^hi`` does."""
     d = hi - lo
     zero = d == 0
-    return np.exp(lo) * np.where(zero, 1.0, np.expm1(d) / np.where(zero, 1.0, d))
+    return np.exp(hi) * np.where(zero, 1.0, -np.expm1(-d) / np.where(zero, 1.0, d))
 
 
 @lru_cache(maxsize=16)
@@ -510,6 +511,10 @@ class SO3(_Space):
         return "SO3()"
 
 
+#: largest condition number of an SPD point accepted (whitening and logm stay accurate)
+MAX_CONDITION = 1e12
+
+
 class SPD(_Space):
     """Symmetric positive definite ``n x n`` matrices with the affine-invariant metric.
 
@@ -532,8 +537,15 @@ class SPD(_Space):
         if np.any(np.abs(s - np.swapaxes(s, -1, -2)) > 1e-9 * scale):
             raise InvalidInputError(f"{name} holds matrices that are not symmetric")
         s = 0.5 * (s + np.swapaxes(s, -1, -2))
-        if np.any(np.linalg.eigvalsh(s)[..., 0] <= 0):
+        lam = np.linalg.eigvalsh(s)
+        if np.any(lam[..., 0] <= 0):
             raise InvalidInputError(f"{name} holds matrices that are not positive definite")
+        cond = float(np.max(lam[..., -1] / lam[..., 0]))
+        if cond > MAX_CONDITION:
+            raise InvalidInputError(
+                f"{name} holds numerically singular matrices (condition number {cond:.3g} > "
+                f"{MAX_CONDITION:g}): their logarithms are not accurate in floating point"
+            )
         return s
 
     def _whiten(self, goal):
@@ -543,7 +555,13 @@ class SPD(_Space):
 
     def to_tangent(self, points, goal):
         inv_half, _ = self._whiten(goal)
-        return mandel(_sym_fn(inv_half @ points @ inv_half, np.log))
+        lam, vec = np.linalg.eigh(inv_half @ points @ inv_half)
+        if np.any(lam[..., 0] <= 1e-15 * lam[..., -1]):
+            raise InvalidInputError(
+                "points and goal differ by more than floating point resolves (G^-1/2 X G^-1/2 is "
+                "numerically singular): use better conditioned matrices"
+            )
+        return mandel((vec * np.log(lam)[..., None, :]) @ np.swapaxes(vec, -1, -2))
 
     def from_tangent(self, v, goal):
         _, half = self._whiten(goal)
