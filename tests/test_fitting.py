@@ -1,5 +1,7 @@
 """Least squares in trajectory space: the quadrature, the ridge operator, grid independence."""
 
+import warnings
+
 import numpy as np
 import pytest
 from conftest import relative_error, smooth_demo, smooth_positions
@@ -91,3 +93,30 @@ def test_fit_operator_is_cached_per_hyperparameters():
         21,
         fitting.quadrature(dk.DMP(21).table)[0].size,
     )
+
+
+@settings(max_examples=120, deadline=None)
+@given(
+    st.integers(min_value=3, max_value=50),
+    st.integers(min_value=1, max_value=3),
+    st.floats(min_value=-12, max_value=3),
+    st.floats(min_value=-150, max_value=150),
+    st.integers(min_value=1, max_value=30),
+    st.sampled_from(["pastor", "ijspeert", "final_velocity"]),
+    st.integers(min_value=0, max_value=2**31 - 1),
+)
+def test_any_valid_recording_fits_to_finite_weights_or_fails_clearly(
+    n, dims, log_step, log_size, n_basis, formulation, seed
+):
+    rng = np.random.default_rng(seed)
+    t = np.cumsum(10.0 ** (log_step + rng.uniform(-3, 3, n)))  # steps over six decades
+    y = 10.0**log_size * rng.standard_normal((n, dims))
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", dk.DmpkitWarning)
+            warnings.simplefilter("error", RuntimeWarning)  # no overflow, no 0/0 on the way
+            dmp = dk.DMP(n_basis, formulation).fit(dk.Trajectory(t, y))
+            out = dmp.rollout(dt=dmp.duration / 10)
+    except dk.InvalidInputError:
+        return
+    assert np.all(np.isfinite(dmp.weights)) and np.all(np.isfinite(out.y))

@@ -368,3 +368,41 @@ def test_ijspeert_fit_of_huge_coordinates_stays_finite():
     dmp = dk.DMP(20, "ijspeert").fit(dk.Trajectory(t, y))
     out = dmp.rollout(t=t)
     assert np.all(np.isfinite(dmp.weights)) and np.abs(out.y - y).max() < 1e-3 * 1e200
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    st.integers(min_value=3, max_value=30),
+    st.floats(min_value=-3, max_value=1),
+    st.sampled_from(["quaternion", "spd", "pose", "ude"]),
+    st.integers(min_value=0, max_value=2**31 - 1),
+)
+def test_jagged_manifold_recordings_give_finite_motions_or_fail_clearly(n, log_scale, kind, seed):
+    import warnings
+
+    from scipy.linalg import expm
+
+    rng = np.random.default_rng(seed)
+    t = np.cumsum(10.0 ** rng.uniform(-6, 1, n))
+    rv = np.cumsum(rng.standard_normal((n, 3)) * 10.0**log_scale, axis=0)
+    if kind == "spd":
+        space, points = (
+            SPD(2),
+            np.array([expm(a + a.T) for a in 10.0**log_scale * rng.standard_normal((n, 2, 2))]),
+        )
+    elif kind == "pose":
+        space, points = Pose(), np.concatenate([rv, quat_exp(rv)], axis=1)
+    else:
+        space, points = UnitQuaternion(), quat_exp(rv)
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("error", RuntimeWarning)
+            dmp = dk.DMP(8, "ude" if kind == "ude" else "goal_tangent", space=space)
+            dmp.fit((t, points))
+            out = dmp.rollout(dt=dmp.duration / 10)
+            run = dmp.runner()
+            state = [run.step(dmp.duration / 10) for _ in range(3)][-1]
+    except dk.InvalidInputError:
+        return
+    assert np.all(np.isfinite(out.y)) and np.all(np.isfinite(out.ydd))
+    assert np.all(np.isfinite(state.y)) and np.all(np.isfinite(state.ydd))
