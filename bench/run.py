@@ -286,6 +286,21 @@ def bench_pose():
 
     steps()
     res["step"] = statistics.median(steps() for _ in range(5))
+    # the orientation part alone with Ude et al. 2014's (numerically integrated) formulation
+    from dmpkit.spaces import UnitQuaternion
+
+    ude = dk.DMP(N_BASIS, "ude", space=UnitQuaternion()).fit((t, y[:, 3:]))
+    res["ude_rollout"] = median_time(lambda: ude.rollout(), repeat=5)
+
+    def ude_steps():
+        run = ude.runner()
+        t0 = time.perf_counter()
+        for _ in range(n_steps):
+            run.step(ude.dt)
+        return (time.perf_counter() - t0) / n_steps
+
+    ude_steps()
+    res["ude_step"] = statistics.median(ude_steps() for _ in range(5))
     try:
         from movement_primitives.dmp import CartesianDMP
     except ImportError:
@@ -398,6 +413,17 @@ def report(ours, mp, pd, obst, pose):
         f"{ratio(pose.get('mp_rollout'), pose['rollout'])} |",
         f"| one control step | {fmt(pose['step'])} | {fmt(pose.get('mp_step'))} | "
         f"{ratio(pose.get('mp_step'), pose['step'])} |",
+        "",
+        'The orientation part alone as a `DMP(space=UnitQuaternion(), formulation="ude")` '
+        "(Ude et al. 2014, integrated with midpoint steps of at most 2e-3 normalized time; "
+        "movement_primitives' CartesianDMP integrates the same kind of quaternion system, plus "
+        "the position):",
+        "",
+        "| operation | dmpkit `ude` (orientation only) | movement_primitives 0.9.1 CartesianDMP "
+        "(pose) |",
+        "|---|---|---|",
+        f"| one full rollout | {fmt(pose['ude_rollout'])} | {fmt(pose.get('mp_rollout'))} |",
+        f"| one control step | {fmt(pose['ude_step'])} | {fmt(pose.get('mp_step'))} |",
         "",
         "Reproduction error on this demonstration (max position error / extent, each library's own "
         "defaults and its own rollout):",

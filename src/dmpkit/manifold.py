@@ -53,6 +53,7 @@ from .spaces import (
     left_jacobian_rate,
     make_sign_continuous,
     mandel,
+    quat_matrix,
     unmandel,
 )
 from .trajectory import Trajectory
@@ -447,18 +448,6 @@ def _rotation_sample(r, rd, rdd, g):
     return np.array(q) / n, np.array(w), np.array(acc)
 
 
-def _quat_matrix(q):
-    """Rotation matrix of a unit quaternion (w, x, y, z)."""
-    w, x, y, z = q
-    return np.array(
-        [
-            [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
-        ]
-    )
-
-
 class ManifoldRunner:
     """Closed-loop stepping of a goal-tangent :class:`ManifoldDMP`.
 
@@ -540,7 +529,7 @@ class ManifoldRunner:
                 )
             q, w, a = _rotation_sample(s.y.tolist(), s.yd.tolist(), s.ydd.tolist(), self._g_quat)
             if isinstance(sp, SO3):
-                q = _quat_matrix(q)
+                q = quat_matrix(q)
             return State(s.t, s.phase, np.asarray(q), w, a)
         tan = Trajectory._trusted(np.array([s.t]), s.y[None], s.yd[None], s.ydd[None])
         y, yd, ydd = self.dmp._outputs(tan, self._g)

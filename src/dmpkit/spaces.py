@@ -42,6 +42,7 @@ __all__ = [
     "quat_exp",
     "quat_log",
     "quat_to_rotation",
+    "quat_matrix",
     "rotation_to_quat",
     "make_sign_continuous",
     "left_jacobian",
@@ -100,6 +101,18 @@ def quat_log(q):
         s > 1e-12, angle / np.where(s > 1e-12, s, 1.0), 2.0 / np.maximum(q[..., :1], 1e-300)
     )
     return k * v
+
+
+def quat_matrix(q):
+    """Rotation matrix of a unit quaternion (w, x, y, z)."""
+    w, x, y, z = q
+    return np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+        ]
+    )
 
 
 def _rotation_class():

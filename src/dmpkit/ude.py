@@ -37,6 +37,7 @@ from .spaces import (
     quat_conjugate,
     quat_exp,
     quat_log,
+    quat_matrix,
     quat_multiply,
 )
 
@@ -108,6 +109,99 @@ def _advance(system, q, eta, x, g, h, phase_decay, pull):
     return q, eta + h * k2, x * phase_decay(1.0)
 
 
+def _log_of_product(g, q):
+    """``Log(g conj(q))`` (rotation vector, shortest rotation) of quaternion tuples: 3 floats."""
+    gw, gx, gy, gz = g
+    qw, qx, qy, qz = q
+    pw = gw * qw + gx * qx + gy * qy + gz * qz
+    px = -gw * qx + gx * qw - gy * qz + gz * qy
+    py = -gw * qy + gx * qz + gy * qw - gz * qx
+    pz = -gw * qz - gx * qy + gy * qx + gz * qw
+    if pw < 0:
+        pw, px, py, pz = -pw, -px, -py, -pz
+    s = math.sqrt(px * px + py * py + pz * pz)
+    k = 2.0 * math.atan2(s, pw) / s if s > 1e-12 else 2.0 / max(pw, 1e-300)
+    return k * px, k * py, k * pz
+
+
+def _exp_times(rx, ry, rz, q):
+    """``Exp(r) q`` of a rotation vector and a quaternion tuple: 4 floats."""
+    t2 = rx * rx + ry * ry + rz * rz
+    t = math.sqrt(t2)
+    k = math.sin(0.5 * t) / t if t > 1e-8 else 0.5 - t2 / 48
+    aw, ax, ay, az = math.cos(0.5 * t), k * rx, k * ry, k * rz
+    qw, qx, qy, qz = q
+    return (
+        aw * qw - ax * qx - ay * qy - az * qz,
+        aw * qx + ax * qw + ay * qz - az * qy,
+        aw * qy - ax * qz + ay * qw + az * qx,
+        aw * qz + ax * qy - ay * qx + az * qw,
+    )
+
+
+def _advance_floats(q, eta, g, h, f1, f2, pull, k, d):
+    """:func:`_advance` for one trajectory in plain floats, the forcing at the step's start
+    (``f1``) and middle (``f2``) given. Returns ``q, eta`` (tuples)."""
+    e0, e1, e2 = eta
+    l0, l1, l2 = _log_of_product(g, q)
+    hh = 0.5 * h
+    m0 = e0 + hh * (k * l0 - d * e0 + f1[0])
+    m1 = e1 + hh * (k * l1 - d * e1 + f1[1])
+    m2 = e2 + hh * (k * l2 - d * e2 + f1[2])
+    p0, p1, p2 = pull
+    q_half = _exp_times(hh * (e0 + p0), hh * (e1 + p1), hh * (e2 + p2), q)
+    l0, l1, l2 = _log_of_product(g, q_half)
+    eta = (
+        e0 + h * (k * l0 - d * m0 + f2[0]),
+        e1 + h * (k * l1 - d * m1 + f2[1]),
+        e2 + h * (k * l2 - d * m2 + f2[2]),
+    )
+    qw, qx, qy, qz = _exp_times(h * (m0 + p0), h * (m1 + p1), h * (m2 + p2), q)
+    n = math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
+    return (qw / n, qx / n, qy / n, qz / n), eta
+
+
+def _integrate_single(system, q0, eta0, g, theta):
+    """:func:`integrate` for one weight set (N, 3): the forcing at every phase the steps need
+    is evaluated in one product, the steps run on plain floats."""
+    alpha_x = system.alpha_x
+    plan = []  # (n_sub, h) per grid point
+    phases = []  # per interval: start and middle of each step; then the grid point
+    th = 0.0
+    for target in theta:
+        span = float(target) - th
+        if span > 1e-15:
+            n_sub = max(1, math.ceil(span / MAX_STEP - 1e-9))
+            h = span / n_sub
+            x = math.exp(-alpha_x * th)
+            decay, half = math.exp(-alpha_x * h), math.exp(-0.5 * alpha_x * h)
+            for _ in range(n_sub):
+                phases += (x, x * half)
+                x *= decay
+            th = float(target)
+        else:
+            n_sub, h = 0, 0.0
+        plan.append((n_sub, h))
+        phases.append(math.exp(-alpha_x * th))
+    forcing = (system.basis.features(np.array(phases)) @ system.weights).tolist()
+    k, d = system.k, system.d
+    q, eta, gq = tuple(q0.tolist()), tuple(np.asarray(eta0, float).tolist()), tuple(g.tolist())
+    zero = (0.0, 0.0, 0.0)
+    qs, etas, rates = [], [], []
+    j = 0
+    for n_sub, h in plan:
+        for _ in range(n_sub):
+            q, eta = _advance_floats(q, eta, gq, h, forcing[j], forcing[j + 1], zero, k, d)
+            j += 2
+        f = forcing[j]
+        j += 1
+        lg = _log_of_product(gq, q)
+        qs.append(q)
+        etas.append(eta)
+        rates.append([k * lg[i] - d * eta[i] + f[i] for i in range(3)])
+    return make_sign_continuous(np.array(qs)), np.array(etas), np.array(rates)
+
+
 def integrate(inner, weights, q0, eta0, g, theta):
     """Open-loop integration on a grid of normalized times.
 
@@ -130,6 +224,8 @@ def integrate(inner, weights, q0, eta0, g, theta):
         ``tau omega`` and its derivative ``d eta / d theta``.
     """
     system = _System(inner, weights)
+    if weights.ndim == 2:
+        return _integrate_single(system, np.asarray(q0, float), eta0, np.asarray(g, float), theta)
     batch = weights.shape[:-2]
     q = np.broadcast_to(q0, batch + (4,)).astype(float)
     eta = np.broadcast_to(eta0, batch + (3,)).astype(float)
@@ -211,10 +307,11 @@ class UdeRunner:
             max(inner.extent, 1e-12), dmp.alpha, phase_stop_gain, position_gain
         )
         self._system = _System(inner, inner.weights)
-        self._q = as_quaternion(start, self._so3)
+        self._q = tuple(as_quaternion(start, self._so3).tolist())  # plain floats: one sample
         self._g = as_quaternion(goal, self._so3)
+        self._g_tuple = tuple(self._g.tolist())
         self._g_target = self._g
-        self._eta = self.duration * np.asarray(v0, dtype=float)
+        self._eta = tuple((self.duration * np.asarray(v0, dtype=float)).tolist())
         self._x = 1.0
         self._phase_free = True  # never slowed: the phase is exp(-alpha_x theta), as in rollouts
         self._t = 0.0
@@ -224,7 +321,7 @@ class UdeRunner:
     # -- public -------------------------------------------------------------------------
     @property
     def goal(self):
-        return self._point(self._g_target)
+        return self._point(tuple(self._g_target.tolist()))
 
     @goal.setter
     def goal(self, value):
@@ -261,28 +358,41 @@ class UdeRunner:
         if self._g is not self._g_target:
             self._move_goal(h)
         slow = 1.0
-        pull = np.zeros(3)
+        pull = (0.0, 0.0, 0.0)
         if y is not None:
             meas = as_quaternion(self.dmp._point(y, "y"), self._so3)
-            error = quat_log(quat_multiply(meas, quat_conjugate(self._q)))  # (3,)
-            slow = 1.0 / (1.0 + self.phase_stop_gain * float(error @ error))
-            pull = min(self.position_gain, 1.0 / h) * error
+            e0, e1, e2 = _log_of_product(meas.tolist(), self._q)  # Log(q_meas conj(q))
+            slow = 1.0 / (1.0 + self.phase_stop_gain * (e0 * e0 + e1 * e1 + e2 * e2))
+            gain = min(self.position_gain, 1.0 / h)
+            pull = (gain * e0, gain * e1, gain * e2)
         n_sub = max(1, math.ceil(h / MAX_STEP - 1e-9))
         sub = h / n_sub
-        rate = self.dmp._inner.alpha_phase * slow
-        decay = {0.5: math.exp(-0.5 * rate * sub), 1.0: math.exp(-rate * sub)}.__getitem__
-        q, eta, x = self._q, self._eta, self._x
-        for _ in range(n_sub):
-            q, eta, x = _advance(self._system, q, eta, x, self._g, sub, decay, pull)
-        if np.dot(q, self._q) < 0:  # keep the sign continuous
-            q = -q
+        alpha_x = self.dmp._inner.alpha_phase
+        rate = alpha_x * slow
+        decay, half = math.exp(-rate * sub), math.exp(-0.5 * rate * sub)
         self._theta += h
         self._phase_free = self._phase_free and slow == 1.0
+        x = self._x
+        phases = []
+        for _ in range(n_sub):
+            phases += (x, x * half)
+            x *= decay
         if self._phase_free:
-            x = math.exp(-self.dmp._inner.alpha_phase * self._theta)
+            x = math.exp(-alpha_x * self._theta)
+        phases.append(x)
+        system = self._system
+        forcing = (system.basis.features(np.array(phases)) @ system.weights).tolist()
+        q, eta = self._q, self._eta
+        g = self._g_tuple
+        for j in range(n_sub):
+            q, eta = _advance_floats(
+                q, eta, g, sub, forcing[2 * j], forcing[2 * j + 1], pull, system.k, system.d
+            )
+        if sum(a * b for a, b in zip(q, self._q, strict=True)) < 0:  # keep the sign continuous
+            q = tuple(-v for v in q)
         self._q, self._eta, self._x = q, eta, x
         self._t += dt
-        self._state = self._make_state()
+        self._state = self._make_state(forcing[-1])
         return self._state
 
     def run(self, dt: float, end_time: float | None = None):
@@ -301,23 +411,32 @@ class UdeRunner:
 
     # -- internals ----------------------------------------------------------------------
     def _point(self, q):
-        if self._so3:
-            from .spaces import quat_to_rotation
+        return quat_matrix(q) if self._so3 else np.array(q)
 
-            return quat_to_rotation(q).as_matrix()
-        return q.copy()
-
-    def _make_state(self):
+    def _make_state(self, forcing=None):
+        """The state; ``forcing`` (3 floats) is ``f`` at the current phase when known."""
         from .runner import State
 
-        tau = self.duration
-        deta = self._system.rate(self._q, self._eta, self._x, self._g)
-        return State(self._t, self._x, self._point(self._q), self._eta / tau, deta / tau**2)
+        system = self._system
+        if forcing is None:
+            forcing = (system.basis.features(self._x) @ system.weights).tolist()
+        lg = _log_of_product(self._g_tuple, self._q)
+        k, d, tau = system.k, system.d, self.duration
+        eta = self._eta
+        deta = [k * lg[i] - d * eta[i] + forcing[i] for i in range(3)]
+        return State(
+            self._t,
+            self._x,
+            self._point(self._q),
+            np.array(eta) / tau,
+            np.array(deta) / tau**2,
+        )
 
     def _move_goal(self, h):
         decay = math.exp(-self.dmp.alpha_goal * h)
         gap = quat_log(quat_multiply(self._g, quat_conjugate(self._g_target)))
         if float(np.max(np.abs(gap))) * decay < 1e-12:
             self._g = self._g_target
-            return
-        self._g = quat_multiply(quat_exp(decay * gap), self._g_target)
+        else:
+            self._g = quat_multiply(quat_exp(decay * gap), self._g_target)
+        self._g_tuple = tuple(self._g.tolist())
