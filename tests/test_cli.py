@@ -16,7 +16,7 @@ def test_fit_rollout_info(tmp_path, capsys):
     assert main(["fit", str(csv), "-o", str(model), "--n-basis", "30"]) == 0
     assert "reproduction error" in capsys.readouterr().out
     assert main(["fit", str(csv), "-o", str(model)]) == 2  # never overwrites silently
-    assert "exists" in capsys.readouterr().err
+    assert "--overwrite" in capsys.readouterr().err  # the flag the command line has
     out = tmp_path / "out.csv"
     assert (
         main(
@@ -40,8 +40,12 @@ def test_fit_rollout_info(tmp_path, capsys):
     data = np.loadtxt(out, delimiter=",", skiprows=1)
     assert data.shape == (301, 10)
     assert np.allclose(data[-1, 1:4], [0.5, 0, 0], atol=0.01)
+    capsys.readouterr()
     assert main(["info", str(model)]) == 0
-    assert "n_basis:" in capsys.readouterr().out
+    lines = capsys.readouterr().out.splitlines()
+    assert any(line.startswith("n_basis:") for line in lines)
+    columns = {len(line) - len(line.split(":", 1)[1].lstrip()) for line in lines}
+    assert len(columns) == 1  # every value starts in the same column
     assert main(["rollout", str(model), "--goal", "1", "-o", str(tmp_path / "x.csv")]) == 2
     assert "goal" in capsys.readouterr().err
 

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import DmpkitError
+from .errors import DmpkitError, InvalidInputError
 from .plotting import save_figure
 
 DEMO_SHAPES = ("Angle", "GShape", "Sshape", "Worm", "heee", "Snake")
@@ -322,10 +322,17 @@ def _orientation_demo(plt, out, n_basis):
     return rows
 
 
+def _refuse_existing(path, args) -> None:
+    """Stop before any work when the output exists and --overwrite was not given."""
+    if Path(path).exists() and not args.overwrite:
+        raise InvalidInputError(f"{path} exists; pass --overwrite to replace it")
+
+
 def cmd_fit(args) -> int:
     from . import DMP
     from .io import read_demonstration
 
+    _refuse_existing(args.output, args)
     demos = [read_demonstration(p) for p in args.demo]
     if args.space != "euclidean":
         from .spaces import Pose, UnitQuaternion
@@ -359,6 +366,7 @@ def cmd_rollout(args) -> int:
     from .io import load, write_trajectory_csv
     from .rhythmic import RhythmicDMP
 
+    _refuse_existing(args.output, args)
     dmp = load(args.model)
     if isinstance(dmp, RhythmicDMP):
         out = dmp.rollout(
@@ -388,18 +396,22 @@ def cmd_info(args) -> int:
         if hasattr(dmp, "hyperparameters")
         else dmp.to_dict()["hyperparameters"]
     )
-    print(f"model:        {args.model}")
-    print(f"kind:         {type(dmp).__name__} {getattr(dmp, 'space', '')}")
-    print(f"dimensions:   {dmp.n_dims}")
-    for key, value in h.items():
-        print(f"{key + ':':<14}{value}")
+    space = getattr(dmp, "space", None)
+    rows = [("model", args.model), ("kind", type(dmp).__name__ + (f" {space}" if space else ""))]
+    rows += [("dimensions", dmp.n_dims)] + list(h.items())
     np.set_printoptions(precision=5, suppress=True)
     if hasattr(dmp, "goal"):
-        print(f"start:        {np.asarray(dmp.start).ravel()}")
-        print(f"goal:         {np.asarray(dmp.goal).ravel()}")
+        rows += [("start", np.asarray(dmp.start).ravel()), ("goal", np.asarray(dmp.goal).ravel())]
     else:
-        print(f"period:       {dmp.period:.6g} s   baseline: {dmp.baseline}")
-    print(f"duration:     {dmp.duration:.6g} s   dt: {dmp.dt:.6g} s   extent: {dmp.extent:.6g}")
+        rows += [("period", f"{dmp.period:.6g} s"), ("baseline", dmp.baseline)]
+    rows += [
+        ("duration", f"{dmp.duration:.6g} s"),
+        ("dt", f"{dmp.dt:.6g} s"),
+        ("extent", f"{dmp.extent:.6g}"),
+    ]
+    width = max(len(k) for k, _ in rows) + 2
+    for key, value in rows:
+        print(f"{key + ':':<{width}}{value}")
     return 0
 
 
