@@ -234,12 +234,29 @@ def test_no_warning_for_ordinary_ijspeert_fit(demo):
 
 
 def test_trajectory_method_is_robust_to_measurement_noise(demo):
-    rng = np.random.default_rng(0)
-    noisy = demo.y + 1e-3 * demo.extent * rng.standard_normal(demo.y.shape)
-    errors = {}
-    for method in ("trajectory", "ridge"):
-        dmp = dk.DMP(50, method=method).fit(dk.Trajectory(demo.t, noisy))
-        errors[method] = relative_error(dmp.rollout().y, demo.y, demo.extent)
-    # fitting positions needs no second derivative of the noisy recording
-    assert errors["trajectory"] < 0.2 * errors["ridge"]
-    assert errors["trajectory"] < 1e-2
+    level = 1e-3  # Gaussian noise of 0.1 % of the extent on every coordinate
+    errors = {"trajectory": [], "ridge": []}
+    for seed in range(5):
+        rng = np.random.default_rng(seed)
+        noisy = demo.y + level * demo.extent * rng.standard_normal(demo.y.shape)
+        for method, found in errors.items():
+            dmp = dk.DMP(50, method=method).fit(dk.Trajectory(demo.t, noisy))
+            found.append(relative_error(dmp.rollout().y, demo.y, demo.extent))
+    trajectory, ridge = np.median(errors["trajectory"]), np.median(errors["ridge"])
+    # fitting positions (and the start velocity with them) needs no derivative of the noisy
+    # recording: the error stays at a few times the noise, which the first and last samples
+    # (start and goal) carry anyway
+    assert trajectory < 4 * level
+    assert trajectory < 0.2 * ridge
+
+
+def test_start_velocity_is_fitted_with_the_weights():
+    t = np.linspace(0.0, 1.0, 500)
+    y = np.stack([np.sin(2 * t), 0.5 * t + t**3], axis=1)  # starts moving: y'(0) = (2, 0.5)
+    for formulation in ("pastor", "ijspeert"):
+        dmp = dk.DMP(50, formulation).fit(dk.Trajectory(t, y))
+        # it absorbs a little of the approximation error near the start (measured 0.4 %)
+        assert np.allclose(dmp.start_velocity, [2.0, 0.5], rtol=1e-2)
+        assert relative_error(dmp.rollout().y, y, 1.0) < 2e-5
+    several = dk.DMP(50).fit([dk.Trajectory(t, y), dk.Trajectory(2 * t, y)])
+    assert np.allclose(several.start_velocity, [1.5, 0.375], rtol=1e-2)  # the mean of y'(0)

@@ -64,18 +64,22 @@ def ours_by_tau(factor, n_basis=50):
 
 
 def ours_by_method(method, case, n_basis=50):
-    """Error of a fit from a recording of the demonstration, against the exact movement."""
-    rng = np.random.default_rng(0)
-    n = 100 if case == "100 samples" else 1000
-    t = np.linspace(0, DURATION, n)
-    if case == "non-uniform":  # every sample time jittered by up to 40 % of the step
-        t[1:-1] += 0.4 * DURATION / (n - 1) * rng.uniform(-1, 1, n - 2)
-    y = demo_function(t)
-    if case == "noise 0.1 %":
-        y = y + 1e-3 * extent() * rng.standard_normal(y.shape)
-    dmp = dk.DMP(n_basis, method=method).fit(dk.Trajectory(t, y))
-    dense = np.linspace(0, DURATION, 3001)
-    return err(dmp.rollout(t=dense).y, demo_function(dense))
+    """Error of a fit from a recording of the demonstration, against the exact movement
+    (for the noisy recording the median over 8 noise draws)."""
+    errors = []
+    for seed in range(8 if case == "noise 0.1 %" else 1):
+        rng = np.random.default_rng(seed)
+        n = 100 if case == "100 samples" else 1000
+        t = np.linspace(0, DURATION, n)
+        if case == "non-uniform":  # every sample time jittered by up to 40 % of the step
+            t[1:-1] += 0.4 * DURATION / (n - 1) * rng.uniform(-1, 1, n - 2)
+        y = demo_function(t)
+        if case == "noise 0.1 %":
+            y = y + 1e-3 * extent() * rng.standard_normal(y.shape)
+        dmp = dk.DMP(n_basis, method=method).fit(dk.Trajectory(t, y))
+        dense = np.linspace(0, DURATION, 3001)
+        errors.append(err(dmp.rollout(t=dense).y, demo_function(dense)))
+    return float(np.median(errors))
 
 
 def mp_available():
@@ -161,7 +165,8 @@ def main():
         "movement)",
         "",
         "Recordings of the same movement: 1000 uniform samples; 100 samples; 1000 samples at "
-        "jittered times; 1000 samples with Gaussian noise of 0.1 % of the extent.",
+        "jittered times; 1000 samples with Gaussian noise of 0.1 % of the extent (median of 8 "
+        "draws).",
         "",
         "| method | " + " | ".join(cases) + " |",
         "|---|" + "---|" * len(cases),

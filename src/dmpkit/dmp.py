@@ -172,15 +172,18 @@ class DMP(Gains):
         Several demonstrations may differ in duration, sampling rate and start/goal; they are
         fitted jointly in normalized time (one set of weights for all).
 
-        With ``method="trajectory"`` (the default) the weights minimize the mean over the
-        demonstrations of ``int_0^1 |y_w(theta) - y_j(theta)|^2 dtheta``, the squared distance
-        between the exact rollout from each demonstration's start, start velocity and goal and
-        the demonstration itself, integrated over normalized time by a fixed quadrature (see
-        :mod:`dmpkit.fitting`). Every demonstration counts the same, whatever its length and
-        sampling rate, and the result does not depend on the time grid beyond the ``O(h^4)``
-        error of interpolating between samples. ``"ridge"`` and ``"lwr"`` regress the forcing
-        target computed from the demonstration's velocities and accelerations, sample by
-        sample (Ijspeert et al. 2013, Eq. 2.9 and 2.14).
+        With ``method="trajectory"`` (the default) the weights and each demonstration's start
+        velocity minimize the mean over the demonstrations of
+        ``int_0^1 |y_w(theta) - y_j(theta)|^2 dtheta``, the squared distance between the exact
+        rollout from the demonstration's start towards its goal and the demonstration itself,
+        integrated over normalized time by a fixed quadrature (see :mod:`dmpkit.fitting`).
+        Every demonstration counts the same, whatever its length and sampling rate, the
+        result does not depend on the time grid beyond the ``O(h^4)`` error of interpolating
+        between samples, and no derivative of the recording is needed (given velocities are
+        not used). :attr:`start_velocity` is then the fitted one (the mean over the
+        demonstrations). ``"ridge"`` and ``"lwr"`` regress the forcing target computed from
+        the demonstration's velocities and accelerations, samples weighted by their share of
+        the movement's time (Ijspeert et al. 2013, Eq. 2.9 and 2.14).
 
         Parameters
         ----------
@@ -207,24 +210,27 @@ class DMP(Gains):
         amplitude = goals - starts  # (J, D)
         if self.formulation == "ijspeert":
             self._check_amplitude(amplitude, extent)
+        fitted_starts = None  # start velocities (J, D) when the method fits them
         if self.formulation == "final_velocity":
             w = self._fit_final_velocity(demos)
         elif self.method == "trajectory":
-            w = self._fit_trajectory(demos)
+            w, fitted_starts = self._fit_trajectory(demos)
         else:
             w = self._fit_forcing(demos, amplitude)
         if self.formulation == "ijspeert":
             w[:, np.all(np.abs(amplitude) <= 1e-12 * extent, axis=0)] = 0.0
         self._weights = w
+        if fitted_starts is None:
+            fitted_starts = np.array([d.start_velocity for d in demos])
         if len(demos) == 1:  # the common case, without the averaging machinery
             d = demos[0]
             self.start, self.goal = starts[0], goals[0]
-            self.start_velocity = d.start_velocity
+            self.start_velocity = fitted_starts[0]
             self.duration, self.dt = d.duration, d.sample_time
         else:
             self.start = starts.mean(axis=0)
             self.goal = goals.mean(axis=0)
-            self.start_velocity = np.mean([d.start_velocity for d in demos], axis=0)
+            self.start_velocity = fitted_starts.mean(axis=0)
             self.duration = float(np.mean([d.duration for d in demos]))
             self.dt = float(np.mean([d.sample_time for d in demos]))
         self.extent = float(extent)
@@ -271,19 +277,26 @@ class DMP(Gains):
         )
 
     def _fit_trajectory(self, demos):
-        """Least squares between the demonstrations and the exact rollout (see fitting)."""
+        """Least squares between the demonstrations and the exact rollout (see fitting):
+        weights (N, D) and start velocities (J, D)."""
         if self.formulation == "pastor":
             return fitting.fit_pastor(self._trajectory_fit(), demos, self.stiffness)
         return fitting.fit_ijspeert(self._trajectory_fit(), demos)
 
     def _fit_forcing(self, demos, amplitude):
-        """Regression on the forcing target (Ijspeert 2013 Eq. 2.9; Pastor 2009)."""
+        """Regression on the forcing target (Ijspeert 2013 Eq. 2.9; Pastor 2009).
+
+        Samples are weighted by their trapezoidal quadrature weights in normalized time
+        (:func:`~dmpkit.fitting.sample_weights`), so that each demonstration counts the same
+        and densely sampled stretches do not dominate.
+        """
         basis = self.basis
-        rows, targets, scales, psis = [], [], [], []
+        rows, targets, scales, psis, quads = [], [], [], [], []
         stiffness, damping = self.stiffness, self.damping
         for demo, amp in zip(demos, amplitude, strict=True):
             tau = demo.duration
             theta = (demo.t - demo.t[0]) / tau
+            quads.append(fitting.sample_weights(theta))
             x = basis.phase.value(theta)
             g, y0 = demo.y[-1], demo.y[0]
             acc = tau**2 * demo.ydd
@@ -299,12 +312,16 @@ class DMP(Gains):
                 psis.append(np.exp(-basis.widths * (x[:, None] - basis.centers) ** 2))
         design = np.concatenate(rows)  # (T, N)
         target = np.concatenate(targets)  # (T, D)
+        quad = np.concatenate(quads)  # (T,)
+        if self.method == "lwr":
+            psi = np.concatenate(psis) * quad[:, None]
         if self.formulation == "pastor":
             prior = self._prior(amplitude)
             if self.method == "lwr":
                 x_all = design.sum(axis=1)
-                return regression.locally_weighted(np.concatenate(psis), x_all, target, prior)
-            return regression.ridge(design, target, self.regularization, prior)
+                return regression.locally_weighted(psi, x_all, target, prior)
+            root = np.sqrt(quad)[:, None]
+            return regression.ridge(root * design, root * target, self.regularization, prior)
         amp_rows = np.concatenate(
             [
                 np.broadcast_to(a, (r.shape[0], a.shape[0]))
@@ -313,9 +330,10 @@ class DMP(Gains):
         )  # (T, D)
         if self.method == "lwr":
             s = np.concatenate(scales)  # (T, D) = x * (g - y0)
-            return regression.locally_weighted(np.concatenate(psis), s, target)
-        gram = np.einsum("tk,tl,td->dkl", design, design, amp_rows**2)
-        rhs = np.einsum("tk,td->dk", design, amp_rows * target)
+            return regression.locally_weighted(psi, s, target)
+        weighted = amp_rows * quad[:, None]  # (T, D)
+        gram = np.einsum("tk,tl,td->dkl", design, design, amp_rows * weighted)
+        rhs = np.einsum("tk,td->dk", design, weighted * target)
         w = regression.ridge_normal(gram, rhs[:, :, None], self.regularization)[:, :, 0]
         return np.ascontiguousarray(w.T)
 

@@ -1,14 +1,22 @@
 """Least squares in trajectory space on a fixed quadrature of normalized time.
 
-The default learning method (``method="trajectory"``) chooses the weights so that the exact
-rollout's positions match the demonstrations' over the whole movement:
+The default learning method (``method="trajectory"``) chooses the weights, and each
+demonstration's start velocity, so that the exact rollout's positions match the
+demonstrations' over the whole movement:
 
-    min_w  (1/J) sum_j  int_0^1 |y_w(theta) - y_j(theta)|^2 dtheta  +  lam |w - w0|^2
+    min_{w, z_j}  (1/J) sum_j  int_0^1 |y_{w, z_j}(theta) - y_j(theta)|^2 dtheta  +  lam |w - w0|^2
 
-with ``y_w`` the rollout of :mod:`dmpkit.dynamics` from demonstration ``j``'s start, start
-velocity and goal, ``theta = (t - t_0) / tau_j`` and ``lam`` relative to the mean diagonal of
-the Gram matrix (see :func:`~dmpkit.regression.ridge_operator`). The rollout is linear in the
-weights, so this is a linear least-squares problem.
+with ``y_{w, z}`` the rollout of :mod:`dmpkit.dynamics` from demonstration ``j``'s first sample
+towards its last one with the scaled start velocity ``z = tau y'(0)``, ``theta = (t - t_0) /
+tau_j`` and ``lam`` relative to the mean diagonal of the Gram matrix (see
+:func:`~dmpkit.regression.ridge_operator`). The rollout is linear in the weights and in ``z``,
+so this is a linear least-squares problem. Fitting ``z`` instead of differentiating the
+recording makes the method need no numerical derivative at all: a noisy recording's start
+velocity estimated from its first few samples is dominated by the noise, and with it every
+rollout. The ``z_j`` are eliminated exactly: with ``Pi`` the projection on the response
+``phi`` to ``z`` (the second entry of the state transition's first row), the weights solve
+the ridge problem of ``(I - Pi) bases`` against the mean residual, and each ``z_j`` follows from
+its demonstration's residual, ``z_j = phi^T W r_j / phi^T W phi``.
 
 The integral is a composite two-point Gauss-Legendre rule on ``[0, 1]`` whose panels span two
 intervals of the response table (about 12 nodes per spacing of the basis centres); it depends
@@ -19,7 +27,7 @@ every demonstration counts the same, however long or densely sampled it is.
 
 Everything else (the rollout's responses at the nodes and a QR factorization) is computed once
 per hyperparameters in :func:`trajectory_fit`; a fit is then one interpolation of the
-demonstration and one ``(N, Q) @ (Q, D)`` product.
+demonstration and a few ``(N, Q) @ (Q, D)`` products.
 """
 
 from __future__ import annotations
@@ -32,7 +40,14 @@ from . import regression
 from .dynamics import response_table, transition
 from .trajectory import Trajectory, local_cubic
 
-__all__ = ["TrajectoryFit", "quadrature", "trajectory_fit", "fit_pastor", "fit_ijspeert"]
+__all__ = [
+    "TrajectoryFit",
+    "quadrature",
+    "sample_weights",
+    "trajectory_fit",
+    "fit_pastor",
+    "fit_ijspeert",
+]
 
 _GAUSS_2 = np.array([0.5 - 0.5 / np.sqrt(3.0), 0.5 + 0.5 / np.sqrt(3.0)])  # on [0, 1]
 
@@ -53,6 +68,18 @@ def quadrature(table) -> tuple[np.ndarray, np.ndarray]:
     return nodes, np.full(nodes.shape, 0.5 / n_panels)
 
 
+def sample_weights(theta: np.ndarray) -> np.ndarray:
+    """Trapezoidal quadrature weights of samples at normalized times ``theta`` (T,): they sum
+    to ``theta[-1] - theta[0]`` (1 for a whole demonstration), so that sample-by-sample
+    regressions weight every demonstration, and every stretch of it, by its length in time
+    rather than by how densely it was sampled."""
+    steps = np.diff(theta)
+    w = np.empty_like(theta)
+    w[0], w[-1] = 0.5 * steps[0], 0.5 * steps[-1]
+    w[1:-1] = 0.5 * (steps[:-1] + steps[1:])
+    return w
+
+
 class TrajectoryFit:
     """What a trajectory-space fit needs, for one set of hyperparameters.
 
@@ -64,15 +91,18 @@ class TrajectoryFit:
         Position responses of the transformation system to each basis regressor.
     known : ndarray, shape (Q, 4)
         Responses multiplying ``[g, e0, z0, u_phase]``: 1, the two entries of the first row
-        of the state transition, and the response to the phase column.
+        of the state transition (``phi`` is the second), and the response to the phase column.
     gram : ndarray, shape (N, N)
         ``bases^T W bases``.
     solve : ndarray, shape (N, Q)
-        Ridge solution map (:func:`~dmpkit.regression.ridge_operator`) of ``bases``.
+        Ridge solution map (:func:`~dmpkit.regression.ridge_operator`) of ``(I - Pi) bases``,
+        the bases with their component along ``phi`` removed (the start velocity is fitted).
     solve_known : ndarray, shape (N, 4)
-        ``solve @ known``.
+        ``solve @ known`` (its ``z0`` column vanishes).
     prior : ndarray, shape (N,)
         Row sums of the ridge prior map: the weights' pull towards a constant prior value.
+    start_rate : ndarray, shape (Q,)
+        ``W phi / phi^T W phi``: ``start_rate @ r`` is the least-squares ``z0`` of a residual.
     """
 
     def __init__(self, stiffness, damping, n_basis, alpha_phase, regularization):
@@ -86,7 +116,10 @@ class TrajectoryFit:
         known[:, 3] = responses[:, n_basis]
         self.known = known
         self.gram = self.bases.T @ (self.weights[:, None] * self.bases)
-        self.solve, prior = regression.ridge_operator(self.bases, self.weights, regularization)
+        phi = known[:, 2]
+        self.start_rate = self.weights * phi / float(self.weights @ (phi * phi))  # (Q,)
+        projected = self.bases - np.outer(phi, self.start_rate @ self.bases)  # (I - Pi) bases
+        self.solve, prior = regression.ridge_operator(projected, self.weights, regularization)
         self.solve_known = self.solve @ known
         self.prior = prior.sum(axis=1)
 
@@ -104,39 +137,45 @@ def positions_at_nodes(op: TrajectoryFit, demo: Trajectory) -> np.ndarray:
 
 
 def _known_coefficients(demo: Trajectory, phase_coefficient) -> np.ndarray:
-    """``[g, e0, z0, u_phase]`` of one demonstration: shape (4, D)."""
+    """``[g, e0, 0, u_phase]`` of one demonstration (``z0`` is fitted): shape (4, D)."""
     y0, g = demo.y[0], demo.y[-1]
     coef = np.empty((4, y0.shape[0]))
     coef[0] = g
     coef[1] = y0 - g
-    coef[2] = demo.duration * demo.start_velocity
+    coef[2] = 0.0
     coef[3] = phase_coefficient
     return coef
 
 
-def fit_pastor(op: TrajectoryFit, demos: list[Trajectory], stiffness: float) -> np.ndarray:
-    """Weights ``(N, D)`` of the Pastor form ``u = K b @ w - K (g - y0) x``.
+def fit_pastor(op: TrajectoryFit, demos: list[Trajectory], stiffness: float):
+    """Weights ``(N, D)`` of the Pastor form ``u = K b @ w - K (g - y0) x``, and the start
+    velocities ``(J, D)`` fitted with them.
 
     The rollout is ``y = known @ [g, e0, z0, -K (g - y0)] + K bases @ w``; the demonstrations'
     residuals are averaged (each counts the same) and the weights are pulled towards the
     mean ``g - y0``, the value that cancels the phase term.
     """
-    positions = 0.0
-    coef = 0.0
+    positions, coefs = [], []
     for demo in demos:
-        positions = positions + positions_at_nodes(op, demo)
-        coef = coef + _known_coefficients(demo, -stiffness * (demo.y[-1] - demo.y[0]))
+        positions.append(positions_at_nodes(op, demo))
+        coefs.append(_known_coefficients(demo, -stiffness * (demo.y[-1] - demo.y[0])))
     n = len(demos)
-    amplitude = coef[3] / -stiffness  # sum of g - y0
-    if n > 1:
-        positions, coef, amplitude = positions / n, coef / n, amplitude / n
-    w = (op.solve @ positions - op.solve_known @ coef) / stiffness
+    mean_positions = positions[0] if n == 1 else sum(positions) / n
+    mean_coef = coefs[0] if n == 1 else sum(coefs) / n
+    amplitude = mean_coef[3] / -stiffness  # mean g - y0
+    w = (op.solve @ mean_positions - op.solve_known @ mean_coef) / stiffness
     w += op.prior[:, None] * amplitude
-    return w
+    forced = op.bases @ (stiffness * w)  # (Q, D)
+    starts = [
+        op.start_rate @ (y - op.known @ c - forced) / demo.duration
+        for y, c, demo in zip(positions, coefs, demos, strict=True)
+    ]
+    return w, np.array(starts)
 
 
-def fit_ijspeert(op: TrajectoryFit, demos: list[Trajectory]) -> np.ndarray:
-    """Weights ``(N, D)`` of the Ijspeert form ``u = (g - y0) b @ w``.
+def fit_ijspeert(op: TrajectoryFit, demos: list[Trajectory]):
+    """Weights ``(N, D)`` of the Ijspeert form ``u = (g - y0) b @ w``, and the start velocities
+    ``(J, D)`` fitted with them.
 
     Per dimension ``d`` the forcing is scaled by each demonstration's ``a_jd = g - y0``:
     ``w_d = solve @ (sum_j a_jd r_jd) / sum_j a_jd^2`` with ``r_jd`` the residual of the known
@@ -146,12 +185,19 @@ def fit_ijspeert(op: TrajectoryFit, demos: list[Trajectory]) -> np.ndarray:
     scale = np.abs(amps).max(axis=0)  # amplitudes scaled to at most 1: no overflow
     unit = amps / np.where(scale > 0, scale, 1.0)
     num = 0.0
+    residuals = []
     for demo, a in zip(demos, unit, strict=True):
-        coef = _known_coefficients(demo, 0.0)
-        residual = op.solve @ positions_at_nodes(op, demo) - op.solve_known[:, :3] @ coef[:3]
-        num = num + a * residual
+        residual = positions_at_nodes(op, demo) - op.known @ _known_coefficients(demo, 0.0)
+        residuals.append(residual)
+        num = num + a * (op.solve @ residual)
     den = np.sum(unit * unit, axis=0) * scale
-    return np.divide(num, den, out=np.zeros(np.shape(num)), where=den > 0)
+    w = np.divide(num, den, out=np.zeros(np.shape(num)), where=den > 0)
+    shape = op.bases @ w  # (Q, D), times g - y0 per demonstration
+    starts = [
+        op.start_rate @ (r - a * shape) / demo.duration
+        for r, a, demo in zip(residuals, amps, demos, strict=True)
+    ]
+    return w, np.array(starts)
 
 
 def final_velocity_normal_equations(op: TrajectoryFit, demos: list[Trajectory]):

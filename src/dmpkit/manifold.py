@@ -208,9 +208,11 @@ class ManifoldDMP:
         self.duration = float(np.mean([d.duration for d in tangents]))
         self.dt = float(np.mean([d.sample_time for d in tangents]))
         self.extent = float(max(d.extent for d in tangents))
-        self.start_velocity = self._space_velocity(
-            tangents[0].y[0], tangents[0].start_velocity, self.goal
+        # the goal-tangent fit fits the start velocity with the weights (see dmpkit.fitting)
+        rate = (
+            tangents[0].start_velocity if self.formulation == "ude" else self._inner.start_velocity
         )
+        self.start_velocity = self._space_velocity(tangents[0].y[0], rate, self.goal)
         self._fitted = True
         return self
 
