@@ -109,6 +109,21 @@ def test_measured_position_equal_to_command_does_not_change_the_movement(dmp):
     assert np.max(np.abs(np.array(ys) - ref.y)) < 1e-5 * dmp.extent
 
 
+def test_feedback_equal_to_command_mid_movement_does_not_change_it(dmp):
+    dt = 0.001
+    ref = dmp.rollout(dt=dt)
+    r = dmp.runner()
+    for _ in range(300):  # nominal steps first, then feedback that agrees with the command
+        s = r.step(dt)
+    worst = 0.0
+    for k in range(300, ref.n_samples - 1):
+        s = r.step(dt, y=s.y.copy())
+        worst = max(worst, float(np.max(np.abs(s.y - ref.y[k + 1]))))
+    # the feedback path holds the forcing first-order over each step (as the test above);
+    # before the fix it started from a stale forcing value and drifted by 6e-4 of the extent
+    assert worst < 1e-5 * dmp.extent
+
+
 def test_varying_dt(dmp):
     r = dmp.runner()
     rng = np.random.default_rng(0)

@@ -555,8 +555,9 @@ class Runner:
             self._inp_goal = g_t
         y = self._out[0]
         np.subtract(y, g_t, out=inp[0])
-        if self._z is None:  # the previous step was nominal: z = tau * yd
+        if self._z is None:  # the previous step was nominal: z = tau * yd, u is not current
             np.multiply(self._out[1], self.duration, out=inp[1])
+            self._u = self._forcing(self._theta, self._g)
         filtering = self._g is not g_t
         if filtering:
             np.subtract(self._g, g_t, out=inp[2])
