@@ -124,6 +124,24 @@ def test_feedback_equal_to_command_mid_movement_does_not_change_it(dmp):
     assert worst < 1e-5 * dmp.extent
 
 
+def test_setting_the_goal_to_the_filtered_goal_stops_the_filter_there(dmp):
+    r = dmp.runner()
+    for _ in range(200):
+        r.step(0.001)
+    r.goal = dmp.goal + 0.2 * dmp.extent
+    for _ in range(30):
+        s = r.step(0.001)
+    here = r.current_goal
+    assert np.max(np.abs(here - dmp.goal)) > 0.01 * dmp.extent  # mid-way
+    r.goal = here
+    prev = s
+    for _ in range(int(4 * dmp.duration / 0.001)):
+        s = r.step(0.001)
+        assert np.max(np.abs(s.y - prev.y)) < 0.01 * dmp.extent
+        prev = s
+    assert np.max(np.abs(s.y - here)) < 1e-6 * dmp.extent and r.done
+
+
 def test_varying_dt(dmp):
     r = dmp.runner()
     rng = np.random.default_rng(0)

@@ -166,6 +166,16 @@ class Runner:
         self._inv_tau2 = self._inv_tau**2
         self._scale = np.array([1.0, self._inv_tau, self._inv_tau2])[:, None]  # rows y, yd, ydd
         self._uw = self._forcing_table()
+        nodes_x = np.exp(-self._alpha_x * table.nodes)  # Hermite pairs of the phase x(theta)
+        self._phase_pairs = np.stack(
+            [
+                nodes_x[:-1],
+                -self._alpha_x * nodes_x[:-1],
+                nodes_x[1:],
+                -self._alpha_x * nodes_x[1:],
+            ],
+            axis=1,
+        )  # (J-1, 4)
         # state: out = [y; yd; ydd] (3, D) and its homogeneous part hom = out - forced
         self.t = 0.0
         self._theta = 0.0
@@ -173,10 +183,15 @@ class Runner:
         self._g_target = g
         self._dt = None
         self._h = 0.0
-        self._inp = np.zeros((7, n))
+        # general-step inputs [y - g*, z, g - g*, u_a, u_b, e_k, g*, acc]: u_k and u_k+1 take
+        # turns in rows 3 and 4 (self._slot), so the new forcing is written in place
+        self._inp = np.zeros((8, n))
         self._inp_goal = None
+        self._slot = 0
         self._gap_row = False
         self._err_row = False
+        self._acc_row = False
+        self._g_buffer = np.empty(n)  # the filtered goal while it moves
         self._shape = (n,)
         self._shape3 = (3, n)
         self._steps_list = table.steps.tolist()
@@ -197,9 +212,16 @@ class Runner:
     @goal.setter
     def goal(self, value) -> None:
         g = as_vector(value, "goal", self._n)
-        self._g_target = self._g if np.array_equal(g, self._g) else g.copy()
+        if np.array_equal(g, self._g):  # the goal the system sees now: the filter stops here
+            if self._g is not self._g_target:
+                self._g = self._g_target = g.copy()
+                self._combine()  # the nominal path resumes towards this goal
+            return
+        self._g_target = g.copy()
         self._amp = self._g_target - self._y0
+        self._uin = self._input_table()
         self._goal_gap = float(np.max(np.abs(self._g - self._g_target)))
+        self._gap_row = False  # the next general step rebuilds g - g* for this target
 
     @property
     def couplings(self) -> list:
@@ -374,14 +396,19 @@ class Runner:
         # propagation ignores that row)
         self._hold_out = self._hold + np.array([0.0, 0.0, self._inv_tau2])
         self._goal_decay = math.exp(-self._alpha_g * h)
-        self._general_free = self._general_matrix(h, 0.0)
+        free = self._general_matrix(h, 0.0)
         pull = min(self.position_gain, 1.0 / h)  # explicit in the error: stable for pull h <= 1
-        self._general_meas = self._general_free if pull == 0 else self._general_matrix(h, pull)
+        meas = free if pull == 0 else self._general_matrix(h, pull)
+        swap = [0, 1, 2, 4, 3, 5, 6, 7]  # u_k in row 4, u_k+1 in row 3
+        self._general = (
+            (free, np.ascontiguousarray(free[:, swap])),
+            (meas, np.ascontiguousarray(meas[:, swap])),
+        )
 
     def _general_matrix(self, h, ap):
         """Exact step of ``[y - g*, z, g - g*]`` as one matrix.
 
-        Maps the inputs ``[y - g*, z, g - g*, u_k, u_{k+1}, e_k, g*]`` (7, D) to
+        Maps the inputs ``[y - g*, z, g - g*, u_k, u_{k+1}, e_k, g*, acc]`` (8, D) to
         ``[y, yd, ydd, z]`` (4, D) after the step: first-order hold on the forcing ``u``,
         zero-order hold on the tracking error ``e_k = y_meas - y_k`` in
         ``tau y' = z + ap e`` (zero error leaves the movement exactly as it is).
@@ -399,12 +426,13 @@ class Runner:
         e = np.eye(6)
         y_new, z_new = step[0], step[1]
         dz = k * (math.exp(-ag * h) * e[2] - y_new) - d * z_new + e[4]  # dz/dtheta (+ coupling)
-        out = np.zeros((4, 7))  # inputs gain a last row g*, which only y needs
+        out = np.zeros((4, 8))  # inputs gain a row g*, which only y needs, and a row acc
         out[0, :6] = y_new
         out[0, 6] = 1.0
         out[1, :6] = (z_new + ap * e[5]) / tau
         out[2, :6] = dz / tau**2
         out[3, :6] = z_new
+        out[:, 7] = out[:, 3] + out[:, 4]  # a coupling acceleration held over the step
         return out
 
     def _coefficients(self, g):
@@ -427,6 +455,7 @@ class Runner:
         comb[:, 0::2, 0, :] += self._g  # value slots of the position row
         self._comb = np.ascontiguousarray(comb.reshape(-1, 4, 3 * n))
         self._amp = self._g_target - self._y0
+        self._uin = self._input_table()
         self._rest = np.zeros((3, n))
         self._rest[0] = self._g  # the state at rest at the goal
 
@@ -440,6 +469,19 @@ class Runner:
         w = self._stiffness * self._weights if self._pastor else self._weights
         uw, duw = u @ w, du @ w  # (J, D)
         return np.ascontiguousarray(np.stack([uw[:-1], duw[:-1], uw[1:], duw[1:]], axis=1))
+
+    def _input_table(self):
+        """Hermite pairs of the input ``u`` at the target goal: (J-1, 4, D).
+
+        ``pastor``: ``K f - K (g* - y0) x``; ``ijspeert``: ``(g* - y0) f``; direct: ``f``.
+        One interpolation then gives ``u`` on the feedback and goal-filter paths.
+        """
+        if self._pastor:
+            x = self._phase_pairs
+            return self._uw - (self._stiffness * x)[:, :, None] * self._amp
+        if self._direct:
+            return self._uw
+        return self._uw * self._amp
 
     def _hermite(self, theta: float):
         i = bisect_right(self._nodes, theta) - 1
@@ -549,19 +591,21 @@ class Runner:
         else:
             acc, rate = None, 1.0
         g_t = self._g_target
-        inp = self._inp  # persistent rows: [y - g*, z, g - g*, u_k, u_k+1, e_k, g*]
+        inp = self._inp
         if self._inp_goal is not g_t:
             inp[6] = g_t
             self._inp_goal = g_t
+        slot = self._slot
         y = self._out[0]
         np.subtract(y, g_t, out=inp[0])
         if self._z is None:  # the previous step was nominal: z = tau * yd, u is not current
             np.multiply(self._out[1], self.duration, out=inp[1])
-            self._u = self._forcing(self._theta, self._g)
+            inp[3 + slot] = self._forcing(self._theta, self._g)
         filtering = self._g is not g_t
         if filtering:
-            np.subtract(self._g, g_t, out=inp[2])
-            self._gap_row = True
+            if not self._gap_row:  # the filter starts (or has a new target): row = g - g*
+                np.subtract(self._g, g_t, out=inp[2])
+                self._gap_row = True
         elif self._gap_row:
             inp[2] = 0.0
             self._gap_row = False
@@ -571,33 +615,56 @@ class Runner:
             np.subtract(y_meas, y, out=diff)  # tracking error, held over the step
             theta += rate * self._h / (1.0 + self.phase_stop_gain * float(diff @ diff))
             self._err_row = True
-            matrix = self._general_meas
+            matrix = self._general[1][slot]
         else:
             if self._err_row:
                 inp[5] = 0.0
                 self._err_row = False
             theta += rate * self._h
-            matrix = self._general_free
-        g_new = g_t + self._goal_decay * inp[2] if filtering else g_t
-        u1 = self._forcing(theta, g_new)
-        inp[3] = self._u
-        inp[4] = u1
+            matrix = self._general[0][slot]
+        u1 = inp[4 - slot]  # the forcing at the end of the step, written in place
+        if theta < self._theta_end:
+            nodes = self._nodes
+            i = bisect_right(nodes, theta) - 1
+            if i >= self._n_int:
+                i = self._n_int - 1
+            h = self._steps_list[i]
+            s = (theta - nodes[i]) / h
+            s2 = s * s
+            s3 = s2 * s
+            w = np.array(
+                (1 - 3 * s2 + 2 * s3, (s - 2 * s2 + s3) * h, 3 * s2 - 2 * s3, (s3 - s2) * h)
+            )
+            np.dot(w, self._uin[i], out=u1)  # u at the target goal
+            if filtering:  # the goal has moved to g* + decay (g - g*) by the step's end
+                decay = self._goal_decay
+                if self._pastor:
+                    u1 -= (self._stiffness * decay * math.exp(-self._alpha_x * theta)) * inp[2]
+                elif not self._direct:
+                    u1 += (decay * inp[2]) * (w @ self._uw[i])
+        else:
+            u1[:] = 0.0
         if acc is not None:  # held over the step (zero-order hold)
-            inp[3] += acc
-            inp[4] += acc
+            inp[7] = acc
+            self._acc_row = True
+        elif self._acc_row:
+            inp[7] = 0.0
+            self._acc_row = False
         full = matrix @ inp  # (4, D) = [y, yd, ydd, z]
         out = full[:3]
         inp[1] = full[3]
         self._z = inp[1]
+        self._slot = 1 - slot
         if filtering:
             self._goal_gap *= self._goal_decay  # max |g - g*| shrinks by exactly this factor
             if self._goal_gap <= self._tol:
                 self._g = g_t  # converged: back to the nominal path with the new goal
                 self._combine()
-            else:
-                self._g = g_new
+            else:  # g - g* decays by exactly this factor; g lives in its own buffer
+                inp[2] *= self._goal_decay
+                np.add(g_t, inp[2], out=self._g_buffer)
+                self._g = self._g_buffer
         self._out = out
-        self._u = u1
         self._theta = theta
         self.t += self._dt
         self._hom = None  # recomputed by the next nominal step
