@@ -24,7 +24,7 @@ from __future__ import annotations
 
 import math
 from bisect import bisect_right
-from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
@@ -36,9 +36,9 @@ from .errors import InvalidInputError
 __all__ = ["Runner", "State"]
 
 
-@dataclass(frozen=True, slots=True)
-class State:
-    """The DMP's output at one instant.
+class State(NamedTuple):
+    """The DMP's output at one instant (an immutable named tuple: ``t, phase, y, yd, ydd``;
+    a tuple because it is made every control step and tuples are the cheapest to make).
 
     Attributes
     ----------
