@@ -1,6 +1,8 @@
 import numpy as np
 import pytest
 from conftest import smooth_demo
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 import dmpkit as dk
 
@@ -164,3 +166,34 @@ def test_runner_bad_input(dmp):
         r.goal = [1.0]
     with pytest.raises(dk.InvalidInputError, match="phase_stop_gain"):
         dmp.runner(phase_stop_gain=-1.0)
+
+
+@settings(max_examples=25, deadline=None)
+@given(st.integers(min_value=0, max_value=2**31 - 1), st.sampled_from(["pastor", "ijspeert"]))
+def test_random_sequences_of_goal_changes_feedback_couplings_and_dt_stay_sound(seed, formulation):
+    rng = np.random.default_rng(seed)
+    dmp = dk.DMP(30, formulation).fit(smooth_demo())
+    run = dmp.runner()
+    goal = dmp.goal.copy()
+    prev = run.state
+    for _ in range(600):
+        event = rng.random()
+        if event < 0.02:
+            goal = dmp.goal + rng.normal(0, 0.1, 3)
+            run.goal = goal
+        elif event < 0.03:
+            goal = run.current_goal  # stop the filter where it is
+            run.goal = goal
+        elif event < 0.05:
+            obstacle = dk.ObstacleAvoidance(prev.y + rng.normal(0, 0.05, 3), 0.02)
+            run.couplings = [] if run.couplings else [obstacle]
+        dt = float(rng.choice([0.0005, 0.001, 0.002])) if rng.random() < 0.05 else 0.001
+        measured = prev.y + rng.normal(0, 0.002, 3) if rng.random() < 0.3 else None
+        state = run.step(dt, y=measured)
+        assert np.all(np.isfinite(state.y)) and np.all(np.isfinite(state.ydd))
+        assert np.max(np.abs(state.y - prev.y)) < 0.05 * dmp.extent  # no jump
+        prev = state
+    run.couplings = []
+    for _ in range(8000):
+        state = run.step(0.001)
+    assert np.max(np.abs(state.y - goal)) < 1e-4 * dmp.extent
