@@ -164,3 +164,18 @@ def test_rhythmic_rollout_with_a_coupling(model):
     damped = model.rollout(3 * PERIOD, 0.002, couplings=[Spring()])
     late = damped.t > PERIOD
     assert np.ptp(damped.y[late, 0]) < 0.9 * np.ptp(free.y[late, 0])  # the spring shrinks it
+
+
+def test_recordings_count_by_time_not_by_sample_count():
+    # the same number of periods, one recorded at 40 Hz, one at 2 kHz with another shape
+    sparse_t = np.linspace(0, 2 * PERIOD, 105)
+    dense_t = np.linspace(0, 2 * PERIOD, 5200)
+    other = signal(dense_t) + 0.2 * np.sin(4 * np.pi * dense_t / PERIOD)[:, None]
+    model = RhythmicDMP(40).fit(
+        [dk.Trajectory(sparse_t, signal(sparse_t)), dk.Trajectory(dense_t, other)], period=PERIOD
+    )
+    t = np.linspace(0, 2 * PERIOD, 400)
+    steady = np.array([model.steady_state(2 * np.pi * s / PERIOD)[0] for s in t])
+    off_sparse = np.abs(steady - signal(t)).max()
+    off_dense = np.abs(steady - (signal(t) + 0.2 * np.sin(4 * np.pi * t / PERIOD)[:, None])).max()
+    assert off_sparse > 0.05 and 0.8 < off_sparse / off_dense < 1.25  # halfway between them

@@ -20,6 +20,7 @@ from functools import lru_cache
 import numpy as np
 
 from . import regression
+from .fitting import sample_weights
 from ._checks import as_array, as_vector, count, gain, positive, seconds, weights_like
 from .dynamics import Gains, ResponseTable, transition, zero_state_response
 from .errors import InvalidInputError
@@ -276,8 +277,11 @@ class RhythmicDMP(Gains):
             full = np.floor(d.duration / p + 1e-9) * p  # mean over whole periods
             g = d.y[d.t - d.t[0] <= full].mean(axis=0) if full > 0 else d.y.mean(axis=0)
             design = table.sample_position(theta)  # steady state at the demo's phases
-            gram += design.T @ design
-            rhs += design.T @ (d.y - g)
+            # samples weighted by their share of time (trapezoidal): every period counts the
+            # same, however densely or unevenly it was sampled
+            weighted = design * sample_weights(theta)[:, None]
+            gram += weighted.T @ design
+            rhs += weighted.T @ (d.y - g)
             baselines.append(g)
         self._weights = regression.ridge_normal(gram, rhs, self.regularization)
         self.period = float(np.mean(periods))
