@@ -20,10 +20,10 @@ from functools import lru_cache
 import numpy as np
 
 from . import regression
-from .fitting import sample_weights
 from ._checks import as_array, as_vector, count, gain, positive, seconds, weights_like
 from .dynamics import Gains, ResponseTable, transition, zero_state_response
 from .errors import InvalidInputError
+from .fitting import sample_weights
 from .trajectory import Trajectory
 
 __all__ = ["VonMisesBasis", "PeriodicTable", "RhythmicDMP", "RhythmicRunner", "estimate_period"]
