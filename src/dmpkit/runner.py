@@ -487,7 +487,7 @@ class Runner:
         i = bisect_right(self._nodes, theta) - 1
         if i >= self._n_int:
             i = self._n_int - 1
-        h = self._steps[i]
+        h = self._steps_list[i]
         s = (theta - self._nodes[i]) / h
         s2 = s * s
         s3 = s2 * s
@@ -624,17 +624,7 @@ class Runner:
             matrix = self._general[0][slot]
         u1 = inp[4 - slot]  # the forcing at the end of the step, written in place
         if theta < self._theta_end:
-            nodes = self._nodes
-            i = bisect_right(nodes, theta) - 1
-            if i >= self._n_int:
-                i = self._n_int - 1
-            h = self._steps_list[i]
-            s = (theta - nodes[i]) / h
-            s2 = s * s
-            s3 = s2 * s
-            w = np.array(
-                (1 - 3 * s2 + 2 * s3, (s - 2 * s2 + s3) * h, 3 * s2 - 2 * s3, (s3 - s2) * h)
-            )
+            i, w = self._hermite(theta)
             np.dot(w, self._uin[i], out=u1)  # u at the target goal
             if filtering:  # the goal has moved to g* + decay (g - g*) by the step's end
                 decay = self._goal_decay
