@@ -8,6 +8,7 @@ and ratios. The set-up is the one the core issue names: a 1000-sample, 3-D demon
 from __future__ import annotations
 
 import argparse
+import functools
 import platform
 import statistics
 import sys
@@ -47,6 +48,42 @@ def median_time(fn, repeat=15, number=None, budget=0.4):
             fn()
         rounds.append((time.perf_counter() - t0) / number)
     return statistics.median(rounds)
+
+
+def step_time(prepare, n_steps, repeat=5):
+    """Median seconds per call of the step function ``prepare()`` returns, over ``n_steps``
+    calls on a freshly prepared one each round (preparation not timed; one warm-up round)."""
+
+    def once():
+        step = prepare()
+        t0 = time.perf_counter()
+        for _ in range(n_steps):
+            step()
+        return (time.perf_counter() - t0) / n_steps
+
+    once()
+    return statistics.median(once() for _ in range(repeat))
+
+
+def runner_steps(dmp, dt, **step_kwargs):
+    """``prepare`` for :func:`step_time`: a fresh dmpkit runner's step at ``dt``."""
+    return lambda: functools.partial(dmp.runner().step, dt, **step_kwargs)
+
+
+def mp_steps(dmp, y0, goal, n_dims, **step_kwargs):
+    """``prepare`` for :func:`step_time`: movement_primitives' step, fed back its own state."""
+
+    def prepare():
+        dmp.configure(start_y=y0, goal_y=goal)
+        dmp.reset()
+        state = [y0.copy(), np.zeros(n_dims)]
+
+        def step():
+            state[0], state[1] = dmp.step(state[0], state[1], **step_kwargs)
+
+        return step
+
+    return prepare
 
 
 def bench_dmpkit(t, y):
@@ -96,35 +133,22 @@ def bench_dmpkit(t, y):
     goals = np.tile([dmp.goal + 0.1, dmp.goal - 0.1], (n_steps, 1))
     held = dmp.start + 0.01
 
-    def steps(kind):
-        """Seconds per step over one whole movement on a fresh runner (setup not timed)."""
+    def filtering():
         run = dmp.runner()
-        step = run.step
-        t0 = time.perf_counter()
-        if kind == "nominal":
-            for _ in range(n_steps):
-                step(dt)
-        elif kind == "goal":
-            run.goal = goals[0]  # the filter stays active for the whole movement
-            for _ in range(n_steps):
-                step(dt)
-        else:
-            for _ in range(n_steps):
-                step(dt, y=held)
-        return (time.perf_counter() - t0) / n_steps
+        run.goal = goals[0]  # the filter stays active for the whole movement
+        return functools.partial(run.step, dt)
 
     import gc
 
     gc.collect()
     gc.disable()  # no collector pauses inside the timed loops
     try:
-        for kind, key in (
-            ("nominal", "step"),
-            ("goal", "step_goal_filter"),
-            ("held", "step_phase_stop"),
+        for key, prepare in (
+            ("step", runner_steps(dmp, dt)),
+            ("step_goal_filter", filtering),
+            ("step_phase_stop", runner_steps(dmp, dt, y=held)),
         ):
-            steps(kind)
-            res[key] = statistics.median(steps(kind) for _ in range(15))
+            res[key] = step_time(prepare, n_steps, repeat=15)
     finally:
         gc.enable()
 
@@ -157,18 +181,7 @@ def bench_movement_primitives(t, y):
     n = min(len(yy), len(y))
     res["error"] = float(np.max(np.abs(yy[:n] - y[:n])) / np.max(np.ptp(y, axis=0)))
     n_steps = int(round(DURATION / dt))
-
-    def steps():
-        dmp.configure(start_y=y[0], goal_y=y[-1])
-        dmp.reset()
-        last_y, last_yd = y[0].copy(), np.zeros(N_DIMS)
-        t0 = time.perf_counter()
-        for _ in range(n_steps):
-            last_y, last_yd = dmp.step(last_y, last_yd)
-        return (time.perf_counter() - t0) / n_steps
-
-    steps()
-    res["step"] = statistics.median(steps() for _ in range(7))
+    res["step"] = step_time(mp_steps(dmp, y[0], y[-1], N_DIMS), n_steps, repeat=7)
     return res
 
 
@@ -196,15 +209,11 @@ def bench_pydmps(t, y):
     n = min(len(yy), len(y))
     res["error"] = float(np.max(np.abs(yy[:n] - y[:n])) / np.max(np.ptp(y, axis=0)))
 
-    def steps():
+    def prepare():
         d.reset_state()
-        t0 = time.perf_counter()
-        for _ in range(N_SAMPLES - 1):
-            d.step()
-        return (time.perf_counter() - t0) / (N_SAMPLES - 1)
+        return d.step
 
-    steps()
-    res["step"] = statistics.median(steps() for _ in range(7))
+    res["step"] = step_time(prepare, N_SAMPLES - 1, repeat=7)
     return res
 
 
@@ -220,18 +229,10 @@ def bench_obstacle_2d():
     n_steps = int(round(dmp.duration / dt))
     res = {}
 
-    def steps(couplings):
-        run = dmp.runner(couplings=couplings)
-        step = run.step
-        t0 = time.perf_counter()
-        for _ in range(n_steps):
-            step(dt)
-        return (time.perf_counter() - t0) / n_steps
-
     coupling = ObstacleAvoidance(obstacle)
     for key, c in (("plain", []), ("obstacle", [coupling])):
-        steps(c)
-        res[key] = statistics.median(steps(c) for _ in range(15))
+        prepare = lambda c=c: functools.partial(dmp.runner(couplings=c).step, dt)  # noqa: E731
+        res[key] = step_time(prepare, n_steps, repeat=15)
     try:
         from movement_primitives.dmp import DMP, CouplingTermObstacleAvoidance2D
     except ImportError:
@@ -240,18 +241,8 @@ def bench_obstacle_2d():
     mp.imitate(t, y)
     ct = CouplingTermObstacleAvoidance2D(obstacle)
 
-    def mp_steps(term):
-        mp.configure(start_y=y[0], goal_y=y[-1])
-        mp.reset()
-        last_y, last_yd = y[0].copy(), np.zeros(2)
-        t0 = time.perf_counter()
-        for _ in range(n_steps):
-            last_y, last_yd = mp.step(last_y, last_yd, coupling_term=term)
-        return (time.perf_counter() - t0) / n_steps
-
     for key, term in (("mp_plain", None), ("mp_obstacle", ct)):
-        mp_steps(term)
-        res[key] = statistics.median(mp_steps(term) for _ in range(5))
+        res[key] = step_time(mp_steps(mp, y[0], y[-1], 2, coupling_term=term), n_steps)
     return res
 
 
@@ -276,31 +267,14 @@ def bench_pose():
     dmp = dk.DMP(N_BASIS, space=Pose()).fit((t, y))
     res["rollout"] = median_time(lambda: dmp.rollout())
     n_steps = int(round(dmp.duration / dmp.dt))
-
-    def steps():
-        run = dmp.runner()
-        t0 = time.perf_counter()
-        for _ in range(n_steps):
-            run.step(dmp.dt)
-        return (time.perf_counter() - t0) / n_steps
-
-    steps()
-    res["step"] = statistics.median(steps() for _ in range(5))
+    res["step"] = step_time(runner_steps(dmp, dmp.dt), n_steps)
     # the orientation part alone with Ude et al. 2014's (numerically integrated) formulation
     from dmpkit.spaces import UnitQuaternion
 
     ude = dk.DMP(N_BASIS, "ude", space=UnitQuaternion()).fit((t, y[:, 3:]))
     res["ude_rollout"] = median_time(lambda: ude.rollout(), repeat=5)
 
-    def ude_steps():
-        run = ude.runner()
-        t0 = time.perf_counter()
-        for _ in range(n_steps):
-            run.step(ude.dt)
-        return (time.perf_counter() - t0) / n_steps
-
-    ude_steps()
-    res["ude_step"] = statistics.median(ude_steps() for _ in range(5))
+    res["ude_step"] = step_time(runner_steps(ude, ude.dt), n_steps)
     try:
         from movement_primitives.dmp import CartesianDMP
     except ImportError:
@@ -316,17 +290,7 @@ def bench_pose():
     mp.configure(start_y=y[0], goal_y=y[-1])
     res["mp_rollout"] = median_time(lambda: mp.open_loop(), repeat=3)
 
-    def mp_steps():
-        mp.configure(start_y=y[0], goal_y=y[-1])
-        mp.reset()
-        last_y, last_yd = y[0].copy(), np.zeros(6)
-        t0 = time.perf_counter()
-        for _ in range(n_steps):
-            last_y, last_yd = mp.step(last_y, last_yd)
-        return (time.perf_counter() - t0) / n_steps
-
-    mp_steps()
-    res["mp_step"] = statistics.median(mp_steps() for _ in range(3))
+    res["mp_step"] = step_time(mp_steps(mp, y[0], y[-1], 6), n_steps, repeat=3)
     return res
 
 

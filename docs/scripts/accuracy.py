@@ -117,47 +117,42 @@ def main():
         "/ extent against the analytic demonstration (1000 samples, 1.5 s, 3-D minimum jerk plus "
         "sines). Seed 001's figures (REFERENCES.md 9) are given for comparison; they are for another "
         "demonstration, so only their trend compares.",
-        "",
-        "## By number of basis functions (dt = demonstration's, duration unchanged)",
-        "",
-        head.format("n_basis") + " seed 001 |",
-        sep + "---|",
     ]
+
+    def table(title, label, rows):
+        """A section comparing dmpkit, movement_primitives and seed 001 row by row; ``rows``
+        holds (value, dmpkit error, movement_primitives arguments, seed 001 figure)."""
+        lines.extend(["", title, "", head.format(label) + " seed 001 |", sep + "---|"])
+        for value, ours, mp_kwargs, seed in rows:
+            row = f"| {value} | {ours:.2e} |"
+            if mp:
+                row += f" {mp_run(**mp_kwargs):.2e} |"
+            lines.append(row + f" {seed} |")
+
     seed_basis = {10: 0.093, 30: 0.038, 50: 0.021, 100: 0.009, 500: 0.002}
-    for n in (10, 30, 50, 100, 200, 500):
-        row = f"| {n} | {ours_by_basis(n):.2e} |"
-        if mp:
-            row += f" {mp_run(n_basis=n):.2e} |"
-        row += f" {seed_basis.get(n, '')} |"
-        lines.append(row)
-    lines += [
-        "",
-        "## By sample time of the rollout (50 basis functions)",
-        "",
-        head.format("dt [s]") + " seed 001 |",
-        sep + "---|",
-    ]
+    table(
+        "## By number of basis functions (dt = demonstration's, duration unchanged)",
+        "n_basis",
+        [
+            (n, ours_by_basis(n), {"n_basis": n}, seed_basis.get(n, ""))
+            for n in (10, 30, 50, 100, 200, 500)
+        ],
+    )
     seed_dt = {0.05: 0.062, 0.01: 0.017, 0.005: 0.011, 0.001: 0.007}
-    for dt in (0.05, 0.01, 0.005, 0.001):
-        row = f"| {dt} | {ours_by_dt(dt):.2e} |"
-        if mp:
-            row += f" {mp_run(dt=dt):.2e} |"
-        row += f" {seed_dt[dt]} |"
-        lines.append(row)
-    lines += [
-        "",
-        "## By duration scaling factor (50 basis functions, dt = 1 ms x factor)",
-        "",
-        head.format("factor") + " seed 001 |",
-        sep + "---|",
-    ]
+    table(
+        "## By sample time of the rollout (50 basis functions)",
+        "dt [s]",
+        [(dt, ours_by_dt(dt), {"dt": dt}, seed_dt[dt]) for dt in (0.05, 0.01, 0.005, 0.001)],
+    )
     seed_tau = {0.1: 0.007, 1: 0.007, 10: 0.010, 12: 0.036, 15: 0.292}
-    for f in (0.1, 1, 10, 12, 15):
-        row = f"| {f} | {ours_by_tau(f):.2e} |"
-        if mp:
-            row += f" {mp_run(dt=0.001 * f, factor=f):.2e} |"
-        row += f" {seed_tau[f]} |"
-        lines.append(row)
+    table(
+        "## By duration scaling factor (50 basis functions, dt = 1 ms x factor)",
+        "factor",
+        [
+            (f, ours_by_tau(f), {"dt": 0.001 * f, "factor": f}, seed_tau[f])
+            for f in (0.1, 1, 10, 12, 15)
+        ],
+    )
     cases = ("clean", "100 samples", "non-uniform", "noise 0.1 %")
     lines += [
         "",

@@ -21,6 +21,7 @@ import math
 import numpy as np
 
 from .dynamics import ResponseTable, linear_map, transition
+from .runner import Runner, State
 
 __all__ = ["boundary_basis", "final_velocity_map", "BOUNDARY", "FinalVelocityRunner"]
 
@@ -119,7 +120,6 @@ class FinalVelocityRunner:
         **kwargs,
     ):
         from ._checks import as_vector, seconds
-        from .runner import Runner
 
         n = dmp.n_dims
         self.dmp = dmp
@@ -184,16 +184,12 @@ class FinalVelocityRunner:
         return -math.log(state.phase) / self._alpha_x
 
     def _compose(self, s):
-        from .runner import State
-
         theta = self._theta(s)
         if theta <= 1.0 + 1e-12 and self._coef is not None:  # (theta from the phase: rounding)
             g, gd, gdd = self._moving_goal(theta)
             return State(s.t, s.phase, g + s.y, gd + s.yd, gdd + s.ydd)
         # after the duration: the goal rests at g; its velocity became that of y - g
         after = (theta - 1.0) if self._coef is not None else 0.0
-        from .dynamics import transition
-
         phi = transition(self.dmp.stiffness, self.dmp.damping, after)
         tau = self.duration
         e = phi[0, 1] * tau * self._goal_velocity

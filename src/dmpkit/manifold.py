@@ -38,6 +38,7 @@ import numpy as np
 
 from ._checks import as_array, choice, seconds
 from .errors import InvalidInputError
+from .runner import State
 from .spaces import (
     SO3,
     SPD,
@@ -514,8 +515,6 @@ class ManifoldRunner:
         return self._state
 
     def _convert(self, s):
-        from .runner import State
-
         sp = self.space
         if isinstance(sp, UnitQuaternion | SO3 | Pose):  # one sample: plain floats are faster
             if isinstance(sp, Pose):

@@ -21,9 +21,17 @@ import numpy as np
 
 from . import regression
 from ._checks import as_array, as_vector, count, gain, positive, seconds, weights_like
-from .dynamics import Gains, ResponseTable, transition, zero_state_response
+from .couplings import Context, Coupling
+from .dynamics import (
+    Gains,
+    ResponseTable,
+    polynomial_input_matrices,
+    transition,
+    zero_state_response,
+)
 from .errors import InvalidInputError
 from .fitting import sample_weights
+from .runner import State
 from .trajectory import Trajectory
 
 __all__ = ["VonMisesBasis", "PeriodicTable", "RhythmicDMP", "RhythmicRunner", "estimate_period"]
@@ -445,8 +453,6 @@ class RhythmicRunner:
         start_velocity=None,
         couplings=(),
     ):
-        from .couplings import Coupling
-
         dmp._require_fitted()
         self.dmp = dmp
         self._n = dmp.n_dims
@@ -518,8 +524,6 @@ class RhythmicRunner:
 
     @property
     def state(self):
-        from .runner import State
-
         return State(self.t, self._phi, self._y.copy(), self._v.copy(), self._ydd.copy())
 
     def _orbit(self, phi):
@@ -535,17 +539,12 @@ class RhythmicRunner:
 
     def step(self, dt: float, **measurements):
         """Advance by ``dt`` seconds; returns a :class:`~dmpkit.runner.State`."""
-        from .couplings import Context
-        from .runner import State
-
         if dt != self._dt or self._tau != self._period / TWO_PI:
             self._dt = seconds(dt, "dt")
             self._tau = self._period / TWO_PI
             self._h = dt / self._tau
             self._phi_h = transition(self.dmp.stiffness, self.dmp.damping, self._h)
             a2 = np.array([[0.0, 1.0], [-self.dmp.stiffness, -self.dmp.damping]])
-            from .dynamics import polynomial_input_matrices
-
             _, hold = polynomial_input_matrices(a2, np.array([0.0, 1.0]), self._h, 0)
             self._hold = hold[:, 0]
         tau = self._tau

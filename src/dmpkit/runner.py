@@ -201,7 +201,6 @@ class Runner:
         hom = np.vstack([x0, self._kd @ x0]) * self._scale
         self._hom = hom
         self._out = hom + self._forced(0.0)
-        self._u = self._forcing(0.0, g)
 
     # -- public -------------------------------------------------------------------------
     @property
@@ -501,23 +500,29 @@ class Runner:
         i, w = self._hermite(theta)
         return (w @ self._comb[i]).reshape(3, self._n)
 
-    def _forcing(self, theta: float, g: np.ndarray) -> np.ndarray:
-        """Input ``u`` of the transformation system at phase ``theta`` and goal ``g``: (D,).
+    def _forcing(self, theta: float, out: np.ndarray, gap=None, scale: float = 1.0) -> np.ndarray:
+        """Input ``u`` of the transformation system at phase ``theta``, written into ``out`` (D,).
 
-        ``pastor``: ``u = K f - K (g - y0) x``; ``ijspeert``: ``u = (g - y0) f``, with
-        ``f = sum_i w_i b_i(theta)`` interpolated from the table (``K f`` for ``pastor``).
+        At the target goal ``g*`` it is interpolated from :meth:`_input_table`; for the goal
+        ``g = g* + scale * gap`` (the goal filter) ``pastor`` adds ``-K x (g - g*)`` and
+        ``ijspeert`` adds ``(g - g*) f``, ``f = sum_i w_i b_i(theta)``.
         """
         if theta >= self._theta_end:
-            return np.zeros(self._n)
+            out[:] = 0.0
+            return out
         i, w = self._hermite(theta)
-        f = w @ self._uw[i]  # (D,)
-        amp = self._amp if g is self._g_target else g - self._y0
-        if self._pastor:
-            f -= (self._stiffness * math.exp(-self._alpha_x * theta)) * amp
-            return f
-        if not self._direct:
-            f *= amp
-        return f
+        np.dot(w, self._uin[i], out=out)
+        if gap is not None:
+            if self._pastor:
+                out -= (self._stiffness * scale * math.exp(-self._alpha_x * theta)) * gap
+            elif not self._direct:
+                out += (scale * gap) * (w @ self._uw[i])
+        return out
+
+    def _forcing_at(self, theta: float, g: np.ndarray) -> np.ndarray:
+        """:meth:`_forcing` for the goal ``g``, as a new array."""
+        gap = None if g is self._g_target else g - self._g_target
+        return self._forcing(theta, np.empty(self._n), gap)
 
     def _reanchor(self, y, yd, start, goal):
         """Continue from position ``y`` and velocity ``yd`` with a new start and goal, at the
@@ -530,7 +535,7 @@ class Runner:
         self._amp = g - self._y0
         self._goal_gap = 0.0
         self._combine()
-        u = self._forcing(self._theta, g)
+        u = self._forcing_at(self._theta, g)
         out = np.empty((3, n))
         out[0] = y
         out[1] = yd
@@ -538,7 +543,6 @@ class Runner:
             self._stiffness * (g - out[0]) - self._damping * self.duration * out[1] + u
         ) * self._inv_tau2
         self._out = out
-        self._u = u
         self._z = None
         self._hom = None
 
@@ -600,7 +604,8 @@ class Runner:
         np.subtract(y, g_t, out=inp[0])
         if self._z is None:  # the previous step was nominal: z = tau * yd, u is not current
             np.multiply(self._out[1], self.duration, out=inp[1])
-            inp[3 + slot] = self._forcing(self._theta, self._g)
+            gap = None if self._g is g_t else self._g - g_t
+            self._forcing(self._theta, inp[3 + slot], gap)
         filtering = self._g is not g_t
         if filtering:
             if not self._gap_row:  # the filter starts (or has a new target): row = g - g*
@@ -622,18 +627,12 @@ class Runner:
                 self._err_row = False
             theta += rate * self._h
             matrix = self._general[0][slot]
-        u1 = inp[4 - slot]  # the forcing at the end of the step, written in place
-        if theta < self._theta_end:
-            i, w = self._hermite(theta)
-            np.dot(w, self._uin[i], out=u1)  # u at the target goal
-            if filtering:  # the goal has moved to g* + decay (g - g*) by the step's end
-                decay = self._goal_decay
-                if self._pastor:
-                    u1 -= (self._stiffness * decay * math.exp(-self._alpha_x * theta)) * inp[2]
-                elif not self._direct:
-                    u1 += (decay * inp[2]) * (w @ self._uw[i])
+        # the forcing at the end of the step, written in place; with the goal filter the goal
+        # has moved to g* + decay (g - g*) by then
+        if filtering:
+            self._forcing(theta, inp[4 - slot], inp[2], self._goal_decay)
         else:
-            u1[:] = 0.0
+            self._forcing(theta, inp[4 - slot])
         if acc is not None:  # held over the step (zero-order hold)
             inp[7] = acc
             self._acc_row = True

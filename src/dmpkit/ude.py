@@ -27,6 +27,7 @@ import numpy as np
 from . import regression
 from ._checks import as_array, seconds
 from .errors import InvalidInputError
+from .runner import State, feedback_gains, steps_until
 from .spaces import (
     SO3,
     ManifoldTrajectory,
@@ -93,20 +94,33 @@ class _System:
         return self.k * quat_log(quat_multiply(g, quat_conjugate(q))) - self.d * eta + f
 
 
-def _advance(system, q, eta, x, g, h, phase_decay, pull):
-    """One midpoint step of length ``h`` (normalized time).
+def _substeps(span: float) -> tuple[int, float]:
+    """Equal integration steps of at most :data:`MAX_STEP` covering ``span``: (count, length)."""
+    n_sub = max(1, math.ceil(span / MAX_STEP - 1e-9))
+    return n_sub, span / n_sub
 
-    ``phase_decay(s)`` is the phase factor over a fraction ``s`` of the step; ``pull`` (..., 3)
-    the rotation-vector rate added to ``eta`` in ``dq/dtheta`` (the held tracking correction).
-    Returns ``q, eta, x`` after the step.
-    """
+
+def _step_phases(x: float, n_sub: int, rate: float, h: float) -> tuple[list, float]:
+    """The phase at the start and the middle of each of ``n_sub`` steps of length ``h`` from
+    ``x`` decaying at ``rate``, and the phase after them."""
+    full, half = math.exp(-rate * h), math.exp(-0.5 * rate * h)
+    phases = []
+    for _ in range(n_sub):
+        phases += (x, x * half)
+        x *= full
+    return phases, x
+
+
+def _advance(system, q, eta, x, g, h, half, full):
+    """One midpoint step of length ``h`` for a batch (normalized time); ``half`` and ``full``
+    are the phase factors over half and the whole step. Returns ``q, eta, x`` after it."""
     k1 = system.rate(q, eta, x, g)
     e_half = eta + 0.5 * h * k1
-    q_half = quat_multiply(quat_exp(0.5 * h * (eta + pull)), q)
-    k2 = system.rate(q_half, e_half, x * phase_decay(0.5), g)
-    q = quat_multiply(quat_exp(h * (e_half + pull)), q)
+    q_half = quat_multiply(quat_exp(0.5 * h * eta), q)
+    k2 = system.rate(q_half, e_half, x * half, g)
+    q = quat_multiply(quat_exp(h * e_half), q)
     q = q / np.linalg.norm(q, axis=-1, keepdims=True)
-    return q, eta + h * k2, x * phase_decay(1.0)
+    return q, eta + h * k2, x * full
 
 
 def _log_of_product(g, q):
@@ -171,13 +185,8 @@ def _integrate_single(system, q0, eta0, g, theta):
     for target in theta:
         span = float(target) - th
         if span > 1e-15:
-            n_sub = max(1, math.ceil(span / MAX_STEP - 1e-9))
-            h = span / n_sub
-            x = math.exp(-alpha_x * th)
-            decay, half = math.exp(-alpha_x * h), math.exp(-0.5 * alpha_x * h)
-            for _ in range(n_sub):
-                phases += (x, x * half)
-                x *= decay
+            n_sub, h = _substeps(span)
+            phases += _step_phases(math.exp(-alpha_x * th), n_sub, alpha_x, h)[0]
             th = float(target)
         else:
             n_sub, h = 0, 0.0
@@ -233,17 +242,15 @@ def integrate(inner, weights, q0, eta0, g, theta):
     qs = np.empty(batch + (theta.size, 4))
     etas = np.empty(batch + (theta.size, 3))
     rates = np.empty(batch + (theta.size, 3))
-    zero = np.zeros(3)
     th = 0.0
     x = 1.0
     for i, target in enumerate(theta):
         span = target - th
         if span > 1e-15:
-            n_sub = max(1, math.ceil(span / MAX_STEP - 1e-9))
-            h = span / n_sub
-            decay = {0.5: math.exp(-0.5 * alpha_x * h), 1.0: math.exp(-alpha_x * h)}.__getitem__
+            n_sub, h = _substeps(span)
+            half, full = math.exp(-0.5 * alpha_x * h), math.exp(-alpha_x * h)
             for _ in range(n_sub):
-                q, eta, x = _advance(system, q, eta, x, g, h, decay, zero)
+                q, eta, x = _advance(system, q, eta, x, g, h, half, full)
             th = float(target)
             x = math.exp(-alpha_x * th)  # no drift of the phase over long rollouts
         qs[..., i, :] = q
@@ -288,8 +295,6 @@ class UdeRunner:
         phase_stop_gain: float | None = None,
         position_gain: float | None = None,
     ):
-        from .runner import feedback_gains
-
         self.dmp = dmp
         self.space = dmp.space
         self._so3 = isinstance(dmp.space, SO3)
@@ -365,18 +370,12 @@ class UdeRunner:
             slow = 1.0 / (1.0 + self.phase_stop_gain * (e0 * e0 + e1 * e1 + e2 * e2))
             gain = min(self.position_gain, 1.0 / h)
             pull = (gain * e0, gain * e1, gain * e2)
-        n_sub = max(1, math.ceil(h / MAX_STEP - 1e-9))
-        sub = h / n_sub
+        n_sub, sub = _substeps(h)
         alpha_x = self.dmp._inner.alpha_phase
         rate = alpha_x * slow
-        decay, half = math.exp(-rate * sub), math.exp(-0.5 * rate * sub)
         self._theta += h
         self._phase_free = self._phase_free and slow == 1.0
-        x = self._x
-        phases = []
-        for _ in range(n_sub):
-            phases += (x, x * half)
-            x *= decay
+        phases, x = _step_phases(self._x, n_sub, rate, sub)
         if self._phase_free:
             x = math.exp(-alpha_x * self._theta)
         phases.append(x)
@@ -398,8 +397,6 @@ class UdeRunner:
     def run(self, dt: float, end_time: float | None = None):
         """Step without feedback until ``end_time`` (default: the duration); returns a
         :class:`~dmpkit.spaces.ManifoldTrajectory` including the initial state."""
-        from .runner import steps_until
-
         states = steps_until(self, dt, end_time)
         return ManifoldTrajectory(
             np.array([s.t for s in states]),
@@ -415,8 +412,6 @@ class UdeRunner:
 
     def _make_state(self, forcing=None):
         """The state; ``forcing`` (3 floats) is ``f`` at the current phase when known."""
-        from .runner import State
-
         system = self._system
         if forcing is None:
             forcing = (system.basis.features(self._x) @ system.weights).tolist()
