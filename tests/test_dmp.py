@@ -22,8 +22,12 @@ def test_sum_of_sines_reproduction():
     t = np.linspace(0, 2.0, 1000)
     y = np.stack([np.sin(2 * t) + 0.3 * np.sin(5 * t), np.cos(3 * t) - 0.2 * np.sin(7 * t)], 1)
     demo = dk.Trajectory(t, y)
-    out = dk.DMP(50).fit(demo).rollout()
+    # a recording cut while moving: exact on [0, 1] without the settling interval
+    out = dk.DMP(50, settle_weight=0).fit(demo).rollout()
     assert relative_error(out.y, y, demo.extent) <= 1e-3
+    # with it (the default) the end is traded for staying near the goal afterwards
+    out = dk.DMP(50).fit(demo).rollout()
+    assert relative_error(out.y, y, demo.extent) <= 2e-3
 
 
 def test_lwr_is_a_coarser_approximation_but_close(demo):
@@ -36,7 +40,8 @@ def test_error_falls_as_n_basis_grows():
     y = np.stack([np.sin(4 * t) * np.exp(-t), np.cos(6 * t) * t], 1)
     demo = dk.Trajectory(t, y)
     errs = [
-        relative_error(dk.DMP(n).fit(demo).rollout().y, y, demo.extent) for n in (5, 10, 20, 40, 80)
+        relative_error(dk.DMP(n, settle_weight=0).fit(demo).rollout().y, y, demo.extent)
+        for n in (5, 10, 20, 40, 80)
     ]
     assert all(b < a for a, b in zip(errs, errs[1:], strict=False)), errs
 
@@ -110,8 +115,8 @@ def loop_demo():
 
 
 def test_loop_returning_to_start_reproduces_with_pastor():
-    demo = loop_demo()
-    out = dk.DMP(50).fit(demo).rollout()
+    demo = loop_demo()  # ends moving: exact on [0, 1] without the settling interval
+    out = dk.DMP(50, settle_weight=0).fit(demo).rollout()
     assert relative_error(out.y, demo.y, demo.extent) <= 1e-3
 
 
@@ -253,10 +258,10 @@ def test_trajectory_method_is_robust_to_measurement_noise(demo):
 def test_start_velocity_is_fitted_with_the_weights():
     t = np.linspace(0.0, 1.0, 500)
     y = np.stack([np.sin(2 * t), 0.5 * t + t**3], axis=1)  # starts moving: y'(0) = (2, 0.5)
-    for formulation in ("pastor", "ijspeert"):
-        dmp = dk.DMP(50, formulation).fit(dk.Trajectory(t, y))
+    for formulation in ("pastor", "ijspeert"):  # ends moving too: no settling interval
+        dmp = dk.DMP(50, formulation, settle_weight=0).fit(dk.Trajectory(t, y))
         # it absorbs a little of the approximation error near the start (measured 0.4 %)
         assert np.allclose(dmp.start_velocity, [2.0, 0.5], rtol=1e-2)
         assert relative_error(dmp.rollout().y, y, 1.0) < 2e-5
-    several = dk.DMP(50).fit([dk.Trajectory(t, y), dk.Trajectory(2 * t, y)])
+    several = dk.DMP(50, settle_weight=0).fit([dk.Trajectory(t, y), dk.Trajectory(2 * t, y)])
     assert np.allclose(several.start_velocity, [1.5, 0.375], rtol=1e-2)  # the mean of y'(0)

@@ -91,7 +91,7 @@ def test_fit_operator_is_cached_per_hyperparameters():
     assert dk.DMP(20, regularization=1e-6)._trajectory_fit() is not a
     assert dk.DMP(21)._trajectory_fit().solve.shape == (
         21,
-        fitting.quadrature(dk.DMP(21).table)[0].size,
+        fitting.quadrature(dk.DMP(21).table, dk.DMP(21).settle_weight)[0].size,
     )
 
 

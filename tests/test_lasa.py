@@ -22,15 +22,37 @@ def test_unknown_shape_is_an_input_error():
         datasets.lasa("NoSuchShape")
 
 
-def test_all_lasa_shapes_are_reproduced_with_50_basis_functions():
-    errors = {}
+def _lasa_errors(settle_weight):
+    """Per shape: largest reproduction error over the recording and largest distance from
+    the goal over the two durations after it, both of the extent."""
+    errors, after = {}, {}
     for name in datasets.lasa_names():
         demo = datasets.lasa(name)[0]
-        out = dk.DMP(50).fit(demo).rollout(t=demo.t)
+        dmp = dk.DMP(50, settle_weight=settle_weight).fit(demo)
+        out = dmp.rollout(t=demo.t)
         errors[name] = np.max(np.linalg.norm(out.y - demo.y, axis=1)) / demo.extent
-    values = np.array(list(errors.values()))
-    assert np.median(values) <= 1e-3, errors
-    assert values.max() <= 5e-3, errors
+        tail = dmp.rollout(end_time=3 * dmp.duration)
+        past = tail.y[tail.t >= dmp.duration]
+        after[name] = np.max(np.linalg.norm(past - dmp.goal, axis=1)) / demo.extent
+    return np.array(list(errors.values())), np.array(list(after.values()))
+
+
+def test_all_lasa_shapes_are_reproduced_with_50_basis_functions():
+    errors, after = _lasa_errors(0.0)
+    assert np.median(errors) <= 1e-3, errors
+    assert errors.max() <= 5e-3, errors
+    # the recordings are cut at the goal while still moving (a quarter of their peak speed
+    # and more): fitted on the movement alone, the last weights drive it far past the goal
+    # after t = duration
+    assert np.median(after) > 0.1, after
+
+
+def test_lasa_shapes_stay_near_the_goal_after_the_movement():
+    """The default settling interval (dmpkit.fitting): the movement stays within a few
+    percent of the extent of its goal after its end, for a small price near the end."""
+    errors, after = _lasa_errors(dk.DMP().settle_weight)
+    assert np.median(after) <= 0.02 and after.max() <= 0.06, after
+    assert np.median(errors) <= 1.5e-3 and errors.max() <= 6e-3, errors  # measured 1.2e-3, 5.1e-3
 
 
 def _resampled(demo, like):

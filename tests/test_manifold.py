@@ -366,7 +366,7 @@ def test_spd_inputs_beyond_floating_point_fail_clearly():
 def test_ijspeert_fit_of_huge_coordinates_stays_finite():
     t = np.linspace(0, 1, 200)
     y = 1e200 * np.stack([MJ[::5], np.sin(3 * t) + MJ[::5]], 1)
-    dmp = dk.DMP(20, "ijspeert").fit(dk.Trajectory(t, y))
+    dmp = dk.DMP(20, "ijspeert", settle_weight=0).fit(dk.Trajectory(t, y))  # ends moving
     out = dmp.rollout(t=t)
     assert np.all(np.isfinite(dmp.weights)) and np.abs(out.y - y).max() < 1e-3 * 1e200
 

@@ -68,6 +68,17 @@ class DMP(Gains):
         Relative ridge strength (see :func:`dmpkit.regression.ridge_normal`). Weights the data
         barely determine are pulled to the prior: 0 for ``"ijspeert"`` and ``g - y0`` for
         ``"pastor"`` (the weights that cancel the ``- K (g - y0) x`` term).
+    settle_weight : float, default 1e-5
+        Weight, relative to the movement, of a settling interval of one duration after the
+        demonstration's end in which the fit takes the demonstration to rest at its goal (see
+        :mod:`dmpkit.fitting`). Without it (0) a recording cut while still moving leaves the
+        last weights free to drive the movement far past its goal after ``t = duration``
+        (7-50 % of the extent on LASA shapes) before it settles; with the default the
+        excursion after the end stays within 1.5 % of the extent while the reproduction
+        error grows by a few 1e-4 of the extent near the end. Used by
+        ``method="trajectory"`` only: ``"ridge"`` and ``"lwr"`` regress the recording's
+        forcing target as published, and ``formulation="final_velocity"`` ends moving by
+        design.
 
     Attributes
     ----------
@@ -103,6 +114,7 @@ class DMP(Gains):
         alpha_goal: float | None = None,
         method: str = "trajectory",
         regularization: float = 1e-10,
+        settle_weight: float = 1e-5,
     ):
         self.n_basis = count(n_basis, "n_basis", minimum=1)
         self.formulation = choice(formulation, "formulation", FORMULATIONS)
@@ -116,6 +128,7 @@ class DMP(Gains):
                 "formulation 'final_velocity' is fitted with method='trajectory' only"
             )
         self.regularization = positive(regularization, "regularization", allow_zero=True)
+        self.settle_weight = positive(settle_weight, "settle_weight", allow_zero=True)
         _check_table_size(self)
         self._weights: np.ndarray | None = None
         self._maps: OrderedDict = OrderedDict()
@@ -164,6 +177,7 @@ class DMP(Gains):
             "alpha_goal": self.alpha_goal,
             "method": self.method,
             "regularization": self.regularization,
+            "settle_weight": self.settle_weight,
         }
 
     def __repr__(self) -> str:
@@ -248,7 +262,7 @@ class DMP(Gains):
     def _fit_final_velocity(self, demos):
         """Least squares on ``y - g_m`` with ``eps(1) = eps'(1) = 0`` (see final_velocity)."""
         k_b = self.n_basis
-        gram, rhs = fitting.final_velocity_normal_equations(self._trajectory_fit(), demos)
+        gram, rhs = fitting.final_velocity_normal_equations(self._trajectory_fit(0.0), demos)
         end = self.table.sample(np.array([1.0]))[0, :2, :k_b]  # (2, N): eps(1), eps'(1)
         scale = np.trace(gram) / k_b
         kkt = np.zeros((k_b + 2, k_b + 2))
@@ -276,9 +290,14 @@ class DMP(Gains):
             return np.broadcast_to(amplitude.mean(axis=0), (self.n_basis, amplitude.shape[1]))
         return None
 
-    def _trajectory_fit(self) -> fitting.TrajectoryFit:
+    def _trajectory_fit(self, settle_weight=None) -> fitting.TrajectoryFit:
         return fitting.trajectory_fit(
-            self.stiffness, self.damping, self.n_basis, self.alpha_phase, self.regularization
+            self.stiffness,
+            self.damping,
+            self.n_basis,
+            self.alpha_phase,
+            self.regularization,
+            self.settle_weight if settle_weight is None else settle_weight,
         )
 
     def _fit_trajectory(self, demos):
@@ -651,7 +670,7 @@ class DMP(Gains):
             {
                 "space": "euclidean",
                 "n_dims": self.n_dims,
-                "hyperparameters": self.hyperparameters(),
+                "hyperparameters": file_hyperparameters(self),
                 "weights": self.weights.tolist(),
                 "defaults": defaults,
             },
@@ -675,6 +694,9 @@ class DMP(Gains):
         hyper = mf.field(data, "hyperparameters", "model")
         kwargs = {}
         for key, kind in _HYPER.items():
+            if key in _HYPER_ADDED and key not in hyper:
+                kwargs[key] = _HYPER_ADDED[key]  # a file from before the field existed
+                continue
             value = mf.field(hyper, key, "hyperparameters")
             name = f"hyperparameters.{key}"
             if kind == "int":
@@ -724,7 +746,23 @@ _HYPER = {
     "alpha_goal": "pos",
     "method": "str",
     "regularization": "nonneg",
+    "settle_weight": "nonneg",
 }
+
+#: hyperparameters added after format version 1, and the value that files without them were
+#: fitted with
+_HYPER_ADDED = {"settle_weight": 0.0}
+
+
+def file_hyperparameters(model) -> dict:
+    """``model.hyperparameters()`` as written to a model file: a hyperparameter added later is
+    left out when it has the value files without it mean, so that such a file is saved back
+    to the same bytes."""
+    hyper = model.hyperparameters()
+    for key, value in _HYPER_ADDED.items():
+        if key in hyper and hyper[key] == value:
+            del hyper[key]
+    return hyper
 
 
 def _check_table_size(dmp) -> None:

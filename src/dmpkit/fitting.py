@@ -18,6 +18,17 @@ rollout. The ``z_j`` are eliminated exactly: with ``Pi`` the projection on the r
 the ridge problem of ``(I - Pi) bases`` against the mean residual, and each ``z_j`` follows from
 its demonstration's residual, ``z_j = phi^T W r_j / phi^T W phi``.
 
+A demonstration says nothing about what follows its end, and a recording is usually cut
+where it reaches the goal, often still moving. Fitted on ``[0, 1]`` alone, the weights of the
+last basis functions are free to keep a large forcing term acting after ``t = duration`` (the
+phase is still 1 % there and decays over several more durations): on LASA shapes the movement
+then leaves the goal by 7-50 % of its extent before it settles. With ``settle_weight > 0``
+the objective also covers a settling interval of :data:`SETTLE_DURATION` durations after the
+end, in which the demonstration is taken to rest at its goal, weighted by ``settle_weight``
+relative to the movement:
+
+    ... + settle_weight (1/J) sum_j int_1^2 |y_{w, z_j}(theta) - g_j|^2 dtheta
+
 The integral is a composite two-point Gauss-Legendre rule on ``[0, 1]`` whose panels span two
 intervals of the response table (about 12 nodes per spacing of the basis centres); it depends
 on the hyperparameters only. The demonstration enters through its positions at the nodes,
@@ -49,23 +60,32 @@ __all__ = [
     "fit_ijspeert",
 ]
 
+SETTLE_DURATION = 1.0
+"""Length of the settling interval after the movement, in durations (see :class:`TrajectoryFit`)."""
+
 _GAUSS_2 = np.array([0.5 - 0.5 / np.sqrt(3.0), 0.5 + 0.5 / np.sqrt(3.0)])  # on [0, 1]
 
 
-def quadrature(table) -> tuple[np.ndarray, np.ndarray]:
-    """Composite two-point Gauss-Legendre rule on ``[0, 1]`` for a response table.
+def quadrature(table, settle_weight: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+    """Composite two-point Gauss-Legendre rule on ``[0, 1]`` for a response table, and on the
+    settling interval ``(1, 1 + SETTLE_DURATION]`` when ``settle_weight > 0``.
 
-    One panel per two table intervals of ``[0, 1]`` (at least one panel).
+    One panel per two table intervals of ``[0, 1]`` (at least one panel); the settling
+    interval has panels of the same width, their weights scaled by ``settle_weight``.
 
     Returns
     -------
     nodes, weights : ndarray, shape (Q,)
-        Increasing nodes in ``(0, 1)``; the weights sum to 1.
+        Increasing nodes in ``(0, 1)`` (then in ``(1, 1 + SETTLE_DURATION)``); the weights
+        of the nodes in ``(0, 1)`` sum to 1.
     """
     n_panels = max(1, int(round(0.5 / float(table.steps[0]))))
-    left = np.arange(n_panels) / n_panels
+    n_settle = int(round(n_panels * SETTLE_DURATION)) if settle_weight > 0 else 0
+    left = np.arange(n_panels + n_settle) / n_panels
     nodes = (left[:, None] + _GAUSS_2 / n_panels).ravel()
-    return nodes, np.full(nodes.shape, 0.5 / n_panels)
+    weights = np.full(nodes.shape, 0.5 / n_panels)
+    weights[2 * n_panels :] *= settle_weight
+    return nodes, weights
 
 
 def sample_weights(theta: np.ndarray) -> np.ndarray:
@@ -105,9 +125,9 @@ class TrajectoryFit:
         ``W phi / phi^T W phi``: ``start_rate @ r`` is the least-squares ``z0`` of a residual.
     """
 
-    def __init__(self, stiffness, damping, n_basis, alpha_phase, regularization):
+    def __init__(self, stiffness, damping, n_basis, alpha_phase, regularization, settle_weight=0.0):
         table = response_table(stiffness, damping, n_basis, alpha_phase)
-        self.nodes, self.weights = quadrature(table)
+        self.nodes, self.weights = quadrature(table, settle_weight)
         responses = table.sample_position(self.nodes)  # (Q, N + 1)
         self.bases = np.ascontiguousarray(responses[:, :n_basis])
         known = np.empty((self.nodes.shape[0], 4))
@@ -125,15 +145,25 @@ class TrajectoryFit:
 
 
 @lru_cache(maxsize=8)
-def trajectory_fit(stiffness, damping, n_basis, alpha_phase, regularization) -> TrajectoryFit:
+def trajectory_fit(
+    stiffness, damping, n_basis, alpha_phase, regularization, settle_weight=0.0
+) -> TrajectoryFit:
     """The :class:`TrajectoryFit` of these hyperparameters, built once and cached."""
-    return TrajectoryFit(stiffness, damping, n_basis, alpha_phase, regularization)
+    return TrajectoryFit(stiffness, damping, n_basis, alpha_phase, regularization, settle_weight)
 
 
 def positions_at_nodes(op: TrajectoryFit, demo: Trajectory) -> np.ndarray:
-    """The demonstration's positions at the quadrature nodes: shape (Q, D)."""
+    """The demonstration's positions at the quadrature nodes: shape (Q, D). Past its end
+    (the settling interval) the demonstration rests at its last sample."""
     theta = (demo.t - demo.t[0]) / demo.duration
-    return local_cubic(theta, demo.y, op.nodes)
+    nodes = op.nodes
+    if nodes[-1] <= 1.0:
+        return local_cubic(theta, demo.y, nodes)
+    inside = int(np.searchsorted(nodes, 1.0, side="right"))
+    out = np.empty((nodes.shape[0], demo.y.shape[1]))
+    out[:inside] = local_cubic(theta, demo.y, nodes[:inside])
+    out[inside:] = demo.y[-1]
+    return out
 
 
 def _known_coefficients(demo: Trajectory, phase_coefficient) -> np.ndarray:

@@ -38,7 +38,7 @@ import numpy as np
 
 from . import modelformat as mf
 from ._checks import as_array, choice, seconds
-from .dmp import register_space_model
+from .dmp import file_hyperparameters, register_space_model
 from .errors import InvalidInputError
 from .runner import State
 from .spaces import (
@@ -98,8 +98,8 @@ class ManifoldDMP:
     n_basis : int, default 50
     formulation : {"goal_tangent", "ude"}, default "goal_tangent"
     space : UnitQuaternion, SO3, SPD or Pose
-    alpha, beta, alpha_phase, alpha_goal, regularization
-        As for :class:`~dmpkit.dmp.DMP`.
+    alpha, beta, alpha_phase, alpha_goal, regularization, settle_weight
+        As for :class:`~dmpkit.dmp.DMP` (``settle_weight`` is used by ``"goal_tangent"``).
     """
 
     def __init__(
@@ -114,6 +114,7 @@ class ManifoldDMP:
         alpha_goal=None,
         regularization=1e-10,
         method=None,
+        settle_weight=1e-5,
     ):
         from .dmp import DMP
 
@@ -141,11 +142,13 @@ class ManifoldDMP:
             alpha_goal=alpha_goal,
             method=inner_method,
             regularization=regularization,
+            settle_weight=settle_weight,
         )
         self.n_basis = self._inner.n_basis
         self.alpha, self.beta = self._inner.alpha, self._inner.beta
         self.alpha_phase, self.alpha_goal = self._inner.alpha_phase, self._inner.alpha_goal
         self.regularization = self._inner.regularization
+        self.settle_weight = self._inner.settle_weight
         self.method = inner_method
         self._fitted = False
 
@@ -454,7 +457,7 @@ class ManifoldDMP:
             {
                 "space": space,
                 "n_dims": self.n_dims,
-                "hyperparameters": self.hyperparameters(),
+                "hyperparameters": file_hyperparameters(self),
                 "weights": self.weights.tolist(),
                 "defaults": {
                     "start": np.asarray(self.start).tolist(),
@@ -492,6 +495,12 @@ class ManifoldDMP:
                 ("regularization", "nonneg"),
             )
         }
+        if "settle_weight" in hyper:  # files from before it existed were fitted without it
+            kwargs["settle_weight"] = mf.number(
+                hyper["settle_weight"], "hyperparameters.settle_weight", "nonneg"
+            )
+        else:
+            kwargs["settle_weight"] = 0.0
         dmp = mf.construct(cls, n_basis, formulation, space=space, **kwargs)
         m = space.n_tangent
         weights = mf.array(mf.field(data, "weights", "model"), "weights", (n_basis, m))
