@@ -7,6 +7,8 @@ from concurrent.futures import ProcessPoolExecutor
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from dmpkit.errors import InvalidInputError, ModelFormatError
 from dmpkit.learning import (
@@ -192,3 +194,169 @@ def test_learning_curve_figure(tmp_path):
         plot_learning_curve(r, ax=ax, label=name)
     assert len(ax.get_legend().get_texts()) == 3
     plt.close(fig)
+
+
+# -- saving over an existing file ------------------------------------------------------------
+
+
+def test_state_path_refuses_to_overwrite_another_file(tmp_path):
+    path = tmp_path / "notes.json"
+    path.write_text('{"mine": 1}\n')
+    with pytest.raises(InvalidInputError, match="notes.json.*overwrite=True"):
+        optimize(MAKERS["pibb"](0), TASK.costs, 2, batched=True, state_path=path)
+    assert path.read_text() == '{"mine": 1}\n'  # untouched, and no update ran
+    other = tmp_path / "other.json"  # another search's state is refused as well
+    optimize(MAKERS["pibb"](1), TASK.costs, 2, batched=True, state_path=other)
+    before = other.read_bytes()
+    with pytest.raises(InvalidInputError, match="other.json"):
+        optimize(MAKERS["pibb"](2), TASK.costs, 2, batched=True, state_path=other)
+    with pytest.raises(InvalidInputError, match="other.json"):
+        MAKERS["power"](1).save(other)
+    assert other.read_bytes() == before
+    optimize(MAKERS["pibb"](0), TASK.costs, 2, batched=True, state_path=path, overwrite=True)
+    assert load_optimizer(path).n_updates == 2
+    MAKERS["power"](1).save(other, overwrite=True)
+    assert load_optimizer(other).method == "power"
+
+
+@pytest.mark.parametrize("method", sorted(MAKERS))
+def test_resuming_into_the_same_file_is_allowed(tmp_path, method):
+    """The file holds an earlier state of this search: replacing it loses nothing."""
+    path = tmp_path / "state.json"
+    optimize(MAKERS[method](7), TASK.costs, 4, batched=True, state_path=path)
+    resumed = optimize(load_optimizer(path), TASK.costs, 3, batched=True, state_path=path)
+    assert load_optimizer(path).n_updates == 7 == resumed.optimizer.n_updates
+    # but a search that went elsewhere from the same seed is not this one's continuation
+    stale = MAKERS[method](7)
+    optimize(stale, lambda s: TASK.costs(s) + 1.0, 5, batched=True)
+    with pytest.raises(InvalidInputError, match="state.json"):
+        stale.save(path)
+
+
+# -- progress bar ----------------------------------------------------------------------------
+
+
+def test_progress_bar_written_to_a_stream():
+    import io
+
+    stream = io.StringIO()
+    optimize(MAKERS["pibb"](0), TASK.costs, 5, batched=True, progress=stream)
+    lines = stream.getvalue().splitlines()
+    assert len(lines) == 5  # not a terminal: one line per update
+    assert lines[0].startswith("[") and "1/5 update 1: cost" in lines[0]
+    assert "5/5 update 5" in lines[-1] and "#" * 24 in lines[-1]
+
+
+def test_progress_bar_redraws_one_line_on_a_terminal_and_is_off_by_default(capsys):
+    import io
+
+    class Tty(io.StringIO):
+        def isatty(self):
+            return True
+
+    stream = Tty()
+    optimize(MAKERS["pibb"](0), TASK.costs, 3, batched=True, progress=stream)
+    text = stream.getvalue()
+    assert text.count("\r") == 3 and text.endswith("\n") and text.count("\n") == 1
+    stopped = Tty()  # stopped early by the callback: the line is still ended
+    optimize(MAKERS["pibb"](0), TASK.costs, 9, batched=True, progress=stopped,
+             callback=lambda opt, u: u == 1)  # fmt: skip
+    assert stopped.getvalue().count("\r") == 2 and stopped.getvalue().endswith("\n")
+    optimize(MAKERS["pibb"](0), TASK.costs, 3, batched=True)
+    assert capsys.readouterr().err == ""
+    with pytest.raises(InvalidInputError, match="progress"):
+        optimize(MAKERS["pibb"](0), TASK.costs, 1, batched=True, progress="yes")
+
+
+# -- goals and durations ---------------------------------------------------------------------
+
+
+def make_goal_task():
+    return ViaPoint(target_goal=(1.2, 0.8), search_goal=True)
+
+
+@pytest.mark.parametrize("method", sorted(MAKERS))
+def test_goal_search_reaches_a_target_the_weights_alone_cannot(method):
+    cls = {"power": PoWER, "pibb": PIBB, "cmaes": CMAES}[method]
+    extra = {"mu": 2} if method == "cmaes" else {}
+    moving = make_goal_task()
+    fixed = ViaPoint(target_goal=(1.2, 0.8))  # same cost, goal not searched
+    assert moving.space.n_params == 22 and fixed.space.n_params == 20
+    assert moving.end_error(moving.initial) > 0.25
+    a = optimize(cls(moving.initial, moving.sigma, 10, decay=0.9, seed=1, **extra),
+                 moving.costs, 100, batched=True)  # fmt: skip
+    b = optimize(cls(fixed.initial, fixed.sigma, 10, decay=0.9, seed=1, **extra),
+                 fixed.costs, 100, batched=True)  # fmt: skip
+    assert moving.end_error(a.mean) < 1e-3 and moving.distance(a.mean) < 1e-3
+    assert fixed.end_error(b.mean) > 0.1  # the weights alone leave the end far off
+    assert np.linalg.norm(a.mean[-2:] - [1, 1]) > 0.2  # the goal moved
+    # the learned vector runs as one movement with its own goal
+    traj = moving.space.rollout(a.mean)
+    np.testing.assert_allclose(traj.y[-1], moving.rollouts(a.mean[None]).y[0, -1], atol=1e-9)
+
+
+def test_duration_search_finds_the_optimal_time():
+    """Time price w_t tau against lambda mean|y''|^2 ~ tau^-4: optimum tau* = (4 lambda A /
+    w_t)^(1/5) (A at tau_0 = 1 for the final weights)."""
+    lam, wt = 1e-5, 0.05
+    task = ViaPoint(acceleration_weight=lam, time_weight=wt, search_duration=True,
+                    duration_sigma=0.2)  # fmt: skip
+    for cls, extra in ((PIBB, {}), (CMAES, {"mu": 2})):
+        r = optimize(cls(task.initial, task.sigma, 10, decay=0.95, seed=1, **extra),
+                     task.costs, 100, batched=True)  # fmt: skip
+        acc = np.mean(np.sum(task.rollouts(r.mean[None]).ydd ** 2, axis=-1))
+        tau_star = (4 * lam * acc / wt) ** 0.2
+        assert r.mean[-1] < 0.9  # moved from the demonstration's 1 s
+        assert abs(r.mean[-1] - tau_star) < 0.05 * tau_star
+        traj = task.space.rollout(r.mean)
+        assert traj.t[-1] == pytest.approx(r.mean[-1], abs=0.01)
+
+
+def test_batched_costs_with_durations_equal_rollouts_of_their_own_duration():
+    task = ViaPoint(search_goal=True, search_duration=True, target_goal=(1.1, 0.9),
+                    time_weight=0.01, duration_sigma=0.3)  # fmt: skip
+    samples = PIBB(task.initial, task.sigma, 10, seed=4).ask()
+    costs = task.costs(samples)
+    for theta, c in zip(samples, costs, strict=True):
+        w, g, tau = task.space.split(theta)
+        n = task.dmp.rollout().t.size
+        traj = task.dmp.rollout(goal=g[0], duration=tau[0], t=np.linspace(0, tau[0], n),
+                                weights=w[0])  # fmt: skip
+        d2 = np.sum((traj.y[task.index] - task.via) ** 2)
+        acc = np.mean(np.sum(traj.ydd**2, axis=-1))
+        end = np.sum((traj.y[-1] - task.target_goal) ** 2)
+        assert c == pytest.approx(d2 + 1e-7 * acc + end + 0.01 * tau[0], rel=1e-9)
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.lists(st.floats(-1e6, 1e6), min_size=1, max_size=6))
+def test_sampled_durations_are_clipped_to_valid_ones(taus):
+    space = make_duration_space()
+    samples = np.tile(space.initial, (len(taus), 1))
+    samples[:, -1] = taus
+    _, _, durations = space.split(samples)
+    assert np.all(durations >= space.min_duration) and space.min_duration > 0
+    np.testing.assert_array_equal(durations, np.maximum(taus, space.min_duration))
+    assert np.all(np.isfinite(TASK_D.costs(samples)))
+
+
+TASK_D = ViaPoint(search_duration=True)
+
+
+def make_duration_space():
+    return TASK_D.space
+
+
+def test_bad_search_space_input():
+    from dmpkit.learning import DMPSearchSpace
+
+    with pytest.raises(InvalidInputError, match="min_duration"):
+        DMPSearchSpace(TASK.dmp, duration=True, min_duration=0.0)
+    with pytest.raises(InvalidInputError, match="goal_sigma"):
+        DMPSearchSpace(TASK.dmp, goal=True, goal_sigma=-1.0)
+    with pytest.raises(InvalidInputError, match="duration_sigma"):
+        DMPSearchSpace(TASK.dmp, duration=True, duration_sigma=-1.0)
+    with pytest.raises(InvalidInputError, match="dmp"):
+        DMPSearchSpace("a dmp")
+    with pytest.raises(InvalidInputError, match="shape"):
+        make_goal_task().costs(np.zeros((3, 20)))

@@ -27,7 +27,7 @@ from .optimizers import CMAES, PIBB, Optimizer, PoWER, load_optimizer, optimizer
 from .plot import plot_learning_curve
 from .search import EvaluationError, Retry, SearchResult, evaluate, optimize
 from .stiffness import StiffnessProfile, StiffnessRunner, stiffness_along
-from .tasks import ViaPoint
+from .tasks import DMPSearchSpace, ViaPoint
 
 __all__ = [
     "Optimizer",
@@ -43,6 +43,7 @@ __all__ = [
     "load_optimizer",
     "plot_learning_curve",
     "ViaPoint",
+    "DMPSearchSpace",
     "GMR",
     "align_in_phase",
     "WeightDistribution",

@@ -11,7 +11,8 @@ the distribution from their costs (lower is better) with :meth:`Optimizer.tell`:
 * :class:`PIBB` (Stulp & Sigaud 2012): ``w_k ~ exp(-h (S_k - min S) / (max S - min S))``,
   ``theta_n = sum_k w_k theta_k``, and the covariance decays or is adapted from the weighted
   samples, ``Sigma_n = sum_k w_k (theta_k - theta_{n-1})(theta_k - theta_{n-1})^T``;
-* :class:`CMAES` (Hansen): the ``cma`` package (the ``learning`` extra).
+* :class:`CMAES` (Hansen 2016): vectorized numpy (default) or the ``cma`` package (the
+  ``learning`` extra).
 
 The exploration ``sigma`` decays by ``decay`` per update (``sigma_n = decay^n sigma_0``, never
 below ``min_sigma``). Random numbers come from ``numpy.random.default_rng(seed)``, so a search
@@ -123,6 +124,11 @@ class Optimizer:
         self._update(samples, costs)
         self.n_updates += 1
 
+    def _tell_checked(self, samples, costs) -> None:
+        """:meth:`tell` for samples from :meth:`ask` and costs already checked (optimize)."""
+        self._update(samples, costs)
+        self.n_updates += 1
+
     def _check(self, samples, costs):
         samples = as_array(samples, "samples", ndim=2)
         if samples.shape != (self.n_samples, self.n_params):
@@ -178,12 +184,42 @@ class Optimizer:
     def _load_extra(self, state) -> None:
         pass
 
-    def save(self, path) -> None:
-        """Write :meth:`state_dict` to ``path`` as JSON (atomically: temporary file, rename)."""
+    def save(self, path, *, overwrite: bool = False) -> None:
+        """Write :meth:`state_dict` to ``path`` as JSON (atomically: temporary file, rename).
+
+        An existing file is replaced only with ``overwrite=True``, or when it is an earlier
+        checkpoint of this same search (same method, parameters and seed, its history a
+        prefix of this one's): then nothing in it is lost. Anything else raises
+        :class:`~dmpkit.errors.InvalidInputError` naming the path, and the file is left as
+        it was.
+        """
         path = Path(path)
+        if not overwrite and path.exists() and not self._extends(path):
+            raise InvalidInputError(
+                f"{str(path)!r} exists and is not an earlier state of this search: pass "
+                "overwrite=True to replace it"
+            )
         tmp = path.with_name(path.name + ".tmp")
         tmp.write_text(json.dumps(self.state_dict()) + "\n", encoding="utf-8")
         os.replace(tmp, path)
+
+    def _extends(self, path) -> bool:
+        """True if ``path`` holds an earlier state of this search (replacing it loses nothing)."""
+        try:
+            saved = json.loads(Path(path).read_text(encoding="utf-8"))
+        except (OSError, UnicodeDecodeError, json.JSONDecodeError):
+            return False
+        if not isinstance(saved, dict) or saved.get("format") != STATE_FORMAT:
+            return False
+        mine = json.loads(json.dumps(self._params()))  # as JSON would give it back
+        history = saved.get("history")
+        return (
+            saved.get("method") == self.method
+            and saved.get("params") == mine
+            and isinstance(history, list)
+            and len(history) <= len(self.history)
+            and history == self.history[: len(history)]
+        )
 
     def __repr__(self) -> str:
         return (
@@ -295,32 +331,156 @@ class PoWER(Optimizer):
 
 
 class CMAES(Optimizer):
-    """CMA-ES (Hansen & Ostermeier 2001) through the ``cma`` package.
+    """CMA-ES (Hansen & Ostermeier 2001; Hansen 2016, "The CMA Evolution Strategy: A
+    Tutorial", arXiv:1604.00772): vectorized numpy by default, or the ``cma`` package.
 
-    ``cma`` draws its samples from this optimizer's seeded generator (option ``randn``), so a
-    search is reproducible for a seed; ``decay`` and ``min_sigma`` are not used (CMA-ES adapts
-    its step size). The state is saved as the history of samples and costs and resumed by
-    replaying it into a fresh ``cma.CMAEvolutionStrategy`` (no cost is evaluated again).
+    Both backends draw their normal samples from this optimizer's seeded generator, so a
+    search is reproducible for a seed. ``decay < 1`` imposes a schedule on the step size on
+    top of its adaptation (``sigma <- max(decay sigma, min_sigma)`` after every update).
+
+    **Backend "numpy"** (default): the tutorial's (mu/mu_w, lambda)-CMA-ES with rank-one and
+    rank-mu covariance updates and cumulative step-size adaptation, written out below with
+    ``n = P``, ``lambda = n_samples``, ``mu = lambda // 2`` (or ``mu``):
+
+    * sampling: ``z_k ~ N(0, I)``, ``y_k = B D z_k``, ``x_k = m + sigma y_k``, with
+      ``C = B D^2 B^T``;
+    * weights: ``w_i = ln((lambda + 1)/2) - ln i`` for ``i <= mu``, normalized to sum 1;
+      ``mu_eff = 1 / sum w_i^2``;
+    * mean: ``y_w = sum_i w_i y_{i:lambda}`` (best first), ``m <- m + c_m sigma y_w``,
+      ``c_m = 1``;
+    * step-size path: ``p_s <- (1 - c_s) p_s + sqrt(c_s (2 - c_s) mu_eff) C^{-1/2} y_w``,
+      ``sigma <- sigma exp((c_s / d_s) (|p_s| / E|N(0, I)| - 1))``;
+    * covariance path: ``p_c <- (1 - c_c) p_c + h_s sqrt(c_c (2 - c_c) mu_eff) y_w``, with
+      ``h_s = 1`` if ``|p_s| / sqrt(1 - (1 - c_s)^(2 (g + 1))) < (1.4 + 2/(n + 1))
+      E|N(0, I)|``, else 0;
+    * covariance: ``C <- (1 + c_1 delta(h_s) - c_1 - c_mu sum w) C + c_1 p_c p_c^T +
+      c_mu sum_i w_i y_{i:lambda} y_{i:lambda}^T`` (rank one + rank mu),
+      ``delta(h_s) = (1 - h_s) c_c (2 - c_c)``;
+    * constants (tutorial, Table 1, ``alpha_cov = 2``): ``c_s = (mu_eff + 2) / (n + mu_eff +
+      5)``, ``d_s = 1 + 2 max(0, sqrt((mu_eff - 1)/(n + 1)) - 1) + c_s``, ``c_c = (4 +
+      mu_eff/n) / (n + 4 + 2 mu_eff/n)``, ``c_1 = 2 / ((n + 1.3)^2 + mu_eff)``, ``c_mu =
+      min(1 - c_1, 2 (1/4 + mu_eff + 1/mu_eff - 2) / ((n + 2)^2 + mu_eff))``,
+      ``E|N(0, I)| ~ sqrt(n) (1 - 1/(4n) + 1/(21 n^2))``;
+    * ``B, D`` are recomputed (``eigh``) only when ``lambda / ((c_1 + c_mu) n 10)``
+      updates have passed since the last decomposition (the tutorial's lazy update).
+
+    It is the default because one update costs a few dozen numpy calls (about 0.1 ms for 20
+    parameters), while the ``cma`` package's ``ask``/``tell`` run ~2-3 ms of Python per
+    update whatever its options (``docs/policy.md``). cma 4.x differs in two details: ``c_s
+    = (mu_eff + 2) / (n + mu_eff + 3)`` and active CMA (negative weights for the worst
+    samples, option ``CMA_active``) by default. The state is saved as the arrays above.
+
+    **Backend "cma"**: ``cma.CMAEvolutionStrategy`` with ``popsize = n_samples``, logging
+    and display off and the termination criteria disabled; the state is saved as the history
+    of samples and costs and resumed by replaying it into a fresh strategy (no cost is
+    evaluated again).
 
     Parameters
     ----------
-    sigma : float
-        Initial step size ``sigma_0``; a vector is used as ``CMA_stds`` (per-parameter scale).
+    sigma : float or array_like, shape (P,)
+        Initial step size ``sigma_0``; a vector gives a per-parameter scale: ``sigma_0 =
+        max(sigma)``, ``C_0 = diag(sigma / sigma_0)^2`` (numpy) or ``CMA_stds`` (cma).
+    backend : {"numpy", "cma"}, default "numpy"
+    mu : int, optional
+        Parents (best samples) in the recombination, default ``n_samples // 2``; the
+        option ``CMA_mu`` means the same.
     options : dict, optional
-        Further ``cma`` options (``popsize`` is ``n_samples``).
+        Further ``cma`` options (backend "cma"; ``popsize`` is ``n_samples``). The numpy
+        backend accepts only ``CMA_mu``.
 
     See :class:`Optimizer` for the other parameters.
     """
 
     method = "cmaes"
 
-    def __init__(self, mean, sigma, n_samples=10, *, options=None, **kwargs):
+    def __init__(
+        self, mean, sigma, n_samples=10, *, backend="numpy", mu=None, options=None, **kwargs
+    ):
         super().__init__(mean, sigma, n_samples, **kwargs)
+        if backend not in ("numpy", "cma"):
+            raise InvalidInputError(f"backend must be 'numpy' or 'cma', got {backend!r}")
+        self.backend = backend
         self.options = dict(options or {})
-        self._samples_log: list = []
+        if mu is None:
+            mu = self.options.get("CMA_mu")
+        elif "CMA_mu" in self.options and self.options["CMA_mu"] != mu:
+            raise InvalidInputError("give mu or options['CMA_mu'], not both")
+        self.mu = self.n_samples // 2 if mu is None else count(mu, "mu", minimum=1)
+        if self.mu > self.n_samples:
+            raise InvalidInputError(f"mu must be at most n_samples={self.n_samples}, got {mu}")
         self._x0 = self.mean.copy()
-        self._es = self._strategy()
+        if backend == "cma":
+            self._samples_log: list = []
+            self._es = self._strategy()
+            return
+        unknown = sorted(set(self.options) - {"CMA_mu"})
+        if unknown:
+            raise InvalidInputError(
+                f"options {unknown} are cma options: pass backend='cma' to use them"
+            )
+        self._init_numpy()
 
+    # -- numpy backend ---------------------------------------------------------------------
+    def _init_numpy(self):
+        n, lam, mu = self.n_params, self.n_samples, self.mu
+        w = np.log((lam + 1) / 2) - np.log(np.arange(1, mu + 1))
+        if np.any(w <= 0):  # mu > (lambda + 1) / 2: keep the weights positive
+            w = np.log(mu + 0.5) - np.log(np.arange(1, mu + 1))
+        self._w = w / w.sum()
+        mueff = 1.0 / np.sum(self._w**2)
+        self._cs = (mueff + 2) / (n + mueff + 5)
+        self._ds = 1 + 2 * max(0.0, np.sqrt((mueff - 1) / (n + 1)) - 1) + self._cs
+        self._cc = (4 + mueff / n) / (n + 4 + 2 * mueff / n)
+        self._c1 = 2 / ((n + 1.3) ** 2 + mueff)
+        self._cmu = min(1 - self._c1, 2 * (0.25 + mueff + 1 / mueff - 2) / ((n + 2) ** 2 + mueff))
+        self._chin = np.sqrt(n) * (1 - 1 / (4 * n) + 1 / (21 * n**2))
+        self._ps_gain = np.sqrt(self._cs * (2 - self._cs) * mueff)
+        self._pc_gain = np.sqrt(self._cc * (2 - self._cc) * mueff)
+        self._eigen_gap = lam / ((self._c1 + self._cmu) * n * 10)
+        self.step = float(self.sigma0.max())
+        d = self.sigma0 / self.step
+        self._C = np.diag(d**2)
+        self._B, self._D = np.eye(n), d.copy()
+        self._ps, self._pc = np.zeros(n), np.zeros(n)
+        self._eigen_at = 0
+        self.covariance = self.step**2 * self._C
+
+    def ask(self):
+        if self.backend == "cma":
+            return np.asarray(self._es.ask(), dtype=float)
+        z = self._rng.standard_normal((self.n_samples, self.n_params))  # (K, P)
+        return self.mean + self.step * (z * self._D) @ self._B.T
+
+    def _update_numpy(self, samples, costs):
+        order = np.argsort(costs, kind="stable")[: self.mu]
+        y = (samples[order] - self.mean) / self.step  # (mu, P), best first
+        yw = self._w @ y
+        self.mean = self.mean + self.step * yw  # c_m = 1
+        # C^{-1/2} y_w = B D^-1 B^T y_w
+        self._ps = (1 - self._cs) * self._ps + self._ps_gain * (
+            self._B @ ((yw @ self._B) / self._D)
+        )
+        norm = np.sqrt(self._ps @ self._ps)
+        g = self.n_updates + 1
+        hs = (
+            norm / np.sqrt(1 - (1 - self._cs) ** (2 * g))
+            < (1.4 + 2 / (self.n_params + 1)) * self._chin
+        )
+        self._pc = (1 - self._cc) * self._pc + (self._pc_gain if hs else 0.0) * yw
+        c1, cmu = self._c1, self._cmu
+        keep = 1 - c1 - cmu + (0.0 if hs else c1 * self._cc * (2 - self._cc))  # sum w = 1
+        self._C = keep * self._C + c1 * np.outer(self._pc, self._pc) + cmu * (y.T * self._w) @ y
+        self.step *= np.exp((self._cs / self._ds) * (norm / self._chin - 1))
+        if self.decay < 1:
+            self.step = max(self.step * self.decay, self.min_sigma)
+        if g - self._eigen_at >= self._eigen_gap:
+            self._eigen_at = g
+            self._C = np.triu(self._C) + np.triu(self._C, 1).T
+            d2, self._B = np.linalg.eigh(self._C)
+            self._D = np.sqrt(np.maximum(d2, 1e-300))
+        self.covariance = self.step**2 * self._C
+
+    # -- cma backend -----------------------------------------------------------------------
     def _strategy(self):
         cma = _require_cma()
         sig = self.sigma0
@@ -330,37 +490,67 @@ class CMAES(Optimizer):
             "verbose": -9,
             "verb_disp": 0,
             "verb_log": 0,
+            "verb_time": False,
             "tolfun": 0,
             "tolx": 0,
             "tolfunhist": 0,
             "tolstagnation": 10**9,
             "tolflatfitness": 10**9,
             **self.options,
+            "CMA_mu": self.mu,
         }
         opts["randn"] = lambda *shape: self._rng.standard_normal(shape)
         if not np.all(sig == sig[0]):
             opts["CMA_stds"] = (sig / sig.max()).tolist()
-        return cma.CMAEvolutionStrategy(self.mean.tolist(), float(sig.max()), opts)
-
-    def ask(self):
-        return np.asarray(self._es.ask(), dtype=float)
+        return cma.CMAEvolutionStrategy(self.mean, float(sig.max()), opts)
 
     def _update(self, samples, costs):
-        self._es.tell(list(samples), costs.tolist())
+        if self.backend == "numpy":
+            self._update_numpy(samples, costs)
+            return
+        # arrays, and no check of the points against cma's archive of injected ones
+        self._es.tell(samples, costs, check_points=False)
         if self.decay < 1:  # an imposed schedule on top of the step-size adaptation
             self._es.sigma = max(self._es.sigma * self.decay, self.min_sigma)
         self._samples_log.append(samples.tolist())
         self.mean = np.asarray(self._es.mean, dtype=float).copy()
         self.covariance = float(self._es.sigma) ** 2 * np.asarray(self._es.C, dtype=float)
 
+    @property
+    def sigma(self) -> float:
+        """The current step size ``sigma`` (the distribution is ``N(m, sigma^2 C)``)."""
+        return self.step if self.backend == "numpy" else float(self._es.sigma)
+
     def _params(self):
-        return {**super()._params(), "options": self.options}
+        return {
+            **super()._params(),
+            "backend": self.backend,
+            "mu": self.mu,
+            "options": self.options,
+        }
 
     def _extra_state(self):
-        return {"samples": self._samples_log, "x0": self._x0.tolist()}
+        if self.backend == "cma":
+            return {"samples": self._samples_log, "x0": self._x0.tolist()}
+        return {
+            "step": self.step,
+            "C": self._C.tolist(),
+            "B": self._B.tolist(),
+            "D": self._D.tolist(),
+            "ps": self._ps.tolist(),
+            "pc": self._pc.tolist(),
+            "eigen_at": self._eigen_at,
+        }
 
-    def _load_extra(self, state):
-        pass  # see optimizer_from_state: CMA-ES is rebuilt by replay
+    def _load_extra(self, state):  # numpy backend (cma is rebuilt by replay)
+        n = self.n_params
+        self.step = float(state["step"])
+        self._C = as_array(state["C"], "C", ndim=2).reshape(n, n)
+        self._B = as_array(state["B"], "B", ndim=2).reshape(n, n)
+        self._D = as_array(state["D"], "D", ndim=1).reshape(n)
+        self._ps = as_array(state["ps"], "ps", ndim=1).reshape(n)
+        self._pc = as_array(state["pc"], "pc", ndim=1).reshape(n)
+        self._eigen_at = int(state["eigen_at"])
 
 
 def _require_cma():
@@ -389,7 +579,8 @@ def optimizer_from_state(state: dict) -> Optimizer:
         sigma = params.pop("sigma")
         if cls is PIBB:
             params["covariance"] = params.pop("covariance")
-        if cls is CMAES:
+        if cls is CMAES and params.get("backend", "cma") == "cma":
+            params["backend"] = "cma"  # states saved before the numpy backend are cma's
             x0 = state["x0"]
             opt = cls(x0, sigma, **params)
             for samples, entry in zip(state["samples"], state["history"], strict=True):

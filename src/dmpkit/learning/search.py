@@ -26,6 +26,7 @@ from __future__ import annotations
 import concurrent.futures as cf
 import time
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 
@@ -230,6 +231,21 @@ class SearchResult:
         return plot_learning_curve(self, path=path, ax=ax, label=label)
 
 
+def _progress(progress, total):
+    """A :class:`~dmpkit.progress.Progress` for ``progress`` (False/None: none)."""
+    if progress is None or progress is False or total == 0:
+        return None
+    from ..progress import Progress
+
+    if progress is True:
+        return Progress(total)
+    if not all(callable(getattr(progress, m, None)) for m in ("write", "flush", "isatty")):
+        raise InvalidInputError(
+            f"progress must be True, False or a text stream, got {type(progress).__name__}"
+        )
+    return Progress(total, stream=progress)
+
+
 def optimize(
     optimizer: Optimizer,
     cost,
@@ -242,6 +258,8 @@ def optimize(
     evaluate_mean: bool = True,
     callback=None,
     state_path=None,
+    overwrite: bool = False,
+    progress=False,
 ) -> SearchResult:
     """Run ``n_updates`` updates of ``optimizer`` on ``cost``.
 
@@ -264,7 +282,16 @@ def optimize(
         Called after every update; return True to stop early.
     state_path : path, optional
         Save the search state there (JSON) after every update, to resume after a crash with
-        ``optimize(load_optimizer(state_path), ...)``.
+        ``optimize(load_optimizer(state_path), ..., state_path=state_path)``. An existing file
+        that is not an earlier state of this same search (see
+        :meth:`~dmpkit.learning.Optimizer.save`) is refused before any update runs.
+    overwrite : bool, default False
+        Replace an existing ``state_path`` whatever it holds.
+    progress : bool or text stream, default False
+        A progress bar (:class:`dmpkit.progress.Progress`), one step per update with the
+        mean's cost: True writes to stderr (one line redrawn on a terminal, a line per
+        update otherwise), a stream (``sys.stdout``, a file) writes there. Off by default so
+        that library calls stay quiet.
 
     Returns
     -------
@@ -280,6 +307,14 @@ def optimize(
             "a batched cost is evaluated in this process (one matrix product); pass executor "
             "only with a per-vector cost"
         )
+    if state_path is not None:
+        state_path = Path(state_path)
+        if not overwrite and state_path.exists() and not optimizer._extends(state_path):
+            raise InvalidInputError(
+                f"state_path {str(state_path)!r} exists and is not an earlier state of this "
+                "search: pass overwrite=True to replace it"
+            )
+    bar = _progress(progress, n_updates)
     retried: list[Retry] = []
     n_eval = 0
     for _ in range(n_updates):
@@ -311,12 +346,18 @@ def optimize(
         entry = {"costs": values[:k].tolist()}
         if evaluate_mean:
             entry["mean_cost"] = float(values[k])
-        optimizer.tell(samples, values[:k])
+        optimizer._tell_checked(samples, values[:k])
         optimizer.history.append(entry)
         if state_path is not None:
-            optimizer.save(state_path)
+            optimizer.save(state_path, overwrite=True)  # checked above; ours since
+        if bar is not None:
+            shown = entry.get("mean_cost", float(values[:k].min()))
+            bar.update(f"update {update + 1}: cost {shown:.3g}")
         if callback is not None and callback(optimizer, update):
             break
+    if bar is not None and bar.tty and bar.done < bar.total:  # stopped early: end the line
+        bar.stream.write("\n")
+        bar.stream.flush()
     hist = optimizer.history
     costs = np.array([h["costs"] for h in hist]) if hist else np.empty((0, optimizer.n_samples))
     mean_costs = np.array([h.get("mean_cost", np.nan) for h in hist])

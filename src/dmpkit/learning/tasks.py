@@ -1,4 +1,7 @@
-"""Benchmark tasks for policy improvement.
+"""Search spaces and benchmark tasks for policy improvement.
+
+:class:`DMPSearchSpace` maps a parameter vector to what a DMP rollout takes: the weights, and
+optionally the goal and the duration, each with its own exploration scale.
 
 :class:`ViaPoint` is the task of dmpbbo's demonstration (Stulp): a 2-D DMP from (0, 0) to
 (1, 1), first fitted to a minimum-jerk straight line, must pass through a via-point at a given
@@ -9,7 +12,9 @@ that time plus a small penalty on the accelerations,
 
 Instances are picklable, so the same object serves as a batched cost (:meth:`ViaPoint.costs`,
 all samples from one ``dmp.rollout(weights=W)`` product) and as a per-vector cost sent to an
-executor (calling the instance).
+executor (calling the instance). Optionally the goal and the duration are searched too, with
+cost terms that need them: a target the end of the movement must reach (different from the
+demonstration's goal) and a price on the movement time.
 """
 
 from __future__ import annotations
@@ -21,11 +26,125 @@ from ..dmp import DMP
 from ..errors import InvalidInputError
 from ..trajectory import Trajectory
 
-__all__ = ["ViaPoint"]
+__all__ = ["DMPSearchSpace", "ViaPoint"]
+
+
+class DMPSearchSpace:
+    """The parameter vector of a policy search on a DMP: weights, and optionally goal and
+    duration.
+
+    ``theta = [vec(W), g, tau]``: the ``N*D`` weights (row-major, ``W.ravel()``), then the
+    goal ``g`` (``D`` values, if ``goal=True``), then the duration ``tau`` (one value, if
+    ``duration=True``). :attr:`sigma` is the matching vector of exploration scales, to pass
+    as an optimizer's ``sigma``, so that each part explores on its own scale. A sampled
+    duration is clipped to ``min_duration`` (> 0) before it is used (:meth:`split`): the
+    optimizer may propose any real number, the rollout always gets a valid duration.
+
+    Parameters
+    ----------
+    dmp : DMP
+        Fitted; its weights, goal and duration are the search's starting point.
+    goal, duration : bool, default False
+        Search over the goal / the duration too.
+    weight_sigma : float, default 1
+    goal_sigma : float or array_like (D,), optional
+        Default: 0.1 x the largest ``|g - y0|`` of the demonstration (1 if that is 0).
+    duration_sigma : float, optional
+        Default: 0.1 x the DMP's duration.
+    min_duration : float, optional
+        Default: 0.05 x the DMP's duration; must be > 0.
+    """
+
+    def __init__(
+        self,
+        dmp: DMP,
+        *,
+        goal: bool = False,
+        duration: bool = False,
+        weight_sigma: float = 1.0,
+        goal_sigma=None,
+        duration_sigma=None,
+        min_duration=None,
+    ):
+        if not isinstance(dmp, DMP):
+            raise InvalidInputError(f"dmp must be a fitted DMP, got {type(dmp).__name__}")
+        self.dmp = dmp
+        self.shape = dmp.weights.shape  # (N, D), raises if not fitted
+        n_w, n_d = int(np.prod(self.shape)), self.shape[1]
+        self.goal, self.duration = bool(goal), bool(duration)
+        self.n_params = n_w + (n_d if self.goal else 0) + (1 if self.duration else 0)
+        self.tau0 = float(dmp.duration)
+        extent = float(np.max(np.abs(dmp.goal - dmp.start)))
+        parts = [np.full(n_w, positive(weight_sigma, "weight_sigma"))]
+        init = [dmp.weights.ravel()]
+        if self.goal:
+            gs = 0.1 * (extent or 1.0) if goal_sigma is None else goal_sigma
+            gs = np.broadcast_to(as_array(gs, "goal_sigma", ndim=(0, 1)), (n_d,))
+            if np.any(gs <= 0) or gs.shape != (n_d,):
+                raise InvalidInputError(f"goal_sigma must be positive, shape ({n_d},)")
+            parts.append(gs)
+            init.append(dmp.goal)
+        if self.duration:
+            ds = 0.1 * self.tau0 if duration_sigma is None else duration_sigma
+            parts.append([positive(ds, "duration_sigma")])
+            init.append([self.tau0])
+        self.min_duration = positive(
+            0.05 * self.tau0 if min_duration is None else min_duration, "min_duration"
+        )
+        self.sigma = np.concatenate(parts).astype(float)  # (P,)
+        self._initial = np.concatenate(init).astype(float)
+        self._goal_slice = slice(n_w, n_w + n_d)
+
+    @property
+    def initial(self) -> np.ndarray:
+        """The DMP's own parameters as a vector, shape (P,)."""
+        return self._initial.copy()
+
+    def split(self, samples):
+        """Weights (K, N, D), goals (K, D) or None, durations (K,) or None of ``samples``
+        (K, P); durations clipped to ``min_duration``. A vector (P,) gives K = 1."""
+        x = np.asarray(samples, dtype=float)
+        x = x[None] if x.ndim == 1 else x
+        if x.ndim != 2 or x.shape[1] != self.n_params:
+            raise InvalidInputError(
+                f"samples must have shape (K, {self.n_params}), got {np.shape(samples)}"
+            )
+        n_w = self._goal_slice.start
+        weights = x[:, :n_w].reshape((-1,) + self.shape)
+        goals = x[:, self._goal_slice] if self.goal else None
+        durations = np.maximum(x[:, -1], self.min_duration) if self.duration else None
+        return weights, goals, durations
+
+    def rollout(self, theta, dt=None) -> Trajectory:
+        """The movement of one parameter vector (its own goal and duration), e.g. to send to
+        a robot."""
+        w, g, tau = self.split(as_array(theta, "theta", ndim=1))
+        return self.dmp.rollout(
+            goal=None if g is None else g[0],
+            duration=None if tau is None else float(tau[0]),
+            dt=dt,
+            weights=w[0],
+        )
 
 
 class ViaPoint:
-    """dmpbbo's via-point task.
+    """dmpbbo's via-point task, optionally with a target end point and a time price.
+
+    Cost of a rollout (``y`` in normalized time ``s = t / tau``, ``tau_0`` the fitted
+    duration)::
+
+        J = |y(s_v) - v|^2 + lambda mean_s |y''|^2
+            + w_g |y(1) - g*|^2          (target_goal given)
+            + w_t tau                    (time_weight > 0)
+
+    A DMP is invariant to time scaling: with the start velocity scaled by ``tau_0 / tau``
+    (the rollout's default), ``y`` as a function of ``s`` does not depend on ``tau`` and
+    ``y'' = (tau_0 / tau)^2 y''_{tau_0}``. So all samples, whatever their durations, come from
+    one batched rollout at ``tau_0`` (exact, not interpolated), and the acceleration term is
+    scaled by ``(tau_0 / tau)^4``. With only the weights searched, ``y(1)`` stays at the
+    demonstration's goal: a ``target_goal`` elsewhere needs ``search_goal=True``. The time
+    price against the acceleration term has its optimum at ``tau* = (4 lambda A tau_0^4 /
+    w_t)^(1/5)``, ``A = mean |y''_{tau_0}|^2`` of the final weights.
 
     Parameters
     ----------
@@ -37,6 +156,16 @@ class ViaPoint:
         Fraction of the duration at which the via-point is to be passed.
     acceleration_weight : float, default 1e-7
         ``lambda``; small enough that the optimum passes within ~1e-5 of the via-point.
+    search_goal, search_duration : bool, default False
+        Search over the goal / the duration too (see :class:`DMPSearchSpace`).
+    weight_sigma, goal_sigma, duration_sigma, min_duration
+        Exploration scales and duration floor of :attr:`space`.
+    target_goal : array_like, shape (2,), optional
+        Where the movement must end, ``g*``.
+    goal_weight : float, default 1
+        ``w_g``.
+    time_weight : float, default 0
+        ``w_t``, cost per second of movement time.
     """
 
     def __init__(
@@ -49,6 +178,16 @@ class ViaPoint:
         via=(0.4, 0.7),
         via_time: float = 0.3,
         acceleration_weight: float = 1e-7,
+        *,
+        search_goal: bool = False,
+        search_duration: bool = False,
+        weight_sigma: float = 1.0,
+        goal_sigma=None,
+        duration_sigma=None,
+        min_duration=None,
+        target_goal=None,
+        goal_weight: float = 1.0,
+        time_weight: float = 0.0,
     ):
         start = as_array(start, "start", ndim=1)
         goal = as_array(goal, "goal", ndim=1)
@@ -65,24 +204,60 @@ class ViaPoint:
         self.acceleration_weight = positive(
             acceleration_weight, "acceleration_weight", allow_zero=True
         )
+        self.target_goal = None
+        if target_goal is not None:
+            self.target_goal = as_array(target_goal, "target_goal", ndim=1)
+            if self.target_goal.shape != goal.shape:
+                raise InvalidInputError(f"target_goal must have shape {goal.shape}")
+        self.goal_weight = positive(goal_weight, "goal_weight", allow_zero=True)
+        self.time_weight = positive(time_weight, "time_weight", allow_zero=True)
+        self.space = DMPSearchSpace(
+            self.dmp,
+            goal=search_goal,
+            duration=search_duration,
+            weight_sigma=weight_sigma,
+            goal_sigma=goal_sigma,
+            duration_sigma=duration_sigma,
+            min_duration=min_duration,
+        )
         self.shape = self.dmp.weights.shape  # (N, D)
 
     @property
     def initial(self) -> np.ndarray:
-        """The fitted DMP's weights, flattened: the search's starting point, shape (N*D,)."""
-        return self.dmp.weights.ravel().copy()
+        """The search's starting point (the fitted DMP's weights, goal, duration), (P,)."""
+        return self.space.initial
+
+    @property
+    def sigma(self) -> np.ndarray:
+        """Exploration scale per parameter, (P,) (see :class:`DMPSearchSpace`)."""
+        return self.space.sigma.copy()
 
     def rollouts(self, samples) -> Trajectory:
-        """Rollouts of parameter vectors ``samples`` (K, N*D): one batched matrix product."""
-        w = np.asarray(samples, dtype=float).reshape((-1,) + self.shape)  # (K, N, D)
-        return self.dmp.rollout(weights=w)
+        """Rollouts of parameter vectors ``samples`` (K, P) at the fitted duration (one
+        batched matrix product); with ``search_duration`` this is each movement in normalized
+        time (positions exact, see the class docstring)."""
+        w, g, _ = self.space.split(samples)
+        return self.dmp.rollout(goal=g, weights=w)
 
-    def costs(self, samples) -> np.ndarray:
-        """Batched cost: shape (K,) for samples (K, N*D)."""
+    def _parts(self, samples):
+        samples = np.asarray(samples, dtype=float)
+        _, _, tau = self.space.split(samples)
         traj = self.rollouts(samples)
         d2 = np.sum((traj.y[:, self.index] - self.via) ** 2, axis=-1)  # (K,)
-        acc = np.mean(np.sum(traj.ydd**2, axis=-1), axis=-1)  # (K,)
-        return d2 + self.acceleration_weight * acc
+        acc = np.mean(np.sum(traj.ydd**2, axis=-1), axis=-1)  # (K,) at tau_0
+        return traj, d2, acc, tau
+
+    def costs(self, samples) -> np.ndarray:
+        """Batched cost: shape (K,) for samples (K, P)."""
+        traj, d2, acc, tau = self._parts(samples)
+        if tau is not None:
+            acc = acc * (self.space.tau0 / tau) ** 4
+        cost = d2 + self.acceleration_weight * acc
+        if self.target_goal is not None:
+            cost = cost + self.goal_weight * np.sum((traj.y[:, -1] - self.target_goal) ** 2, -1)
+        if self.time_weight > 0:
+            cost = cost + self.time_weight * (self.space.tau0 if tau is None else tau)
+        return cost
 
     def distance(self, samples) -> np.ndarray:
         """Distance of each rollout to the via-point at the via time: shape (K,) (or a float
@@ -92,6 +267,15 @@ class ViaPoint:
         d = np.linalg.norm(traj.y[:, self.index] - self.via, axis=-1)
         return float(d[0]) if samples.ndim == 1 else d
 
+    def end_error(self, samples) -> np.ndarray:
+        """Distance of each rollout's end ``y(tau)`` to ``target_goal`` (K,) (float for one
+        vector)."""
+        if self.target_goal is None:
+            raise InvalidInputError("end_error needs a target_goal")
+        samples = np.asarray(samples, dtype=float)
+        d = np.linalg.norm(self.rollouts(samples).y[:, -1] - self.target_goal, axis=-1)
+        return float(d[0]) if samples.ndim == 1 else d
+
     def __call__(self, theta) -> float:
-        """Per-vector cost of one parameter vector (N*D,)."""
+        """Per-vector cost of one parameter vector (P,)."""
         return float(self.costs(np.asarray(theta, dtype=float)[None])[0])
