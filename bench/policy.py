@@ -5,6 +5,8 @@ rollouts from one ``dmp.rollout(weights=W)`` product), 100 updates per method; t
 the median over 3 runs. As a load-independent yardstick, each time is also given in units of
 one batched rollout of the 11 trajectories (10 samples and the mean) alone.
 dmpbbo itself is not on PyPI (it installs from its repository), so it is not timed beside.
+CMA-ES runs twice: dmpkit's numpy backend (the default) and the cma package (logging, display
+and termination checks off, arrays passed, no point checks in tell).
 """
 
 from __future__ import annotations
@@ -28,8 +30,9 @@ def makers(task):
     return {
         "PoWER": lambda: PoWER(task.initial, 1.0, 10, decay=0.9, seed=0),
         "PI-BB": lambda: PIBB(task.initial, 1.0, 10, decay=0.9, seed=0),
-        "CMA-ES (cma)": lambda: CMAES(
-            task.initial, 1.0, 10, decay=0.9, seed=0, options={"CMA_mu": 2}
+        "CMA-ES (numpy, default)": lambda: CMAES(task.initial, 1.0, 10, decay=0.9, seed=0, mu=2),
+        "CMA-ES (cma package)": lambda: CMAES(
+            task.initial, 1.0, 10, decay=0.9, seed=0, mu=2, backend="cma"
         ),
     }
 
@@ -60,6 +63,42 @@ def measure():
     return out, one_batch
 
 
+#: cma options tried to cut its overhead (all with logging, display and termination off)
+CMA_VARIANTS = {
+    "as dmpkit calls it": {},
+    "+ CMA_diagonal (separable CMA, another algorithm)": {"CMA_diagonal": True},
+    "+ CMA_active off": {"CMA_active": False},
+    "+ updatecovwait 5 (eigen decomposition every 5 updates)": {"updatecovwait": 5},
+    "all three": {"CMA_diagonal": True, "CMA_active": False, "updatecovwait": 5},
+}
+
+
+def measure_cma(task, n_updates=60):
+    """Per update: cma's ask + tell alone (costs computed beforehand), and the via-point
+    distance after 100 updates of the search."""
+    rows = {}
+    costs = task.costs(np.vstack([task.initial] * 10))
+    for name, opts in CMA_VARIANTS.items():
+        opt = CMAES(task.initial, 1.0, 10, decay=0.9, seed=0, mu=2, backend="cma", options=opts)
+        t0 = time.perf_counter()
+        for _ in range(n_updates):
+            opt.tell(opt.ask(), costs)
+        per = (time.perf_counter() - t0) / n_updates
+        opt = CMAES(task.initial, 1.0, 10, decay=0.9, seed=0, mu=2, backend="cma", options=opts)
+        rows[name] = (per, task.distance(optimize(opt, task.costs, 100, batched=True).mean))
+    opt = CMAES(task.initial, 1.0, 10, decay=0.9, seed=0, mu=2)
+    t0 = time.perf_counter()
+    for _ in range(n_updates):
+        opt.tell(opt.ask(), costs)
+    per = (time.perf_counter() - t0) / n_updates
+    opt = CMAES(task.initial, 1.0, 10, decay=0.9, seed=0, mu=2)
+    rows["dmpkit numpy backend"] = (
+        per,
+        task.distance(optimize(opt, task.costs, 100, batched=True).mean),
+    )
+    return rows
+
+
 def run() -> list[str]:
     res, one_batch = measure()
     lines = [
@@ -69,19 +108,29 @@ def run() -> list[str]:
         "via-point (0.4, 0.7) at 30 % of 1 s (dt = 10 ms), 10 rollouts per update, cost = "
         "squared via-point distance + 1e-7 * mean squared acceleration; 100 updates, seed 0.",
         "",
-        "| method | time per update (batched) | in batched-cost units | per update, per-vector costs | via-point distance after 100 |",
-        "|---|---|---|---|---|",
+        "| method | time per update (batched) | in batched-cost units | optimizer's share "
+        "(update - one batched cost) | per update, per-vector costs | via-point distance "
+        "after 100 |",
+        "|---|---|---|---|---|---|",
     ]
     for name, (t, d, pv) in res.items():
         lines.append(
-            f"| {name} | {1e3 * t:.2f} ms | {t / one_batch:.1f} | {1e3 * pv:.2f} ms | {d:.1e} |"
+            f"| {name} | {1e3 * t:.2f} ms | {t / one_batch:.2f} | {1e3 * (t - one_batch):.2f} ms "
+            f"| {1e3 * pv:.2f} ms | {d:.1e} |"
         )
     lines += [
         "",
         f"One batched cost of 11 rollouts alone: {1e3 * one_batch:.3f} ms. Load average: "
         f"{os.getloadavg()[0]:.1f} on {os.cpu_count()} cores.",
         "",
+        "CMA-ES ask + tell alone per update (no cost evaluated), cma options tried:",
+        "",
+        "| CMA-ES | ask + tell per update | via-point distance after 100 |",
+        "|---|---|---|",
     ]
+    for name, (per, d) in measure_cma(ViaPoint()).items():
+        lines.append(f"| {name} | {1e3 * per:.2f} ms | {d:.1e} |")
+    lines.append("")
     return lines
 
 
