@@ -73,29 +73,47 @@ CMA_VARIANTS = {
 }
 
 
-def measure_cma(task, n_updates=60):
-    """Per update: cma's ask + tell alone (costs computed beforehand), and the via-point
-    distance after 100 updates of the search."""
-    rows = {}
+def measure_cma(task, n_updates=30, repeats=3):
+    """Per update: ask + tell alone (costs computed beforehand), the fastest of ``repeats``
+    runs (the least disturbed by the machine's load), in units of one batched cost of 11
+    rollouts timed the same way; and the via-point distance after 100 updates of the search."""
     costs = task.costs(np.vstack([task.initial] * 10))
-    for name, opts in CMA_VARIANTS.items():
-        opt = CMAES(task.initial, 1.0, 10, decay=0.9, seed=0, mu=2, backend="cma", options=opts)
-        t0 = time.perf_counter()
-        for _ in range(n_updates):
-            opt.tell(opt.ask(), costs)
-        per = (time.perf_counter() - t0) / n_updates
-        opt = CMAES(task.initial, 1.0, 10, decay=0.9, seed=0, mu=2, backend="cma", options=opts)
-        rows[name] = (per, task.distance(optimize(opt, task.costs, 100, batched=True).mean))
-    opt = CMAES(task.initial, 1.0, 10, decay=0.9, seed=0, mu=2)
-    t0 = time.perf_counter()
-    for _ in range(n_updates):
-        opt.tell(opt.ask(), costs)
-    per = (time.perf_counter() - t0) / n_updates
-    opt = CMAES(task.initial, 1.0, 10, decay=0.9, seed=0, mu=2)
-    rows["dmpkit numpy backend"] = (
-        per,
-        task.distance(optimize(opt, task.costs, 100, batched=True).mean),
-    )
+    rows11 = np.vstack([task.initial] * 11)
+
+    def fastest(make):
+        best = float("inf")
+        for _ in range(repeats):
+            opt = make()
+            t0 = time.perf_counter()
+            for _ in range(n_updates):
+                opt.tell(opt.ask(), costs)
+            best = min(best, (time.perf_counter() - t0) / n_updates)
+        return best
+
+    def batch():
+        best = float("inf")
+        for _ in range(repeats):
+            t0 = time.perf_counter()
+            for _ in range(n_updates):
+                task.costs(rows11)
+            best = min(best, (time.perf_counter() - t0) / n_updates)
+        return best
+
+    makers = {
+        name: (
+            lambda o=opts: CMAES(
+                task.initial, 1.0, 10, decay=0.9, seed=0, mu=2, backend="cma", options=o
+            )
+        )  # fmt: skip
+        for name, opts in CMA_VARIANTS.items()
+    }
+    makers["dmpkit numpy backend"] = lambda: CMAES(task.initial, 1.0, 10, decay=0.9, seed=0, mu=2)
+    rows = {}
+    for name, make in makers.items():
+        ref = batch()
+        per = fastest(make)
+        dist = task.distance(optimize(make(), task.costs, 100, batched=True).mean)
+        rows[name] = (per, per / ref, dist)
     return rows
 
 
@@ -123,13 +141,15 @@ def run() -> list[str]:
         f"One batched cost of 11 rollouts alone: {1e3 * one_batch:.3f} ms. Load average: "
         f"{os.getloadavg()[0]:.1f} on {os.cpu_count()} cores.",
         "",
-        "CMA-ES ask + tell alone per update (no cost evaluated), cma options tried:",
+        "CMA-ES ask + tell alone per update (no cost evaluated; fastest of 3 runs of 30 "
+        "updates, and in units of one batched cost of 11 rollouts timed just before), cma "
+        "options tried:",
         "",
-        "| CMA-ES | ask + tell per update | via-point distance after 100 |",
-        "|---|---|---|",
+        "| CMA-ES | ask + tell per update | in batched-cost units | via-point distance after 100 |",
+        "|---|---|---|---|",
     ]
-    for name, (per, d) in measure_cma(ViaPoint()).items():
-        lines.append(f"| {name} | {1e3 * per:.2f} ms | {d:.1e} |")
+    for name, (per, units, d) in measure_cma(ViaPoint()).items():
+        lines.append(f"| {name} | {1e3 * per:.2f} ms | {units:.2f} | {d:.1e} |")
     lines.append("")
     return lines
 

@@ -15,9 +15,10 @@ task = ViaPoint()  # start (0, 0), goal (1, 1), via-point (0.4, 0.7) at 30 % of 
 searches = {
     "PoWER": PoWER(task.initial, sigma=1.0, n_samples=10, decay=0.9, seed=1),
     "PI-BB": PIBB(task.initial, sigma=1.0, n_samples=10, decay=0.9, seed=1),
+    "CMA-ES": CMAES(task.initial, 1.0, 10, decay=0.9, seed=1, mu=2),  # numpy backend
 }
 try:
-    searches["CMA-ES"] = CMAES(task.initial, 1.0, 10, decay=0.9, seed=1, options={"CMA_mu": 2})
+    searches["CMA-ES (cma)"] = CMAES(task.initial, 1.0, 10, decay=0.9, seed=1, mu=2, backend="cma")
 except ImportError as exc:  # the learning extra is not installed
     print(exc)
 
@@ -25,7 +26,7 @@ print(f"via-point distance before: {task.distance(task.initial):.3f}")
 results = {}
 for name, search in searches.items():
     results[name] = optimize(search, task.costs, 100, batched=True)
-    print(f"{name:7s} after 100 updates: {task.distance(results[name].mean):.1e}")
+    print(f"{name:12s} after 100 updates: {task.distance(results[name].mean):.1e}")
 
 figure = next((a for a in sys.argv[1:] if a.endswith((".png", ".svg", ".pdf"))), None)
 if figure:
