@@ -23,6 +23,7 @@ save and resume it exactly, as JSON.
 from __future__ import annotations
 
 import json
+import math
 import os
 from pathlib import Path
 
@@ -92,6 +93,7 @@ class Optimizer:
             raise InvalidInputError(f"sigma must have shape {self.mean.shape}, got {sig.shape}")
         self.sigma0 = np.broadcast_to(sig, self.mean.shape).astype(float).copy()
         self.covariance = np.diag(self.sigma0**2)  # (P, P)
+        self._tiny = 1e-300 * np.eye(self.mean.size)
         self.n_samples = count(n_samples, "n_samples", minimum=2)
         self.decay = positive(decay, "decay")
         if self.decay > 1:
@@ -115,7 +117,7 @@ class Optimizer:
     def ask(self) -> np.ndarray:
         """Draw this update's samples ``theta_k ~ N(theta, Sigma)``: shape (n_samples, P)."""
         eps = self._rng.standard_normal((self.n_samples, self.n_params))  # (K, P)
-        chol = np.linalg.cholesky(self.covariance + 1e-300 * np.eye(self.n_params))
+        chol = np.linalg.cholesky(self.covariance + self._tiny)  # tiny: zero variances
         return self.mean + eps @ chol.T
 
     def tell(self, samples, costs) -> None:
@@ -427,20 +429,21 @@ class CMAES(Optimizer):
         if np.any(w <= 0):  # mu > (lambda + 1) / 2: keep the weights positive
             w = np.log(mu + 0.5) - np.log(np.arange(1, mu + 1))
         self._w = w / w.sum()
-        mueff = 1.0 / np.sum(self._w**2)
+        mueff = 1.0 / float(np.sum(self._w**2))  # Python floats: cheaper scalar math
         self._cs = (mueff + 2) / (n + mueff + 5)
-        self._ds = 1 + 2 * max(0.0, np.sqrt((mueff - 1) / (n + 1)) - 1) + self._cs
+        self._ds = 1 + 2 * max(0.0, math.sqrt((mueff - 1) / (n + 1)) - 1) + self._cs
         self._cc = (4 + mueff / n) / (n + 4 + 2 * mueff / n)
         self._c1 = 2 / ((n + 1.3) ** 2 + mueff)
         self._cmu = min(1 - self._c1, 2 * (0.25 + mueff + 1 / mueff - 2) / ((n + 2) ** 2 + mueff))
-        self._chin = np.sqrt(n) * (1 - 1 / (4 * n) + 1 / (21 * n**2))
-        self._ps_gain = np.sqrt(self._cs * (2 - self._cs) * mueff)
-        self._pc_gain = np.sqrt(self._cc * (2 - self._cc) * mueff)
+        self._chin = math.sqrt(n) * (1 - 1 / (4 * n) + 1 / (21 * n**2))
+        self._ps_gain = math.sqrt(self._cs * (2 - self._cs) * mueff)
+        self._pc_gain = math.sqrt(self._cc * (2 - self._cc) * mueff)
         self._eigen_gap = lam / ((self._c1 + self._cmu) * n * 10)
         self.step = float(self.sigma0.max())
         d = self.sigma0 / self.step
         self._C = np.diag(d**2)
         self._B, self._D = np.eye(n), d.copy()
+        self._invsqrt = (self._B / self._D) @ self._B.T
         self._ps, self._pc = np.zeros(n), np.zeros(n)
         self._eigen_at = 0
         self.covariance = self.step**2 * self._C
@@ -456,21 +459,19 @@ class CMAES(Optimizer):
         y = (samples[order] - self.mean) / self.step  # (mu, P), best first
         yw = self._w @ y
         self.mean = self.mean + self.step * yw  # c_m = 1
-        # C^{-1/2} y_w = B D^-1 B^T y_w
-        self._ps = (1 - self._cs) * self._ps + self._ps_gain * (
-            self._B @ ((yw @ self._B) / self._D)
-        )
-        norm = np.sqrt(self._ps @ self._ps)
+        # C^{-1/2} y_w = B D^-1 B^T y_w (the matrix kept from the last decomposition)
+        self._ps = (1 - self._cs) * self._ps + self._ps_gain * (self._invsqrt @ yw)
+        norm = math.sqrt(float(self._ps @ self._ps))
         g = self.n_updates + 1
         hs = (
-            norm / np.sqrt(1 - (1 - self._cs) ** (2 * g))
+            norm / math.sqrt(1 - (1 - self._cs) ** (2 * g))
             < (1.4 + 2 / (self.n_params + 1)) * self._chin
         )
         self._pc = (1 - self._cc) * self._pc + (self._pc_gain if hs else 0.0) * yw
         c1, cmu = self._c1, self._cmu
         keep = 1 - c1 - cmu + (0.0 if hs else c1 * self._cc * (2 - self._cc))  # sum w = 1
         self._C = keep * self._C + c1 * np.outer(self._pc, self._pc) + cmu * (y.T * self._w) @ y
-        self.step *= np.exp((self._cs / self._ds) * (norm / self._chin - 1))
+        self.step *= math.exp((self._cs / self._ds) * (norm / self._chin - 1))
         if self.decay < 1:
             self.step = max(self.step * self.decay, self.min_sigma)
         if g - self._eigen_at >= self._eigen_gap:
@@ -478,6 +479,7 @@ class CMAES(Optimizer):
             self._C = np.triu(self._C) + np.triu(self._C, 1).T
             d2, self._B = np.linalg.eigh(self._C)
             self._D = np.sqrt(np.maximum(d2, 1e-300))
+            self._invsqrt = (self._B / self._D) @ self._B.T
         self.covariance = self.step**2 * self._C
 
     # -- cma backend -----------------------------------------------------------------------
@@ -551,6 +553,7 @@ class CMAES(Optimizer):
         self._ps = as_array(state["ps"], "ps", ndim=1).reshape(n)
         self._pc = as_array(state["pc"], "pc", ndim=1).reshape(n)
         self._eigen_at = int(state["eigen_at"])
+        self._invsqrt = (self._B / self._D) @ self._B.T
 
 
 def _require_cma():
