@@ -328,23 +328,19 @@ def test_batched_costs_with_durations_equal_rollouts_of_their_own_duration():
         assert c == pytest.approx(d2 + 1e-7 * acc + end + 0.01 * tau[0], rel=1e-9)
 
 
+TASK_D = ViaPoint(search_duration=True)
+
+
 @settings(max_examples=40, deadline=None)
 @given(st.lists(st.floats(-1e6, 1e6), min_size=1, max_size=6))
 def test_sampled_durations_are_clipped_to_valid_ones(taus):
-    space = make_duration_space()
+    space = TASK_D.space
     samples = np.tile(space.initial, (len(taus), 1))
     samples[:, -1] = taus
     _, _, durations = space.split(samples)
     assert np.all(durations >= space.min_duration) and space.min_duration > 0
     np.testing.assert_array_equal(durations, np.maximum(taus, space.min_duration))
     assert np.all(np.isfinite(TASK_D.costs(samples)))
-
-
-TASK_D = ViaPoint(search_duration=True)
-
-
-def make_duration_space():
-    return TASK_D.space
 
 
 def test_bad_search_space_input():

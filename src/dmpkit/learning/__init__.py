@@ -4,8 +4,9 @@ several demonstrations (GMR, weight distributions, variable stiffness, HSMM weig
 ``scikit-learn`` (for :class:`GMR`'s EM) also comes with the ``learning`` extra and is imported
 only when a mixture is fitted.
 
-``cma`` (for :class:`CMAES`) comes with the ``learning`` extra (``pip install
-'dmpkit[learning]'``) and is imported only when a CMA-ES search is built; a cluster needs the
+:class:`CMAES` runs dmpkit's own numpy CMA-ES by default; ``cma`` (for
+``CMAES(backend="cma")``) comes with the ``learning`` extra (``pip install
+'dmpkit[learning]'``) and is imported only when such a search is built; a cluster needs the
 ``cluster`` extra (``dask[distributed]``), used only through the Executor you pass.
 
 Example
