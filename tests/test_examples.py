@@ -3,7 +3,13 @@ from pathlib import Path
 
 import pytest
 
-EXAMPLES = sorted((Path(__file__).resolve().parent.parent / "examples").glob("*.py"))
+#: examples with a test of their own that runs them shorter (tests/test_policy_pybullet.py)
+COVERED_ELSEWHERE = {"policy_pybullet"}
+EXAMPLES = sorted(
+    p
+    for p in (Path(__file__).resolve().parent.parent / "examples").glob("*.py")
+    if p.stem not in COVERED_ELSEWHERE
+)
 
 
 @pytest.mark.parametrize("path", EXAMPLES, ids=[p.stem for p in EXAMPLES])
