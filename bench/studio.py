@@ -1,14 +1,33 @@
-"""Studio round trip: fit + rollout + JSON for a 1000-sample mouse demonstration (< 30 ms)."""
+"""Studio round trip: fit + rollout + JSON for a 1000-sample mouse demonstration (< 30 ms).
+
+Two measurements:
+
+* **What a user feels**: a real uvicorn server (``dmpkit.studio.app.serve``) in a subprocess on
+  127.0.0.1, a keep-alive ``httpx`` client, wall time per request (median and 90th percentile).
+  A drag is a sequence of requests with a new goal (or obstacle centre) each, as the page sends
+  them. Page load: ``GET /`` and ``GET /studio.js`` on a fresh connection.
+* **Server-side compute**: the same requests through FastAPI's TestClient in this process, CPU
+  time (``process_time``), with the cost of an empty request shown beside it.
+
+Run alone: ``python bench/studio.py`` (about a minute).
+"""
 
 from __future__ import annotations
 
+import os
+import socket
+import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "src"))
+SRC = Path(__file__).resolve().parent.parent / "src"
+sys.path.insert(0, str(SRC))
+
+REPEATS = 25
 
 
 def _samples(n=1000, seed=0):
@@ -19,68 +38,165 @@ def _samples(n=1000, seed=0):
     return t.tolist(), y.tolist()
 
 
-def _median_ms(fn, repeats=15):
-    fn()  # warm the response-table cache and the app
-    times = []
-    for _ in range(repeats):
-        t0 = time.process_time()
-        fn()
-        times.append(time.process_time() - t0)
-    return 1e3 * float(np.median(times))
+def _bodies(model, kind):
+    """REPEATS request bodies of a drag: the goal (and obstacle) move a little each time."""
+    out = []
+    for k in range(REPEATS + 1):
+        goal = [-0.6 + 0.004 * k, 0.1 - 0.002 * k]
+        body = {"model": model, "goal": goal}
+        if kind:
+            body["obstacles"] = [{"kind": kind, "center": [0.0 + 0.002 * k, 0.45], "radius": 0.05}]
+        out.append(body)
+    return out
 
 
-def run() -> list[str]:
-    import tempfile
+def _cases(post):
+    """(label, list of (url, body)) for every row; ``post`` fits a body and returns its JSON."""
+    t, y = _samples()
+    cases = []
+    for samples, n_basis in ((1000, 30), (1000, 100), (200, 30)):
+        fit = {"t": t, "y": y, "n_basis": n_basis, "samples": samples}
+        model = post("/api/fit", fit)["model"]
+        tag = f"{samples} resampled, n_basis {n_basis}"
+        # a refit: n_basis changed in the page (the fit cache must not answer it)
+        fits = [dict(fit, smoothing=0.01 + 1e-4 * k) for k in range(REPEATS + 1)]
+        cases.append((f"fit ({tag})", [("/api/fit", b) for b in fits]))
+        for kind, label in ((None, "goal drag"), ("steering", "+ steering obstacle"),
+                            ("potential", "+ potential field")):  # fmt: skip
+            bodies = _bodies(model, kind)
+            cases.append((f"{label} ({tag})", [("/api/rollout", b) for b in bodies]))
+    return cases
 
+
+def _stats(ms):
+    ms = np.asarray(ms[1:])  # the first request of each row warms up
+    return float(np.median(ms)), float(np.percentile(ms, 90))
+
+
+def _free_port():
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _real_server(folder, src=None):
+    src = SRC if src is None else src
+    port = _free_port()
+    env = dict(os.environ, PYTHONPATH=str(src))
+    code = f"from dmpkit.studio.app import serve; serve({str(folder)!r}, port={port})"
+    proc = subprocess.Popen(
+        [sys.executable, "-c", code], env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE
+    )
+    url = f"http://127.0.0.1:{port}"
+    import httpx
+
+    for _ in range(200):
+        try:
+            httpx.get(url + "/api/list", timeout=1.0)
+            return proc, url
+        except httpx.TransportError:
+            time.sleep(0.05)
+    proc.kill()
+    raise RuntimeError("the studio server did not start: " + proc.stderr.read().decode())
+
+
+def measure_http(src=None):
+    """Rows ``(label, median ms, p90 ms)`` through a real server and a keep-alive client."""
+    import httpx
+
+    folder = tempfile.mkdtemp(prefix="dmpkit-studio-bench-")
+    proc, url = _real_server(folder, src)
+    rows = []
+    try:
+        loads = []
+        for _ in range(REPEATS + 1):
+            t0 = time.perf_counter()
+            with httpx.Client(base_url=url) as fresh:  # a new connection, as a new tab
+                assert fresh.get("/").status_code == 200
+                assert fresh.get("/studio.js").status_code == 200
+            loads.append(1e3 * (time.perf_counter() - t0))
+        rows.append(("page load (GET / + /studio.js, new connection)", *_stats(loads)))
+        with httpx.Client(base_url=url, timeout=30.0) as client:
+
+            def post(path, body):
+                r = client.post(path, json=body)
+                assert r.status_code == 200, r.text
+                return r.json()
+
+            empty = []
+            for _ in range(REPEATS + 1):
+                t0 = time.perf_counter()
+                client.get("/api/list")
+                empty.append(1e3 * (time.perf_counter() - t0))
+            rows.append(("empty GET /api/list", *_stats(empty)))
+            for label, requests in _cases(post):
+                ms = []
+                for path, body in requests:
+                    t0 = time.perf_counter()
+                    r = client.post(path, json=body)
+                    r.json()
+                    ms.append(1e3 * (time.perf_counter() - t0))
+                    assert r.status_code == 200, r.text
+                rows.append((label, *_stats(ms)))
+    finally:
+        proc.terminate()
+        proc.wait(10)
+    return rows
+
+
+def measure_inprocess():
+    """Rows ``(label, median CPU ms)`` through FastAPI's TestClient (server-side compute)."""
     from fastapi.testclient import TestClient
 
     from dmpkit.studio.app import create_app
 
     client = TestClient(create_app(tempfile.mkdtemp(prefix="dmpkit-studio-bench-")))
-    t, y = _samples()
-    null = _median_ms(lambda: client.get("/api/list"))
-    rows = []
-    for samples in (200, 1000):
-        for n_basis in (30, 100):
-            body = {"t": t, "y": y, "n_basis": n_basis, "samples": samples}
-            model = client.post("/api/fit", json=body).json()["model"]
 
-            def fit(body=body):
-                assert client.post("/api/fit", json=body).status_code == 200
+    def post(path, body):
+        r = client.post(path, json=body)
+        assert r.status_code == 200, r.text
+        return r.json()
 
-            def edit(model=model):  # a drag: rollout with a new goal and one obstacle
-                r = client.post(
-                    "/api/rollout",
-                    json={
-                        "model": model,
-                        "goal": [-0.6, 0.1],
-                        "obstacles": [{"kind": "steering", "center": [0.0, 0.45], "radius": 0.05}],
-                    },
-                )
-                assert r.status_code == 200
+    def cpu(fn):
+        t0 = time.process_time()
+        fn()
+        return 1e3 * (time.process_time() - t0)
 
-            def plain(model=model):
-                r = client.post("/api/rollout", json={"model": model, "goal": [-0.6, 0.1]})
-                assert r.status_code == 200
+    rows = [("empty GET /api/list", _stats([cpu(lambda: client.get("/api/list"))
+                                            for _ in range(REPEATS + 1)])[0])]  # fmt: skip
+    for label, requests in _cases(post):
+        ms = [cpu(lambda p=p, b=b: post(p, b)) for p, b in requests]
+        rows.append((label, _stats(ms)[0]))
+    return rows
 
-            rows.append(
-                f"| {samples} | {n_basis} | {_median_ms(fit):.1f} | {_median_ms(plain):.1f} | "
-                f"{_median_ms(edit):.1f} |"
-            )
-    return [
+
+def run() -> list[str]:
+    http = measure_http()
+    local = dict(measure_inprocess())
+    lines = [
         "## Studio round trip",
         "",
-        "A 1000-sample irregular, noisy mouse stroke posted to the studio's API in process "
-        "(FastAPI TestClient: JSON encode, HTTP, validation, smoothing, fit, rollout, JSON "
-        "back). Median CPU time (process_time, all threads of this process, so other load on the machine is not counted) of 15 calls in ms; an empty GET costs NULL ms; target < 30 ms per edit. 'fit' is /api/fit "
-        "(smooth + resample + fit + rollout), 'rollout' a goal drag, '+ obstacle' a drag with a "
-        "steering-angle obstacle (runner steps, 200 samples).".replace("NULL", f"{null:.1f}"),
+        "A 1000-sample irregular, noisy mouse stroke (the page's /api/fit body), then drags "
+        f"({REPEATS} requests, each with a new goal and obstacle centre). **Wall**: a real "
+        "uvicorn studio in a subprocess on 127.0.0.1, a keep-alive httpx client, wall time "
+        "per request including JSON encode/decode on both sides, median and 90th percentile "
+        "in ms (what the page feels; target < 30 ms per edit). **CPU in process**: the same "
+        "requests through FastAPI's TestClient, median CPU time of this process in ms (the "
+        "TestClient's own cost is the 'empty GET' row). A rollout is sent at the page's "
+        "resolution (dt = duration/100 to twice the duration: 201 samples); a fit returns the "
+        "fitted curve at <= 200 samples and the demonstration at full resolution.",
         "",
-        "| resampled | n_basis | fit [ms] | rollout [ms] | rollout + obstacle [ms] |",
-        "|---|---|---|---|---|",
-        *rows,
+        "| request | wall median [ms] | wall p90 [ms] | CPU in process [ms] |",
+        "|---|---|---|---|",
     ]
+    for label, med, p90 in http:
+        cpu = local.get(label)
+        lines.append(f"| {label} | {med:.1f} | {p90:.1f} | {'' if cpu is None else f'{cpu:.1f}'} |")
+    return lines
 
 
 if __name__ == "__main__":
+    if len(sys.argv) > 2 and sys.argv[1] == "--src":  # measure another checkout's sources
+        SRC = Path(sys.argv[2]).resolve()
+        sys.path.insert(0, str(SRC))
     print("\n".join(run()))

@@ -22,10 +22,12 @@ clients cannot interfere.
 
 from __future__ import annotations
 
+import hashlib
 import json
 import math
 import re
 import socket
+import threading
 from pathlib import Path
 
 import numpy as np
@@ -37,6 +39,7 @@ from ..couplings import ObstacleAvoidance, PotentialField
 from ..dmp import DMP
 from ..errors import DmpkitError
 from ..trajectory import Trajectory
+from . import compute
 
 DEFAULT_PORT = 8765
 MAX_BODY = 2 * 2**20  # bytes
@@ -45,8 +48,12 @@ MAX_RESAMPLED = 5_000
 MAX_BASIS = 200  # keeps the exact integrator's response table small (see dmpkit.study)
 MAX_ROLLOUT_STEPS = 20_000
 MAX_OBSTACLES = 20
+DRAW_POINTS = 200  # samples of the fitted curve a fit sends back (the page's resolution)
 STATIC = Path(__file__).resolve().parent / "static"
 _NAME = re.compile(r"^[A-Za-z0-9_-]{1,64}$")
+_LABEL = re.compile(r"^[^\x00-\x1f\x7f]{1,64}$")  # library names and tags: no control characters
+MAX_TAGS = 16
+MODEL_CACHE = 64  # fitted and parsed models kept (content-addressed, see compute.ModelCache)
 
 
 class BadRequest(Exception):
@@ -155,7 +162,7 @@ def smooth_resample(t, y, samples: int, smoothing: float | None):
     return Trajectory(grid, u), float(smoothing)
 
 
-def _fit(data):
+def _fit_inputs(data):
     t = _array(data, "t", "(T,)", ndim=1)
     y = _array(data, "y", "(T, D) with D = 1..3", ndim=2)
     if y.shape[0] != t.shape[0]:
@@ -164,22 +171,49 @@ def _fit(data):
     formulation = _choice(data, "formulation", "pastor", ("pastor", "ijspeert"))
     method = _choice(data, "method", "trajectory", ("trajectory", "ridge", "lwr"))
     samples = _number(data, "samples", 200, lo=10, hi=MAX_RESAMPLED, integer=True)
+    points = _number(data, "points", DRAW_POINTS, lo=2, hi=MAX_RESAMPLED, integer=True)
     smoothing = data.get("smoothing")
     if smoothing is not None:
         smoothing = _number(data, "smoothing", lo=0, hi=60)
+    return t, y, n_basis, formulation, method, samples, points, smoothing
+
+
+def _fit(data, cache=None):
+    """Validate, smooth, resample and fit: ``(dmp, demo, idx, (t, y) of the fitted curve,
+    error, smoothing used)``; cached by the hash of the inputs when ``cache`` is given.
+
+    ``idx``: ``points`` (default :data:`DRAW_POINTS`, the page's resolution) of the
+    demonstration's samples, evenly spread, first and last included (all of them when there
+    are fewer); the fitted curve is the rollout at those times, and ``error`` the RMS distance
+    to the demonstration over them. The reply sends the demonstration at the same samples.
+    """
+    inputs = _fit_inputs(data)
+    if cache is None:
+        return _fit_compute(*inputs)
+    t, y, *params = inputs
+    digest = hashlib.sha256(t.tobytes() + y.tobytes() + repr((y.shape, params)).encode())
+    return cache.get(("fit", digest.hexdigest()), lambda: _fit_compute(*inputs))
+
+
+def _fit_compute(t, y, n_basis, formulation, method, samples, points, smoothing):
     demo, used = smooth_resample(t, y, samples, smoothing)
     if demo.extent <= 0:
         raise BadRequest("the demonstration does not move")
     dmp = DMP(n_basis, formulation, method=method).fit(demo)
-    out = dmp.rollout()
-    err = float(np.sqrt(np.mean(np.sum((out.y - demo.y) ** 2, axis=1))))
-    return dmp, demo, out, err, used
+    idx = compute.decimate(samples, points)
+    out = dmp.rollout(t=demo.t[idx])
+    err = float(np.sqrt(np.mean(np.sum((out.y - demo.y[idx]) ** 2, axis=1))))
+    return dmp, demo, idx, (out.t, out.y), err, used
 
 
-def _model(data):
+def _model(data, cache=None):
+    """The DMP of ``data["model"]``; cached by the hash of its canonical JSON when ``cache``
+    is given (so a drag does not rebuild it, and its rollout maps are reused)."""
     m = data.get("model")
     if not isinstance(m, dict):
         raise BadRequest("model must be a model object (as /api/fit returns)")
+    if cache is not None:
+        return cache.get(("model", compute.key_of(m)), lambda: _model({"model": m}))
     try:
         model = dio.loads(json.dumps(m), "model")
     except DmpkitError as exc:
@@ -207,8 +241,8 @@ def _obstacles(data, n_dims, extent):
     return couplings
 
 
-def _rollout(data):
-    dmp = _model(data)
+def _rollout(data, cache=None):
+    dmp = _model(data, cache)
     n = dmp.n_dims
     start = _array(data, "start", f"({n},)", ndim=1, dims=n) if "start" in data else dmp.start
     goal = _array(data, "goal", f"({n},)", ndim=1, dims=n) if "goal" in data else dmp.goal
@@ -219,12 +253,11 @@ def _rollout(data):
         raise BadRequest(f"end_time / dt is more than {MAX_ROLLOUT_STEPS} steps")
     couplings = _obstacles(data, n, dmp.extent)
     change = data.get("goal_change")
-    if change is None and not couplings:
-        out = dmp.rollout(start, goal, duration, dt, end_time=end_time)
-        return out.t, out.y
-    if change is None:
-        out = dmp.rollout(start, goal, duration, dt, end_time=end_time, couplings=couplings)
-        return out.t, out.y
+    integrator = _choice(data, "integrator", "heun", compute.INTEGRATORS)
+    if change is None:  # exact; with couplings by superposition (see dmpkit.studio.compute)
+        return compute.coupled_rollout(
+            dmp, start, goal, duration, dt, end_time, couplings, integrator
+        )
     if not isinstance(change, dict):
         raise BadRequest("goal_change must be an object {time, goal}")
     t_change = _number(change, "time", lo=0, hi=end_time)
@@ -242,20 +275,62 @@ def _rollout(data):
     return np.array(ts), np.array(ys)
 
 
-def _round(a, digits=6):
-    return np.round(np.asarray(a, dtype=float), digits).tolist()
+def _curve(t, y) -> str:
+    """``{"t", "y"}`` as compact JSON (6 significant digits, times to 1 us; see compute)."""
+    try:
+        return compute.curve_json(t, y)
+    except ValueError:
+        raise BadRequest("the movement diverged (NaN or infinite positions)", 422) from None
 
 
-def _reply(obj) -> Response:
-    """JSON without FastAPI's per-element ``jsonable_encoder`` pass (slow on long lists)."""
-    return Response(json.dumps(obj, separators=(",", ":")), media_type="application/json")
+def _tags(value) -> list[str]:
+    if value is None:
+        return []
+    if isinstance(value, str):
+        value = [v.strip() for v in value.split(",") if v.strip()]
+    if not isinstance(value, list) or len(value) > MAX_TAGS:
+        raise BadRequest(f"tags must be a list of at most {MAX_TAGS} strings")
+    for tag in value:
+        if not isinstance(tag, str) or not _LABEL.match(tag):
+            raise BadRequest(f"tags must be 1-64 printable characters each, got {tag!r}")
+    return value
 
 
-def create_app(folder) -> FastAPI:
-    """The studio app; saved models go into ``folder`` (created if absent), never elsewhere."""
+def _entry_json(entry) -> dict:
+    return {
+        "name": entry.name,
+        "version": entry.version,
+        "kind": getattr(entry, "kind", None),
+        "tags": list(getattr(entry, "tags", ())),
+        "created": getattr(entry, "created", None),
+    }
+
+
+def create_app(folder=".", *, library=None) -> FastAPI:
+    """The studio app.
+
+    Parameters
+    ----------
+    folder : path, default "."
+        Saved model files go into this folder (created if absent), never elsewhere
+        (``/api/save``, ``/api/open``, ``/api/list``).
+    library : path, optional
+        A motion library file (:class:`dmpkit.memory.Library`, created if absent) for
+        ``/api/library/save``, ``/api/library/list`` and ``/api/library/open``; the page then
+        saves into and opens from it. Without it those endpoints answer 404.
+    """
     root = Path(folder).resolve()
     root.mkdir(parents=True, exist_ok=True)
+    lib = None
+    if library is not None:
+        from ..memory import Library
+
+        lib = Library(library)
+    lib_lock = threading.Lock()  # one SQLite connection, used from the thread pool
+    cache = compute.ModelCache(MODEL_CACHE)
     app = FastAPI(title="dmpkit studio", docs_url=None, redoc_url=None, openapi_url=None)
+    app.state.cache = cache
+    app.state.library = lib
 
     @app.exception_handler(BadRequest)
     async def _bad(request, exc: BadRequest):
@@ -273,6 +348,11 @@ def create_app(folder) -> FastAPI:
             raise BadRequest("name leaves the studio folder")
         return p
 
+    def need_library():
+        if lib is None:
+            raise BadRequest("the studio was started without --library FILE", 404)
+        return lib
+
     @app.get("/")
     def index():
         return FileResponse(STATIC / "index.html", media_type="text/html")
@@ -281,27 +361,32 @@ def create_app(folder) -> FastAPI:
     def script():
         return FileResponse(STATIC / "studio.js", media_type="text/javascript")
 
+    @app.get("/api/config")
+    def config():
+        return {"library": lib is not None}
+
     @app.post("/api/fit")
     async def fit(request: Request):
-        dmp, demo, out, err, used = _fit(await _json_body(request))
-        return _reply(
-            {
-                "demo": {"t": _round(demo.t), "y": _round(demo.y)},
-                "rollout": {"t": _round(out.t), "y": _round(out.y)},
-                "error": err,
-                "smoothing": used,
-                "model": dmp.to_dict(),
-            }
+        dmp, demo, idx, (t, y), err, used = _fit(await _json_body(request), cache)
+        rest = compute.dumps({"error": err, "smoothing": used, "model": dmp.to_dict()})
+        text = (
+            '{"demo":'
+            + _curve(demo.t[idx], demo.y[idx])
+            + ',"rollout":'
+            + _curve(t, y)
+            + ","
+            + rest[1:]
         )
+        return Response(text, media_type="application/json")
 
     @app.post("/api/rollout")
     async def rollout(request: Request):
-        t, y = _rollout(await _json_body(request))
-        return _reply({"t": _round(t), "y": _round(y)})
+        t, y = _rollout(await _json_body(request), cache)
+        return Response(_curve(t, y), media_type="application/json")
 
     @app.post("/api/model")
     async def model(request: Request):
-        dmp = _fit(await _json_body(request))[0]
+        dmp = _fit(await _json_body(request), cache)[0]
         return Response(dio.dumps(dmp), media_type="application/json")
 
     @app.post("/api/export")
@@ -339,16 +424,74 @@ def create_app(folder) -> FastAPI:
     def list_():
         return {"models": sorted(p.stem for p in root.glob("*.json") if _NAME.match(p.stem))}
 
+    @app.post("/api/library/save")
+    async def library_save(request: Request):
+        data = await _json_body(request)
+        store = need_library()
+        name = data.get("name")
+        if not isinstance(name, str) or not _LABEL.match(name):
+            raise BadRequest("name must be 1-64 printable characters")
+        tags = _tags(data.get("tags"))
+        dmp = _model(data)
+        with lib_lock:
+            entry = store.add(name, dmp, tags=tags, source="dmpkit studio")
+        return _entry_json(entry)
+
+    @app.get("/api/library/list")
+    def library_list(tag: str = ""):
+        store = need_library()
+        with lib_lock:
+            entries = store.query(tag=tag) if tag else store.list()
+        return {"entries": [_entry_json(e) for e in entries]}
+
+    @app.get("/api/library/open")
+    def library_open(name: str = "", version: int | None = None):
+        store = need_library()
+        if not _LABEL.match(name):
+            raise BadRequest("name must be 1-64 printable characters")
+        if version is not None and version < 1:
+            raise BadRequest(f"version must be a positive integer, got {version}")
+        try:
+            with lib_lock:
+                model = store.get(name, version)
+        except KeyError:
+            which = name if version is None else f"{name}@{version}"
+            raise BadRequest(f"the library has no entry {which!r}", 404) from None
+        if not isinstance(model, DMP) or model.n_basis > MAX_BASIS:
+            raise BadRequest(
+                f"{name!r} is a {type(model).__name__}: the studio opens Euclidean DMPs with at "
+                f"most {MAX_BASIS} basis functions",
+                422,
+            )
+        return model.to_dict()
+
     return app
 
 
-def serve(folder=".", *, host: str = "127.0.0.1", port: int = DEFAULT_PORT) -> None:
-    """Run the studio until interrupted; a port in use fails at once with a clear message."""
-    import uvicorn
+def listening_socket() -> socket.socket:
+    """A TCP socket for the server, with ``TCP_NODELAY`` (inherited by accepted connections).
 
-    sock = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+    Made with ``proto=IPPROTO_TCP``: asyncio sets ``TCP_NODELAY`` on a connection only when
+    its socket says it is TCP, and a socket made with ``proto=0`` left Nagle's algorithm on,
+    so a response written as headers + body waited for the client's delayed ACK (40 ms on
+    Linux) on every request after the first of a keep-alive connection.
+    """
+    sock = socket.socket(socket.AF_INET, socket.SOCK_STREAM, socket.IPPROTO_TCP)
     # SO_REUSEADDR allows a restart over TIME_WAIT; Linux still refuses a port someone listens on
     sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+    sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+    return sock
+
+
+def serve(folder=".", *, host: str = "127.0.0.1", port: int = DEFAULT_PORT, library=None) -> None:
+    """Run the studio until interrupted; a port in use fails at once with a clear message.
+
+    ``folder`` and ``library`` as in :func:`create_app`.
+    """
+    import uvicorn
+
+    app = create_app(folder, library=library)  # a bad library file fails before listening
+    sock = listening_socket()
     try:
         sock.bind((host, port))
     except OSError as exc:
@@ -358,8 +501,7 @@ def serve(folder=".", *, host: str = "127.0.0.1", port: int = DEFAULT_PORT) -> N
             f"Pass --port to use another port"
         ) from None
     sock.listen(128)
-    print(
-        f"dmpkit studio on http://{host}:{sock.getsockname()[1]}/ (folder {Path(folder).resolve()})"
-    )
-    config = uvicorn.Config(create_app(folder), log_level="warning")
+    where = f"library {Path(library).resolve()}" if library else f"folder {Path(folder).resolve()}"
+    print(f"dmpkit studio on http://{host}:{sock.getsockname()[1]}/ ({where})")
+    config = uvicorn.Config(app, log_level="warning")
     uvicorn.Server(config).run(sockets=[sock])

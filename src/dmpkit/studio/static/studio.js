@@ -32,9 +32,10 @@ function draw() {
     g.appendChild(c);
   });
 }
-function params() {
+const r4 = (v) => Math.round(v * 1e4) / 1e4, r5 = (v) => Math.round(v * 1e5) / 1e5;
+function params() { // raw samples rounded to 0.1 ms and 1e-5 (1/500 px): a smaller body to parse
   const p = { n_basis: +$("nb").value, formulation: $("form").value, method: $("meth").value,
-              t: raw.map((s) => s[0]), y: raw.map((s) => [s[1], s[2]]) };
+              t: raw.map((s) => r4(s[0])), y: raw.map((s) => [r5(s[1]), r5(s[2])]) };
   if ($("sm").value !== "") p.smoothing = +$("sm").value;
   return p;
 }
@@ -148,14 +149,60 @@ $("bObs").onclick = () => {
   obstacles.push({ kind: $("okind").value, center: [m[0], m[1]], radius: 0.1 }); draw(); rollout();
 };
 $("bModel").onclick = async () => { try { download($("name").value + ".json", await api("/api/model", params(), true), "application/json"); } catch (e) { msg(e.message); } };
-$("bCsv").onclick = async () => { if (!demo) return; try { download($("name").value + ".csv", await api("/api/export", demo), "text/csv"); } catch (e) { msg(e.message); } };
-$("bSvg").onclick = () => download($("name").value + ".svg", new XMLSerializer().serializeToString(svg), "image/svg+xml");
-$("bSave").onclick = async () => { try { await api("/api/save", { name: $("name").value, model, overwrite: true }); msg("saved " + $("name").value); } catch (e) { msg(e.message); } };
+$("bCsv").onclick = async () => { // the smoothed demonstration at full resolution
+  if (!demo) return;
+  try { const r = await api("/api/fit", Object.assign(params(), { points: 5000 }));
+        download($("name").value + ".csv", await api("/api/export", r.demo), "text/csv"); } catch (e) { msg(e.message); }
+};
+function svgText() { return new XMLSerializer().serializeToString(svg); }
+$("bSvg").onclick = () => download($("name").value + ".svg", svgText(), "image/svg+xml");
+function png(scale) { // the SVG drawn on a canvas by the browser itself: no network, no library
+  return new Promise((resolve, reject) => {
+    const img = new Image(), w = svg.width.baseVal.value, h = svg.height.baseVal.value;
+    img.onload = () => {
+      const c = document.createElement("canvas"); c.width = w * scale; c.height = h * scale;
+      const g = c.getContext("2d"); g.fillStyle = "#fff"; g.fillRect(0, 0, c.width, c.height);
+      g.drawImage(img, 0, 0, c.width, c.height); c.toBlob(resolve, "image/png");
+    };
+    img.onerror = () => reject(new Error("the figure could not be rendered"));
+    img.src = "data:image/svg+xml;charset=utf-8," + encodeURIComponent(svgText());
+  });
+}
+$("bPng").onclick = async () => {
+  try { const a = document.createElement("a"); a.href = URL.createObjectURL(await png(1));
+        a.download = $("name").value + ".png"; a.click(); } catch (e) { msg(e.message); }
+};
+let library = false; // --library FILE: save into and open from the motion library
+async function entries() {
+  try {
+    const sel = $("entries"); sel.innerHTML = "";
+    const items = library ? (await api("/api/library/list")).entries.map((e) => ({ label: e.name + "@" + e.version + (e.tags.length ? " [" + e.tags.join(", ") + "]" : ""), name: e.name, version: e.version }))
+                          : (await api("/api/list")).models.map((n) => ({ label: n, name: n }));
+    items.forEach((e) => { const o = document.createElement("option"); o.textContent = e.label; o.value = JSON.stringify(e); sel.appendChild(o); });
+  } catch (e) { msg(e.message); }
+}
+$("entries").addEventListener("change", () => { const e = JSON.parse($("entries").value); $("name").value = e.name; });
+$("bSave").onclick = async () => {
+  if (!model) { msg("learn a movement first"); return; }
+  try {
+    if (library) { const e = await api("/api/library/save", { name: $("name").value, tags: $("tags").value, model }); msg("saved " + e.name + "@" + e.version + " in the library"); }
+    else { await api("/api/save", { name: $("name").value, model, overwrite: true }); msg("saved " + $("name").value); }
+    await entries();
+  } catch (e) { msg(e.message); }
+};
 $("bOpen").onclick = async () => {
   try {
-    model = await api("/api/open?name=" + encodeURIComponent($("name").value));
-    start = model.defaults.start; goal = model.defaults.goal; demo = null; raw = [];
+    let url = "/api/open?name=" + encodeURIComponent($("name").value);
+    if (library) {
+      const sel = $("entries").value ? JSON.parse($("entries").value) : null;
+      url = "/api/library/open?name=" + encodeURIComponent($("name").value);
+      if (sel && sel.name === $("name").value) url += "&version=" + sel.version;
+    }
+    model = await api(url);
+    start = model.defaults.start; goal = model.defaults.goal; demo = null; raw = []; obstacles = [];
     $("dur").value = model.defaults.duration; await rollout();
   } catch (e) { msg(e.message); }
 };
+api("/api/config").then((c) => { library = c.library; document.body.classList.toggle("library", library);
+  $("where").textContent = library ? "motion library" : "folder"; entries(); }).catch((e) => msg(e.message));
 draw();
