@@ -5,7 +5,6 @@ the folder named by DMPKIT_SCREENSHOTS (``make docs`` sets docs/studio)."""
 
 import json
 import os
-import socket
 import threading
 import time
 from pathlib import Path
@@ -23,18 +22,26 @@ if not CHROMIUM.exists():
     pytest.skip(f"{CHROMIUM} is absent (Debian package chromium)", allow_module_level=True)
 
 import uvicorn  # noqa: E402
+from PIL import Image  # noqa: E402
 
 import dmpkit  # noqa: E402
-from dmpkit.studio.app import create_app  # noqa: E402
+from dmpkit.memory import Library  # noqa: E402
+from dmpkit.studio.app import create_app, listening_socket  # noqa: E402
 
 
 @pytest.fixture(scope="module")
-def server(tmp_path_factory):
+def library(tmp_path_factory):
+    return tmp_path_factory.mktemp("library") / "motions.db"
+
+
+@pytest.fixture(scope="module")
+def server(tmp_path_factory, library):
     folder = tmp_path_factory.mktemp("studio")
-    sock = socket.socket()
+    sock = listening_socket()
     sock.bind(("127.0.0.1", 0))
     port = sock.getsockname()[1]
-    srv = uvicorn.Server(uvicorn.Config(create_app(folder), log_level="warning"))
+    app = create_app(folder, library=library)
+    srv = uvicorn.Server(uvicorn.Config(app, log_level="warning"))
     th = threading.Thread(target=srv.run, kwargs={"sockets": [sock]}, daemon=True)
     th.start()
     for _ in range(100):
@@ -51,10 +58,12 @@ def page(server):
     with sync_api.sync_playwright() as p:
         browser = p.chromium.launch(executable_path=str(CHROMIUM), args=["--no-sandbox"])
         pg = browser.new_page(viewport={"width": 1000, "height": 700}, accept_downloads=True)
-        t0 = time.perf_counter()
         pg.goto(server + "/")
         pg.wait_for_load_state("load")
-        pg.load_seconds = time.perf_counter() - t0
+        # speed is measured in bench/studio.py; printed here for the record
+        nav = pg.evaluate("performance.getEntriesByType('navigation')[0].loadEventEnd")
+        print(f"test_studio_browser: page load {nav:.0f} ms (navigation timing, cold browser)")
+        pg.wait_for_function("document.body.classList.contains('library')")
         yield pg
         browser.close()
 
@@ -73,10 +82,14 @@ def _path_points(page, pid):
     return np.array(pts)
 
 
-def test_end_to_end(page, server, tmp_path):
+def _pixel(x, y, size=640):
+    """World coordinates of the figure (viewBox -1.6..1.6, y up) -> PNG pixel."""
+    return (x + 1.6) / 3.2 * size, (1.6 - y) / 3.2 * size
+
+
+def test_end_to_end(page, server, library, tmp_path):
     shots = Path(SHOTS_ENV) if SHOTS_ENV else tmp_path / "screenshots"
     shots.mkdir(parents=True, exist_ok=True)
-    assert page.load_seconds < 1.0
     # draw: R, a stroke with the mouse, S
     page.keyboard.press("r")
     th = np.linspace(0, 1, 60)
@@ -131,3 +144,40 @@ def test_end_to_end(page, server, tmp_path):
     out = dmp.rollout()
     assert np.allclose(out.y[-1], model["defaults"]["goal"], atol=0.05)
     json.dumps(model)
+    # the figure as PNG: a valid PNG of the figure's size, with the fitted curve drawn in it
+    fit = _path_points(page, "fit")
+    with page.expect_download() as dl:
+        page.click("#bPng")
+    png = shots / "figure.png"  # the exported figure, beside the screenshots
+    dl.value.save_as(png)
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    img = Image.open(png)
+    assert img.format == "PNG" and img.size == (640, 640)
+    rgb = np.asarray(img.convert("RGB")).astype(int)
+    assert np.all(rgb[5, 5] == 255)  # white background
+    orange = np.abs(rgb - np.array([221, 102, 34])).sum(axis=2) < 90  # the fitted curve's colour
+    hits = 0
+    for x, y in fit[:: max(1, len(fit) // 60)]:
+        px, py = (int(round(v)) for v in _pixel(x, y))
+        hits += orange[max(py - 2, 0) : py + 3, max(px - 2, 0) : px + 3].any()
+    assert hits >= 0.8 * len(fit[:: max(1, len(fit) // 60)])
+    assert orange.sum() < 0.05 * orange.size  # a curve, not a filled area
+    # save into the motion library with tags, clear, open it again
+    page.fill("#name", "browser_reach")
+    page.fill("#tags", "browser, reach")
+    page.click("#bSave")
+    page.wait_for_function("document.getElementById('msg').textContent.startsWith('saved')")
+    assert "browser_reach@1" in page.text_content("#msg")
+    entries = Library(library).list()
+    assert [(e.name, sorted(e.tags)) for e in entries] == [("browser_reach", ["browser", "reach"])]
+    assert "browser_reach@1" in page.text_content("#entries")
+    page.keyboard.press("d")
+    assert not page.get_attribute("#fit", "d")
+    page.select_option("#entries", index=0)
+    page.click("#bOpen")
+    page.wait_for_function("document.getElementById('fit').getAttribute('d')")
+    page.wait_for_function("!pending && !again")
+    opened = _path_points(page, "fit")
+    saved = Library(library).get("browser_reach")
+    assert np.linalg.norm(opened[-1] - saved.goal) < 0.05
+    assert np.linalg.norm(opened[0] - saved.start) < 0.05
