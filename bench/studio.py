@@ -9,11 +9,14 @@ Two measurements:
 * **Server-side compute**: the same requests through FastAPI's TestClient in this process, CPU
   time (``process_time``), with the cost of an empty request shown beside it.
 
+Page load also in Debian's Chromium through Playwright when both are installed.
+
 Run alone: ``python bench/studio.py`` (about a minute).
 """
 
 from __future__ import annotations
 
+import json
 import os
 import socket
 import subprocess
@@ -31,11 +34,12 @@ REPEATS = 25
 
 
 def _samples(n=1000, seed=0):
+    """A mouse stroke as the page sends it: times rounded to 0.1 ms, positions to 1e-5."""
     rng = np.random.default_rng(seed)
     t = np.cumsum(rng.uniform(0.004, 0.02, n))
     th = (t - t[0]) / (t[-1] - t[0])
     y = np.c_[np.cos(np.pi * th) * 0.8, np.sin(np.pi * th) * 0.5] + rng.normal(0, 0.003, (n, 2))
-    return t.tolist(), y.tolist()
+    return np.round(t, 4).tolist(), np.round(y, 5).tolist()
 
 
 def _bodies(model, kind):
@@ -108,14 +112,22 @@ def measure_http(src=None):
     proc, url = _real_server(folder, src)
     rows = []
     try:
+        import http.client
+
+        host, port = url.rsplit("//", 1)[1].split(":")
         loads = []
         for _ in range(REPEATS + 1):
             t0 = time.perf_counter()
-            with httpx.Client(base_url=url) as fresh:  # a new connection, as a new tab
-                assert fresh.get("/").status_code == 200
-                assert fresh.get("/studio.js").status_code == 200
+            conn = http.client.HTTPConnection(host, int(port))  # a new connection, as a new tab
+            for path in ("/", "/studio.js", "/api/config", "/api/list"):
+                conn.request("GET", path)
+                r = conn.getresponse()
+                r.read()
+                assert r.status in (200, 404)  # /api/config: 404 on older studios
+            conn.close()
             loads.append(1e3 * (time.perf_counter() - t0))
-        rows.append(("page load (GET / + /studio.js, new connection)", *_stats(loads)))
+        rows.append(("page load over HTTP (/, /studio.js, /api/config, /api/list)", *_stats(loads)))
+        rows.extend(measure_browser(url))
         with httpx.Client(base_url=url, timeout=30.0) as client:
 
             def post(path, body):
@@ -129,11 +141,15 @@ def measure_http(src=None):
                 client.get("/api/list")
                 empty.append(1e3 * (time.perf_counter() - t0))
             rows.append(("empty GET /api/list", *_stats(empty)))
+            head = {"content-type": "application/json"}
             for label, requests in _cases(post):
                 ms = []
                 for path, body in requests:
+                    # encoded beforehand, as the browser's JSON.stringify (well under 1 ms);
+                    # Python's json.dumps of a 1000-sample body costs more than the round trip
+                    content = json.dumps(body, separators=(",", ":")).encode()
                     t0 = time.perf_counter()
-                    r = client.post(path, json=body)
+                    r = client.post(path, content=content, headers=head)
                     r.json()
                     ms.append(1e3 * (time.perf_counter() - t0))
                     assert r.status_code == 200, r.text
@@ -142,6 +158,36 @@ def measure_http(src=None):
         proc.terminate()
         proc.wait(10)
     return rows
+
+
+def measure_browser(url, pages=REPEATS // 2):
+    """Page load in Debian's Chromium (Playwright, navigation timing ``loadEventEnd``): the
+    first page of a just-started browser, then fresh contexts (no cache). Empty when
+    Playwright or /usr/bin/chromium is missing."""
+    chromium = Path("/usr/bin/chromium")
+    try:
+        from playwright.sync_api import sync_playwright
+    except ImportError:
+        return []
+    if not chromium.exists():
+        return []
+    loads = []
+    with sync_playwright() as p:
+        browser = p.chromium.launch(executable_path=str(chromium), args=["--no-sandbox"])
+        for _ in range(pages + 1):
+            context = browser.new_context()
+            page = context.new_page()
+            page.goto(url + "/")
+            page.wait_for_load_state("load")
+            loads.append(
+                page.evaluate("performance.getEntriesByType('navigation')[0].loadEventEnd")
+            )
+            context.close()
+        browser.close()
+    return [
+        ("page load in Chromium, first page of a new browser", loads[0], loads[0]),
+        ("page load in Chromium, new context (no cache)", *_stats(loads)),
+    ]
 
 
 def measure_inprocess():
@@ -179,12 +225,15 @@ def run() -> list[str]:
         "A 1000-sample irregular, noisy mouse stroke (the page's /api/fit body), then drags "
         f"({REPEATS} requests, each with a new goal and obstacle centre). **Wall**: a real "
         "uvicorn studio in a subprocess on 127.0.0.1, a keep-alive httpx client, wall time "
-        "per request including JSON encode/decode on both sides, median and 90th percentile "
+        "per request (the body encoded beforehand, as the page's JSON.stringify; the reply "
+        "decoded with json.loads inside the timing), median and 90th percentile "
         "in ms (what the page feels; target < 30 ms per edit). **CPU in process**: the same "
         "requests through FastAPI's TestClient, median CPU time of this process in ms (the "
         "TestClient's own cost is the 'empty GET' row). A rollout is sent at the page's "
         "resolution (dt = duration/100 to twice the duration: 201 samples); a fit returns the "
-        "fitted curve at <= 200 samples and the demonstration at full resolution.",
+        "fitted curve and the demonstration at <= 200 samples (the full demonstration on "
+        "request). Page load: a new connection fetching what the page fetches; in Chromium "
+        "the navigation timing's loadEventEnd.",
         "",
         "| request | wall median [ms] | wall p90 [ms] | CPU in process [ms] |",
         "|---|---|---|---|",
