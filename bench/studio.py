@@ -216,6 +216,35 @@ def measure_inprocess():
     return rows
 
 
+def fidelity():
+    """Deviation of the studio's coupled path (page grid, dt = duration/100) from a runner
+    stepping at 1 kHz, over obstacle placements: rows ``(kind, integrator, median, p90,
+    max)`` in % of the extent."""
+    from dmpkit.studio import app, compute
+
+    t, y = _samples(300)
+    dmp = app._fit({"t": t, "y": y, "n_basis": 30})[0]
+    free, tau = dmp.rollout(), dmp.duration
+    rows = []
+    for kind in ("steering", "potential"):
+        devs = {name: [] for name in compute.INTEGRATORS}
+        for frac in (0.2, 0.5, 0.8):
+            for radius in (0.0, 0.1, 0.2):
+                for offset in (0.0, -0.05):
+                    c = free.y[int(frac * (len(free.y) - 1))] + np.array([0.0, offset])
+                    body = {"obstacles": [{"kind": kind, "center": c.tolist(), "radius": radius}]}
+                    obs = app._obstacles(body, 2, dmp.extent)
+                    args = (dmp, dmp.start, dmp.goal, tau)
+                    ft, fy = compute.coupled_rollout(*args, 1e-3, 2 * tau, obs, "runner")
+                    for name in compute.INTEGRATORS:
+                        ct, cy = compute.coupled_rollout(*args, tau / 100, 2 * tau, obs, name)
+                        ref = np.stack([np.interp(ct, ft, fy[:, d]) for d in range(2)], 1)
+                        devs[name].append(100 * np.max(np.abs(cy - ref)) / dmp.extent)
+        for name, v in devs.items():
+            rows.append((kind, name, np.median(v), np.percentile(v, 90), np.max(v)))
+    return rows
+
+
 def run() -> list[str]:
     http = measure_http()
     local = dict(measure_inprocess())
@@ -241,6 +270,20 @@ def run() -> list[str]:
     for label, med, p90 in http:
         cpu = local.get(label)
         lines.append(f"| {label} | {med:.1f} | {p90:.1f} | {'' if cpu is None else f'{cpu:.1f}'} |")
+    lines += [
+        "",
+        "Coupled path at the page's grid (dt = duration/100, to twice the duration) against a "
+        "runner stepping at 1 kHz: largest distance over the movement in % of the extent, over "
+        "18 obstacle placements per kind (at 20/50/80 % of the path, on it and 0.05 beside it, "
+        "radius 0/0.1/0.2). 'runner': the coupling held over each step (what Runner and "
+        "DMP.rollout(couplings=) do on that grid); 'heun': the studio's default "
+        "(predictor-corrector, two coupling evaluations per step).",
+        "",
+        "| obstacle | integrator | median [%] | p90 [%] | max [%] |",
+        "|---|---|---|---|---|",
+    ]
+    for kind, name, med, p90, top in fidelity():
+        lines.append(f"| {kind} | {name} | {med:.2f} | {p90:.2f} | {top:.2f} |")
     return lines
 
 
