@@ -220,8 +220,12 @@ def fidelity():
     """Deviation of the studio's coupled path (page grid, dt = duration/100) from a runner
     stepping at 1 kHz, over obstacle placements: rows ``(kind, integrator, median, p90,
     max)`` in % of the extent."""
-    from dmpkit.studio import app, compute
+    from dmpkit.studio import app
 
+    try:
+        from dmpkit.studio import compute
+    except ImportError:  # an older studio (python bench/studio.py --src OLD/src)
+        return []
     t, y = _samples(300)
     dmp = app._fit({"t": t, "y": y, "n_basis": 30})[0]
     free, tau = dmp.rollout(), dmp.duration
