@@ -34,7 +34,6 @@ from __future__ import annotations
 import functools
 import hashlib
 import json
-import math
 import threading
 from collections import OrderedDict
 
@@ -163,21 +162,23 @@ def coupled_rollout(dmp, start, goal, duration, dt, end_time, couplings, integra
     h = float(grid[1] - grid[0]) / duration if grid.size > 1 else 0.0
     m = step_matrices(dmp.stiffness, dmp.damping, h)
     goal = np.array(goal, dtype=float)
-    inv_tau, alpha_x, couplings = 1.0 / duration, dmp.alpha_phase, list(couplings)
-    array, exp = np.array, math.exp
+    inv_tau, couplings = 1.0 / duration, list(couplings)
+    ts = grid.tolist()
+    phases = np.exp(-dmp.alpha_phase * grid * inv_tau).tolist()
+    array, ndarray = np.array, np.ndarray
 
     def coupling(k, y, yd):  # total coupling acceleration at sample k (list of D floats)
-        ctx = Context(
-            ts[k], exp(-alpha_x * ts[k] * inv_tau), array(y), array(yd), None, goal, duration
-        )
+        ctx = Context(ts[k], phases[k], array(y), array(yd), None, goal, duration)
         acc = None
         for c in couplings:
             a = c.acceleration(ctx)
             if a is not None:
                 acc = a if acc is None else acc + a
-        return zeros if acc is None else np.asarray(acc, dtype=float).tolist()
+        if acc is None:
+            return zeros
+        return acc.tolist() if type(acc) is ndarray else np.asarray(acc, dtype=float).tolist()
 
-    yf, vf, ts = free.y.tolist(), free.yd.tolist(), grid.tolist()
+    yf, vf = free.y.tolist(), free.yd.tolist()
     zeros = [0.0] * free.y.shape[1]
     if free.y.shape[1] == 2:
         out = _loop_2d(yf, vf, inv_tau, coupling, m, integrator == "heun")
