@@ -2,22 +2,29 @@
 
 Endpoints (all bodies JSON, every bad input a 4xx with ``{"detail": message}``):
 
-* ``POST /api/fit``: ``{t, y, n_basis, formulation, method, smoothing, samples}`` with raw,
-  irregular samples (``t`` seconds, ``y`` of shape (T, D), D = 1..3) -> the smoothed,
-  resampled demonstration, the fitted rollout, its RMS error and the model (as
+* ``POST /api/fit``: ``{t, y, n_basis, formulation, method, smoothing, samples, points}``
+  with raw, irregular samples (``t`` seconds, ``y`` of shape (T, D), D = 1..3) -> the
+  smoothed, resampled demonstration and the fitted rollout at ``points`` (default 200, the
+  page's resolution) of its samples, the RMS error over them and the model (as
   :func:`dmpkit.save` writes it).
-* ``POST /api/rollout``: ``{model, start, goal, duration, dt, obstacles, goal_change}`` ->
-  the rollout (``obstacles``: ``[{kind: "steering"|"potential", center, radius}]``;
-  ``goal_change``: ``{time, goal}`` switches the goal mid-movement through the runner's goal
-  filter).
+* ``POST /api/rollout``: ``{model, start, goal, duration, dt, obstacles, goal_change,
+  integrator}`` -> the rollout (``obstacles``: ``[{kind: "steering"|"potential", center,
+  radius}]``, integrated by :func:`dmpkit.studio.compute.coupled_rollout`; ``goal_change``:
+  ``{time, goal}`` switches the goal mid-movement through the runner's goal filter).
 * ``POST /api/model``: the fit parameters -> the model JSON text (``dmpkit.load`` reads it).
 * ``POST /api/export``: ``{t, y}`` -> CSV.
 * ``POST /api/save`` ``{name, model}``, ``GET /api/open?name=``, ``GET /api/list``: model files
   in the folder the studio was given; names are ``[A-Za-z0-9_-]{1,64}`` and the resolved path
   must lie inside the folder, so nothing is ever written outside it.
+* ``GET /api/config``: ``{library: bool}``; with a library (``--library FILE``):
+  ``POST /api/library/save`` ``{name, tags, model}``, ``GET /api/library/list?tag=``,
+  ``GET /api/library/open?name=&version=`` through :class:`dmpkit.memory.Library`'s public
+  ``add``/``list``/``query``/``get``.
 
-The server keeps no state between requests (the page sends the model back), so concurrent
-clients cannot interfere.
+Curves go out as compact JSON, positions with 6 significant digits, times to 1 us
+(:mod:`dmpkit.studio.compute`). The server keeps no state a client depends on (the page sends
+the model back; parsed models and fits are cached by the hash of their content), so
+concurrent clients cannot interfere.
 """
 
 from __future__ import annotations
