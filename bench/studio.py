@@ -6,8 +6,8 @@ Two measurements:
   127.0.0.1, a keep-alive ``httpx`` client, wall time per request (median and 90th percentile).
   A drag is a sequence of requests with a new goal (or obstacle centre) each, as the page sends
   them. Page load: ``GET /`` and ``GET /studio.js`` on a fresh connection.
-* **Server-side compute**: the same requests through FastAPI's TestClient in this process, CPU
-  time (``process_time``), with the cost of an empty request shown beside it.
+* **Server-side compute**: the same requests to the app called directly as an ASGI
+  application in this process (no HTTP, no TestClient), CPU time (``process_time``).
 
 Page load also in Debian's Chromium through Playwright when both are installed.
 
@@ -191,28 +191,61 @@ def measure_browser(url, pages=REPEATS // 2):
 
 
 def measure_inprocess():
-    """Rows ``(label, median CPU ms)`` through FastAPI's TestClient (server-side compute)."""
-    from fastapi.testclient import TestClient
+    """Rows ``(label, median CPU ms)``: the app called directly as an ASGI application in
+    this process (routing, body, validation, compute, JSON reply; no HTTP, no TestClient)."""
+    import asyncio
 
     from dmpkit.studio.app import create_app
 
-    client = TestClient(create_app(tempfile.mkdtemp(prefix="dmpkit-studio-bench-")))
+    app = create_app(tempfile.mkdtemp(prefix="dmpkit-studio-bench-"))
+    loop = asyncio.new_event_loop()
+
+    def call(method, path, body=b""):
+        scope = {
+            "type": "http",
+            "asgi": {"version": "3.0"},
+            "http_version": "1.1",
+            "method": method,
+            "scheme": "http",
+            "path": path,
+            "raw_path": path.encode(),
+            "query_string": b"",
+            "root_path": "",
+            "headers": [
+                (b"content-type", b"application/json"),
+                (b"content-length", str(len(body)).encode()),
+            ],
+            "client": ("127.0.0.1", 1),
+            "server": ("127.0.0.1", 80),
+        }
+        inbox = [{"type": "http.request", "body": body, "more_body": False}]
+        out = []
+
+        async def receive():
+            return inbox.pop() if inbox else {"type": "http.disconnect"}
+
+        async def send(message):
+            out.append(message)
+
+        loop.run_until_complete(app(scope, receive, send))
+        assert out[0]["status"] == 200, out
+        return b"".join(m.get("body", b"") for m in out[1:])
 
     def post(path, body):
-        r = client.post(path, json=body)
-        assert r.status_code == 200, r.text
-        return r.json()
+        return json.loads(call("POST", path, json.dumps(body).encode()))
 
     def cpu(fn):
         t0 = time.process_time()
         fn()
         return 1e3 * (time.process_time() - t0)
 
-    rows = [("empty GET /api/list", _stats([cpu(lambda: client.get("/api/list"))
+    rows = [("empty GET /api/list", _stats([cpu(lambda: call("GET", "/api/list"))
                                             for _ in range(REPEATS + 1)])[0])]  # fmt: skip
     for label, requests in _cases(post):
-        ms = [cpu(lambda p=p, b=b: post(p, b)) for p, b in requests]
+        contents = [(p, json.dumps(b, separators=(",", ":")).encode()) for p, b in requests]
+        ms = [cpu(lambda p=p, c=c: json.loads(call("POST", p, c))) for p, c in contents]
         rows.append((label, _stats(ms)[0]))
+    loop.close()
     return rows
 
 
@@ -260,15 +293,15 @@ def run() -> list[str]:
         "uvicorn studio in a subprocess on 127.0.0.1, a keep-alive httpx client, wall time "
         "per request (the body encoded beforehand, as the page's JSON.stringify; the reply "
         "decoded with json.loads inside the timing), median and 90th percentile "
-        "in ms (what the page feels; target < 30 ms per edit). **CPU in process**: the same "
-        "requests through FastAPI's TestClient, median CPU time of this process in ms (the "
-        "TestClient's own cost is the 'empty GET' row). A rollout is sent at the page's "
+        "in ms (what the page feels; target < 30 ms per edit). **Server CPU**: the same "
+        "requests to the app called directly as an ASGI application in this process "
+        "(routing, validation, compute, JSON reply; no HTTP), median CPU time in ms. A rollout is sent at the page's "
         "resolution (dt = duration/100 to twice the duration: 201 samples); a fit returns the "
         "fitted curve and the demonstration at <= 200 samples (the full demonstration on "
         "request). Page load: a new connection fetching what the page fetches; in Chromium "
         "the navigation timing's loadEventEnd.",
         "",
-        "| request | wall median [ms] | wall p90 [ms] | CPU in process [ms] |",
+        "| request | wall median [ms] | wall p90 [ms] | server CPU [ms] |",
         "|---|---|---|---|",
     ]
     for label, med, p90 in http:
