@@ -181,3 +181,9 @@ def test_end_to_end(page, server, library, tmp_path):
     saved = Library(library).get("browser_reach")
     assert np.linalg.norm(opened[-1] - saved.goal) < 0.05
     assert np.linalg.norm(opened[0] - saved.start) < 0.05
+    # the opened model downloads as a file dmpkit.load reads (no recording to refit)
+    with page.expect_download() as dl:
+        page.click("#bModel")
+    path = tmp_path / "opened.json"
+    dl.value.save_as(path)
+    assert np.allclose(dmpkit.load(path).weights, saved.weights, atol=1e-12)

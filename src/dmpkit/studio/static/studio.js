@@ -148,7 +148,13 @@ $("bObs").onclick = () => {
   const m = path.y[k];
   obstacles.push({ kind: $("okind").value, center: [m[0], m[1]], radius: 0.1 }); draw(); rollout();
 };
-$("bModel").onclick = async () => { try { download($("name").value + ".json", await api("/api/model", params(), true), "application/json"); } catch (e) { msg(e.message); } };
+$("bModel").onclick = async () => {
+  if (!model) { msg("learn or open a movement first"); return; }
+  try { // an opened model has no recording to refit: its own JSON is the file
+    const text = raw.length < 3 ? JSON.stringify(model, null, 1) + "\n" : await api("/api/model", params(), true);
+    download($("name").value + ".json", text, "application/json");
+  } catch (e) { msg(e.message); }
+};
 $("bCsv").onclick = async () => { // the smoothed demonstration at full resolution
   if (!demo) return;
   try { const r = await api("/api/fit", Object.assign(params(), { points: 5000 }));
