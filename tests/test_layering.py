@@ -106,11 +106,18 @@ def test_no_core_module_imports_upward(path):
     assert not upward, f"{path.stem} (layer {own}) imports modules at or above it: {upward}"
 
 
+# declared dependencies between subpackages (docs/architecture.md): the studio saves into the
+# motion library (dmpkit.memory, standard library only)
+SUBPACKAGE_USES = {("studio", "memory")}
+
+
 def test_subpackages_only_import_the_core_or_themselves():
     for path in sorted(PACKAGE.glob("*/**/*.py")):
         sub = _module_name(path).split(".")[0]
         for target in _imports(path):
             first = target.split(".")[0]
+            if (sub, first) in SUBPACKAGE_USES:
+                continue
             assert first == sub or "." not in target and first in LAYER, (
                 f"{_module_name(path)} imports {target}: a subpackage uses the core and itself only"
             )
