@@ -1,9 +1,14 @@
 """The SQLite motion library: storage, queries, damage, concurrency, migration, export."""
 
-import hashlib
+import copy
 import json
+import math
 import multiprocessing as mp
+import os
+import shutil
 import sqlite3
+import struct
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -112,35 +117,100 @@ def test_transaction_rolls_back_on_error(tmp_path):
     assert len(lib) == 0
 
 
-@pytest.mark.parametrize("damage", ["truncate", "edit_number", "edit_field"])
+def _row(conn, name):
+    return conn.execute(
+        "SELECT body, arrays FROM primitives WHERE name = ? AND codec = 'record'", (name,)
+    ).fetchone()
+
+
+def _set(conn, name, body, arrays, *, digest=False):
+    """Overwrite a stored record; with ``digest``, its SHA-256 too (a careful hand edit)."""
+    sql, params = "UPDATE primitives SET body = ?, arrays = ?", [body, arrays]
+    if digest:
+        sql += ", sha256 = ?"
+        params.append(libmod._row_digest("record", body, arrays))
+    conn.execute(sql + " WHERE name = ?", [*params, name])
+
+
+def _flip_float(arrays, k, delta):
+    values = list(struct.unpack(f"<{len(arrays) // 8}d", arrays))
+    values[k] += delta
+    return struct.pack(f"<{len(values)}d", *values)
+
+
+DAMAGE = {  # name -> (damage(conn), what the error says)
+    # caught by the SHA-256
+    "truncate_body": (lambda c: _set(c, "m2", _row(c, "m2")[0][:100], _row(c, "m2")[1]), "SHA"),
+    "truncate_blob": (lambda c: _set(c, "m2", _row(c, "m2")[0], _row(c, "m2")[1][:-13]), "SHA"),
+    "edit_float": (
+        lambda c: _set(c, "m2", _row(c, "m2")[0], _flip_float(_row(c, "m2")[1], 7, 1.0)),
+        "SHA",
+    ),
+    "drop_blob": (lambda c: _set(c, "m2", _row(c, "m2")[0], None), "SHA"),
+    # digest updated to match: caught by the record decoder or the model loader
+    "blob_cut_digest_kept_in_step": (
+        lambda c: _set(c, "m2", _row(c, "m2")[0], _row(c, "m2")[1][:-8], digest=True),
+        "float BLOB",
+    ),
+    "blob_odd_length": (
+        lambda c: _set(c, "m2", _row(c, "m2")[0], _row(c, "m2")[1] + b"\x00", digest=True),
+        "float BLOB",
+    ),
+    "blob_nan": (
+        lambda c: _set(
+            c, "m2", _row(c, "m2")[0], _flip_float(_row(c, "m2")[1], 20, math.nan), digest=True
+        ),
+        "NaN",
+    ),
+    "body_not_json": (
+        lambda c: _set(c, "m2", _row(c, "m2")[0][:-5], _row(c, "m2")[1], digest=True),
+        "damaged record body",
+    ),
+    "body_field_edited": (
+        lambda c: _set(
+            c,
+            "m2",
+            _row(c, "m2")[0].replace('"n_dims":2', '"n_dims":"two"'),
+            _row(c, "m2")[1],
+            digest=True,
+        ),
+        "n_dims",
+    ),
+    "body_path_edited": (
+        lambda c: _set(
+            c,
+            "m2",
+            _row(c, "m2")[0].replace('[["weights"]', '[["nothing"]'),
+            _row(c, "m2")[1],
+            digest=True,
+        ),
+        "damaged record body",
+    ),
+    "unknown_codec": (
+        lambda c: c.execute("UPDATE primitives SET codec = 'zip' WHERE name = 'm2'"),
+        "codec",
+    ),
+}
+
+
+@pytest.mark.parametrize("damage", sorted(DAMAGE))
 def test_damaged_row_is_named_and_the_rest_loads(tmp_path, damage):
     path = tmp_path / "lib.db"
     lib = Library(path)
-    for j in range(4):
-        lib.add(f"m{j}", reach([j, 1.0]))
+    lib.add_many([(f"m{j}", reach([j, 1.0])) for j in range(4)])
+    lib.close()
     conn = sqlite3.connect(path)
-    text = conn.execute("SELECT model FROM primitives WHERE name = 'm2'").fetchone()[0]
-    if damage == "truncate":
-        new = text[: len(text) // 2]
-    elif damage == "edit_number":  # still valid JSON and a valid model: caught by the digest
-        data = json.loads(text)
-        data["weights"][0][0] += 1.0
-        new = json.dumps(data, indent=1)
-    else:  # edited, and the digest updated to match: caught by the loader
-        data = json.loads(text)
-        data["weights"][0] = "oops"
-        new = json.dumps(data, indent=1)
-    digest = hashlib.sha256(new.encode()).hexdigest() if damage == "edit_field" else None
-    if digest:
-        conn.execute("UPDATE primitives SET model = ?, sha256 = ? WHERE name = 'm2'", (new, digest))
-    else:
-        conn.execute("UPDATE primitives SET model = ? WHERE name = 'm2'", (new,))
+    edit, message = DAMAGE[damage]
+    edit(conn)
     conn.execute("UPDATE primitives SET goal = '[1, oops' WHERE name = 'm2'")
     conn.commit()
     conn.close()
     lib = Library(path)
-    with pytest.raises(ModelFormatError, match="m2@1"):
+    with pytest.raises(ModelFormatError, match="m2@1") as info:
         lib.get("m2")
+    assert message in str(info.value)
+    with pytest.raises(ModelFormatError, match="m2@1"):
+        lib.export(tmp_path / "out")
     report = lib.load_all()
     assert sorted(report.models) == [("m0", 1), ("m1", 1), ("m3", 1)]
     assert list(report.errors) == [("m2", 1)]
@@ -192,18 +262,246 @@ def test_migrates_a_version_1_file(tmp_path):
     model = reach([0.3, 0.4])
     text = json.dumps(model.to_dict(), indent=1)
     conn.execute(
-        "INSERT INTO primitives (name, version, kind, created, model) VALUES (?, 1, 'DMP', 'then', ?)",
+        "INSERT INTO primitives (name, version, kind, created, goal, model) "
+        "VALUES (?, 1, 'DMP', 'then', '[0.3, 0.4]', ?)",
         ("old", text),
     )
     conn.execute("INSERT INTO tags VALUES (1, 'legacy')")
     conn.commit()
     conn.close()
     lib = Library(path)
-    assert lib.schema_version == libmod.SCHEMA_VERSION == 2
+    assert lib.schema_version == libmod.SCHEMA_VERSION == 3
     assert np.array_equal(lib.get("old").weights, model.weights)
+    assert lib.model_text("old") == text
     assert [e.name for e in lib.query(tag="legacy")] == ["old"]
+    assert lib.entry("old").goal == (0.3, 0.4)
     lib.add_skill("old", skill())  # the table schema 2 added
     assert lib.entry("old").skills == ("default",)
+
+
+FIXTURE = Path(__file__).parent / "data" / "library_schema2.db"
+MODEL_FILES = Path(__file__).parent / "data" / "models"
+
+
+def _dump(path) -> list[str]:
+    """Every table's definition and rows (what a reader of the file sees)."""
+    conn = sqlite3.connect(f"file:{path}?mode=ro", uri=True)
+    try:
+        return list(conn.iterdump())
+    finally:
+        conn.close()
+
+
+def _columns(path):
+    conn = sqlite3.connect(path)
+    try:
+        return {
+            t: [r[1:] for r in conn.execute(f"PRAGMA table_info({t})")]
+            for t in ("primitives", "tags", "skills")
+        }
+    finally:
+        conn.close()
+
+
+def test_migrates_a_schema_2_file_written_by_the_old_code(tmp_path):
+    """tests/data/library_schema2.db was written by the schema-2 code (make_library_v2.py)."""
+    path = tmp_path / "lib.db"
+    shutil.copy(FIXTURE, path)
+    lib = Library(path)
+    assert lib.schema_version == 3
+    # a backup of the old file, readable as schema 2: the same tables and rows
+    assert lib.backup_path == tmp_path / "lib.db.schema2.bak"
+    assert _dump(lib.backup_path) == _dump(FIXTURE)
+    files = sorted(MODEL_FILES.glob("*.json"))
+    assert sorted(e.name for e in lib.list(latest=True)) == sorted(
+        [f.stem for f in files] + ["hand"]
+    )
+    for f in files:  # every model loads equal and is its file's text, byte for byte
+        assert lib.get(f.stem, 1).to_dict() == dk.load(f).to_dict()
+        assert lib.model_text(f.stem, 1) + "\n" == f.read_text()
+    assert lib.model_text("hand") == json.dumps(
+        json.loads(MODEL_FILES.joinpath("spd.json").read_text()), indent=2
+    )
+    assert lib.get("hand").to_dict() == dk.load(MODEL_FILES / "spd.json").to_dict()
+    assert [e.name for e in lib.query(tag="learning")] == [
+        "learning_gmr",
+        "learning_hsmm",
+        "learning_stiffness",
+        "learning_weights",
+    ]
+    assert lib.entry("dmp_pastor", 1).skills == ("wrench",)
+    assert lib.skill("dmp_pastor", "wrench", version=1).n_executions == 1
+    assert lib.entry("dmp_pastor", 2).frame == "base"
+    assert lib.entry("so3").object == "cup" and lib.entry("so3").source == "so3.json"
+    # stored as records now, except the hand-laid-out file (kept verbatim)
+    conn = sqlite3.connect(path)
+    codecs = dict(conn.execute("SELECT name || '@' || version, codec FROM primitives"))
+    conn.close()
+    assert codecs.pop("hand@1") == "text" and set(codecs.values()) == {"record"}
+    Library(tmp_path / "fresh.db").close()
+    assert _columns(path) == _columns(tmp_path / "fresh.db")  # as a new file's tables
+    assert not lib.load_all().errors
+    # export writes the save files; export -> import -> export is byte for byte
+    lib.export(tmp_path / "out")
+    for f in files:
+        assert (tmp_path / "out" / f"{f.stem}@1.json").read_bytes() == f.read_bytes()
+    lib2 = Library(tmp_path / "again.db")
+    lib2.import_folder(tmp_path / "out")
+    lib2.export(tmp_path / "out2")
+    for f in (tmp_path / "out").iterdir():
+        assert (tmp_path / "out2" / f.name).read_bytes() == f.read_bytes()
+    lib.close()
+    assert Library(path).backup_path is None  # migrated once
+
+
+def test_a_damaged_schema_2_row_stays_damaged_and_named(tmp_path):
+    path = tmp_path / "lib.db"
+    shutil.copy(FIXTURE, path)
+    conn = sqlite3.connect(path)
+    conn.execute("UPDATE primitives SET model = substr(model, 1, 300) WHERE name = 'rhythmic'")
+    conn.commit()
+    conn.close()
+    lib = Library(path)
+    with pytest.raises(ModelFormatError, match="rhythmic@1.*SHA-256"):
+        lib.get("rhythmic")
+    report = lib.load_all()
+    assert list(report.errors) == [("rhythmic", 1)] and len(report.models) == 14
+
+
+class _FailAt:
+    """Replaces _migrated_row: converts rows until the ``n``-th, then fails (or exits)."""
+
+    def __init__(self, n, action):
+        self.n, self.action, self.real = n, action, libmod._migrated_row
+
+    def __call__(self, *row):
+        self.n -= 1
+        if self.n == 0:
+            self.action()
+        return self.real(*row)
+
+
+def _boom():
+    raise RuntimeError("disk on fire")
+
+
+def test_a_migration_that_fails_leaves_the_file_as_it_was(tmp_path, monkeypatch):
+    path = tmp_path / "lib.db"
+    shutil.copy(FIXTURE, path)
+    monkeypatch.setattr(libmod, "_migrated_row", _FailAt(5, _boom))
+    with pytest.raises(ModelFormatError, match="migrating schema 2 to 3 failed.*disk on fire"):
+        Library(path)
+    assert _dump(path) == _dump(FIXTURE)  # still schema 2, every row as it was
+    monkeypatch.undo()
+    lib = Library(path)  # and it migrates when the cause is gone
+    assert lib.schema_version == 3 and not lib.load_all().errors
+    assert lib.backup_path == tmp_path / "lib.db.schema2.2.bak"  # the first copy is kept
+
+
+def _migrate_and_die(path):
+    libmod._migrated_row = _FailAt(8, lambda: os._exit(3))
+    Library(path)
+
+
+def test_a_process_killed_mid_migration_leaves_the_file_as_it_was(tmp_path):
+    path = tmp_path / "lib.db"
+    shutil.copy(FIXTURE, path)
+    proc = mp.get_context("fork").Process(target=_migrate_and_die, args=(path,))
+    proc.start()
+    proc.join(60)
+    assert proc.exitcode == 3
+    assert _dump(path) == _dump(FIXTURE)
+    lib = Library(path)
+    assert lib.schema_version == 3 and len(lib.load_all().models) == 15
+
+
+def test_adding_never_formats_the_indented_text(tmp_path, monkeypatch, models):
+    """Adding stores a compact record; the save-format text is only made for export."""
+
+    def forbidden(data):
+        raise AssertionError("json.dumps(..., indent=1) on add")
+
+    monkeypatch.setattr(libmod, "_dumps", forbidden)
+    lib = Library(tmp_path / "lib.db")
+    for name, model in models.items():
+        lib.add(name, model)
+    lib.add_many([(f"{name}2", model) for name, model in models.items()])
+    for name, model in models.items():
+        assert lib.get(name).to_dict() == model.to_dict()
+    monkeypatch.undo()
+    for name, model in models.items():
+        assert lib.model_text(name) == json.dumps(model.to_dict(), indent=1)
+
+
+def test_every_saved_kind_exports_its_file_byte_for_byte(tmp_path):
+    files = sorted(MODEL_FILES.glob("*.json"))
+    lib = Library(tmp_path / "lib.db")
+    lib.add_many([(f.stem, dk.load(f)) for f in files])
+    lib.export(tmp_path / "out")
+    for f in files:
+        assert lib.get(f.stem).to_dict() == dk.load(f).to_dict()
+        assert (tmp_path / "out" / f"{f.stem}@1.json").read_bytes() == f.read_bytes()
+
+
+def test_add_many_assigns_versions_like_successive_adds(tmp_path):
+    lib = Library(tmp_path / "lib.db")
+    m = reach([0.2, 0.3])
+    lib.add("a", m)
+    got = lib.add_many(
+        [
+            ("a", m),
+            ("b", m, {"tags": ["x", "y"], "object": "cup"}),
+            {"name": "a", "model": m, "version": 7, "source": "s"},
+            ("a", m),
+            ("b", m),
+        ]
+    )
+    assert got == [("a", 2), ("b", 1), ("a", 7), ("a", 8), ("b", 2)]
+    assert [e.label for e in lib.list()] == ["a@1", "a@2", "a@7", "a@8", "b@1", "b@2"]
+    assert lib.entry("b", 1).tags == ("x", "y") and lib.entry("a", 7).source == "s"
+    created = {e.created for e in lib.list() if e.label != "a@1"}
+    assert len(created) == 1  # one time for the batch
+    before = _dump(tmp_path / "lib.db")
+    with pytest.raises(InvalidInputError, match="a@8 exists"):
+        lib.add_many([("c", m), ("a", m, {"version": 8})])
+    with pytest.raises(InvalidInputError, match="c@1 exists"):
+        lib.add_many([("c", m), ("c", m, {"version": 1})])
+    with pytest.raises(InvalidInputError, match=r"items\[1\]: tags"):
+        lib.add_many([("c", m), ("c", m, {"tags": [3]})])
+    with pytest.raises(InvalidInputError, match=r"items\[0\]: unknown arguments \['colour'\]"):
+        lib.add_many([{"name": "c", "model": m, "colour": "red"}])
+    with pytest.raises(InvalidInputError, match=r"items\[0\]: must be"):
+        lib.add_many(["c"])
+    assert _dump(tmp_path / "lib.db") == before  # all or nothing
+    assert lib.add_many([]) == []
+    with lib.transaction():  # joins an open transaction
+        lib.add_many([("c", m)])
+        lib.delete("a", 1)
+    assert [e.label for e in lib.list()][:2] == ["a@2", "a@7"] and lib.entry("c").version == 1
+
+
+@settings(max_examples=15, deadline=None)
+@given(
+    st.lists(st.tuples(st.integers(-3, 3), st.integers(-3, 3)), min_size=1, max_size=12),
+    st.tuples(st.integers(-3, 3), st.integers(-3, 3)),
+    st.integers(1, 5),
+)
+def test_nearest_query_ranks_like_a_brute_force_sort(tmp_path_factory, goals, target, k):
+    lib = Library(tmp_path_factory.mktemp("lib") / "lib.db")
+    model = reach([0.3, 0.3])
+    items = []
+    for j, g in enumerate(goals):
+        m = copy.deepcopy(model)
+        m.goal = np.array(g, dtype=float) / 4
+        items.append((f"m{j:02d}", m, {"tags": ["odd" if j % 2 else "even"]}))
+    lib.add_many(items)
+    t = np.array(target) / 4
+    dist = {f"m{j:02d}": float(np.sum((np.array(g) / 4 - t) ** 2)) for j, g in enumerate(goals)}
+    expected = sorted(dist, key=lambda n: (dist[n], n))[:k]
+    assert [e.name for e in lib.query(goal=t, k=k)] == expected
+    odd = sorted((n for n in dist if int(n[1:]) % 2), key=lambda n: (dist[n], n))
+    assert [e.name for e in lib.query(goal=t, tag="odd")] == odd
+    lib.close()
 
 
 def test_skill_memories_are_stored_with_the_primitive(tmp_path):
@@ -342,6 +640,25 @@ JSON = st.recursive(
     ),
     max_leaves=30,
 )
+
+
+@settings(max_examples=150, deadline=None)
+@given(JSON)
+def test_a_record_rebuilds_the_document_and_its_text_exactly(doc):
+    """Any JSON document round-trips through a record (body + float64 BLOB) to the same
+    save-format text: floats bit for bit (NaN, infinities, -0.0, subnormals), ints, strings."""
+    codec, body, arrays = libmod._encode(doc)
+    assert codec == "record"
+    back = libmod._decode_record(body, arrays, "doc")
+    assert json.dumps(back, indent=1) == json.dumps(doc, indent=1)
+    assert libmod._encode(back) == (codec, body, arrays)
+    assert libmod._decode_record(body, arrays, "doc") == back or "NaN" in json.dumps(doc)
+
+
+def test_documents_a_record_cannot_describe_are_stored_as_text():
+    assert libmod._encode({1: [0.5]}) == ("text", '{\n "1": [\n  0.5\n ]\n}', None)
+    with pytest.raises(InvalidInputError, match="not a JSON document"):
+        libmod._encode({"x": object()})
 
 
 @settings(max_examples=150, deadline=None)

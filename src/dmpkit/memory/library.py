@@ -8,18 +8,25 @@ opened through the standard library's :mod:`sqlite3`:
 * write-ahead logging (``journal_mode=WAL``) so that readers never block a writer;
 * every change is one ``BEGIN IMMEDIATE`` transaction, with a busy timeout and a bounded number
   of retries when another process holds the write lock, so concurrent writers lose nothing;
-* each model is stored as the JSON text :func:`dmpkit.io.save` writes (``json.dumps(
-  model.to_dict(), indent=1)``) together with its SHA-256, so a truncated or hand-edited row is
-  detected on load and reported by name (:class:`~dmpkit.errors.ModelFormatError`) while every
-  other entry loads;
-* the schema is versioned (table ``schema_version``) and older files are migrated in place by
-  the functions in :data:`MIGRATIONS`; a file that is not a dmpkit library (another SQLite
-  database, a text file, a newer schema) is refused and left untouched.
+  :meth:`Library.add_many` (or :meth:`Library.transaction`) stores many models in one;
+* each model is stored as a compact *record* of its ``to_dict()`` document (schema 3): the
+  document's structure as compact JSON with every float taken out (``body``), and the floats,
+  in the order the body lists them, as one BLOB of little-endian float64 (``arrays``); with
+  their SHA-256, so a truncated or hand-edited row is detected on load and reported by name
+  (:class:`~dmpkit.errors.ModelFormatError`) while every other entry loads. Floats round-trip
+  bit for bit, so :meth:`Library.export` writes exactly the bytes :func:`dmpkit.io.save`
+  writes (``json.dumps(model.to_dict(), indent=1)``), which the library never computes on
+  :meth:`Library.add`;
+* the schema is versioned (table ``schema_version``) and older files are migrated on open by
+  the functions in :data:`MIGRATIONS`, in one transaction and after a backup copy of the file
+  (``<file>.schema<N>.bak``); a file that is not a dmpkit library (another SQLite database, a
+  text file, a newer schema) is refused and left untouched.
 
 Example
 -------
 >>> lib = Library("motions.db")                                   # doctest: +SKIP
 >>> lib.add("reach", dmp, tags=["reach", "table"], object="cup")   # doctest: +SKIP
+>>> lib.add_many([("a", dmp_a), ("b", dmp_b, {"tags": ["x"]})])   # doctest: +SKIP
 >>> lib.get("reach").rollout(goal=[0.4, 0.1])                     # doctest: +SKIP
 >>> [e.name for e in lib.query(tag="table")]                       # doctest: +SKIP
 """
@@ -28,13 +35,16 @@ from __future__ import annotations
 
 import datetime as _dt
 import hashlib
+import importlib
+import itertools
 import json
 import math
 import os
 import random
 import sqlite3
+import struct
 import time
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -53,50 +63,329 @@ __all__ = [
 #: value of the ``application`` key in the ``dmpkit_library`` table
 APPLICATION = "dmpkit.library"
 #: schema this module writes; older files are migrated on open
-SCHEMA_VERSION = 2
+SCHEMA_VERSION = 3
 #: format name of the manifest written by :meth:`Library.export`
 EXPORT_FORMAT = "dmpkit.library_export"
 #: SQLite's ``PRAGMA application_id`` for dmpkit libraries ("DMPK")
 APPLICATION_ID = 0x444D504B
 
 _SQLITE_MAGIC = b"SQLite format 3\x00"
+#: the two ways a model row is stored (column ``codec``)
+RECORD, TEXT = "record", "text"
 
 
-# -- model <-> text: the one place that knows how dmpkit serializes models -------------------
-def _model_codec(model=None, text=None, where="model"):
-    """Model to stored text, or stored text to model (exactly one of ``model``, ``text``).
+# -- model <-> stored record: the one place that knows how dmpkit serializes models -----------
+#
+# A record is the model's ``to_dict()`` document split in two:
+#
+# * ``body``: compact JSON ``{"dtype": "<f8", "floats": [[path, shape], ...], "doc": doc}``
+#   where ``doc`` is the document with ``null`` in place of every float and of every
+#   non-empty, rectangular (nested) list of floats, and ``floats`` gives the path of each
+#   (keys and list indices from the root) and its shape (``[]`` for a scalar);
+# * ``arrays``: those floats, in the order of ``floats`` and C order within each, as
+#   little-endian IEEE float64 (``struct`` ``'<d'``).
+#
+# The body depends only on the document's structure (keys, strings, integers, shapes), never on
+# a float value, so all models of one kind and size share one body: it is built once per
+# structure and cached, and adding a model costs a walk of its document, one struct.pack and a
+# SHA-256, instead of formatting every float as decimal text (what makes json.dumps slow).
+# Float64 bytes round-trip exactly (NaN, infinities and -0.0 included), and integers, strings
+# and the key order are kept by the JSON body, so the rebuilt document is equal to the one
+# stored and json.dumps of it gives the save-format text byte for byte. A document the record
+# cannot describe (a non-string key, an unusual type) is stored as its text (codec "text").
+class _Fallback(Exception):
+    pass
 
-    The text is what :func:`dmpkit.io.save` writes, without its final newline:
-    ``json.dumps(model.to_dict(), indent=1)``. Loading dispatches on the ``format`` field to
-    the io module's loader functions (adapt here when io becomes a registry of kinds).
+
+_FLOAT_ONLY = {float}
+_LIST_ONLY = {list}
+_BODIES: dict = {}  # structure signature -> body text
+_PLANS: dict = {}  # body text -> (decoding plan, number of floats)
+_STRUCTS: dict = {}  # n -> struct.Struct("<nd")
+
+
+def _float_struct(n: int) -> struct.Struct:
+    s = _STRUCTS.get(n)
+    if s is None:
+        if len(_STRUCTS) >= 256:
+            _STRUCTS.clear()
+        s = _STRUCTS[n] = struct.Struct(f"<{n}d")
+    return s
+
+
+def _structure(o, values: list):
+    """The structure of document ``o`` as a hashable signature; appends its floats to
+    ``values`` in document order. Raises _Fallback for what a record cannot describe.
+
+    Signatures: ``"f"`` a float; ``("a", n[, m])`` a row (matrix) of floats; ``("d", key1,
+    sig1, key2, sig2, ...)`` an object; ``("l", sig1, ...)`` a list; ``("s", text)``,
+    ``("i", n)``, True, False, None. Leaves of objects are handled inline (no call per leaf).
     """
-    from .. import io
+    t = type(o)
+    if t is dict:
+        items = ["d"]
+        for k, v in o.items():
+            if type(k) is not str:
+                raise _Fallback
+            tv = type(v)
+            if tv is float:
+                values.append(v)
+                items += (k, "f")
+            elif tv is str:
+                items += (k, ("s", v))
+            elif tv is int:
+                items += (k, ("i", v))
+            else:
+                items += (k, _structure(v, values))
+        return tuple(items)
+    if t is list or t is tuple:
+        if o:
+            kinds = set(map(type, o))
+            if kinds == _FLOAT_ONLY:  # a row of floats
+                values.extend(o)
+                return ("a", len(o))
+            if kinds == _LIST_ONLY and len(set(map(len, o))) == 1 and o[0]:  # a matrix?
+                flat = _chain(o)
+                if set(map(type, flat)) == _FLOAT_ONLY:
+                    values.extend(_chain(o))
+                    return ("a", len(o), len(o[0]))
+        return ("l", *[_structure(v, values) for v in o])
+    if t is float:
+        values.append(o)
+        return "f"
+    if t is str:
+        return ("s", o)
+    if t is int:
+        return ("i", o)
+    if o is True or o is False or o is None:
+        return o
+    if isinstance(o, float):  # a subclass (numpy.float64): json writes float.__repr__
+        values.append(float(o))
+        return "f"
+    raise _Fallback
 
-    if model is not None:
-        to_dict = getattr(model, "to_dict", None)
-        if to_dict is None:
-            raise InvalidInputError(
-                f"{where} must be a dmpkit model with to_dict(), got {type(model).__name__}"
-            )
-        data = to_dict()
-        return _dumps(data), data
+
+_chain = itertools.chain.from_iterable
+
+
+def _body_of(sig) -> str:
+    """The record body (compact JSON) of a structure signature."""
+    floats: list = []
+
+    def skeleton(s, path):
+        if s == "f":
+            floats.append([path, []])
+            return None
+        if s is True or s is False or s is None:
+            return s
+        tag = s[0]
+        if tag == "a":
+            floats.append([path, list(s[1:])])
+            return None
+        if tag == "d":
+            return {k: skeleton(v, [*path, k]) for k, v in zip(s[1::2], s[2::2], strict=True)}
+        if tag == "l":
+            return [skeleton(v, [*path, i]) for i, v in enumerate(s[1:])]
+        return s[1]  # "s", "i": the value itself
+
+    doc = skeleton(sig, [])
+    return json.dumps({"dtype": "<f8", "floats": floats, "doc": doc}, separators=(",", ":"))
+
+
+def _encode(data) -> tuple[str, str, bytes | None]:
+    """``(codec, body, arrays)`` of a ``to_dict()`` document."""
+    values: list = []
     try:
-        data = json.loads(text, parse_constant=io._reject_constant)
+        sig = _structure(data, values)
+        body = _BODIES.get(sig)
+    except _Fallback:
+        return TEXT, _text_of(data), None
+    if body is None:
+        body = _body_of(sig)
+        if len(_BODIES) >= 512:
+            _BODIES.clear()
+        _BODIES[sig] = body
+    return RECORD, body, _float_struct(len(values)).pack(*values)
+
+
+def _text_of(data) -> str:
+    try:
+        return _dumps(data)
+    except (TypeError, ValueError) as exc:
+        raise InvalidInputError(f"model.to_dict() is not a JSON document: {exc}") from None
+
+
+def _plan_of(body: str):
+    """``(plan, n_floats)`` to rebuild documents from a record body (cached per body)."""
+    hit = _PLANS.get(body)
+    if hit is not None:
+        return hit
+    meta = json.loads(body, parse_constant=_reject_constant)
+    if not isinstance(meta, dict) or meta.get("dtype") != "<f8" or "doc" not in meta:
+        raise ValueError("record body lacks dtype '<f8' or doc")
+    spans, offset = {}, 0
+    for item in meta.get("floats"):
+        path, shape = item
+        if not isinstance(path, list) or not all(
+            type(p) is str or (type(p) is int and p >= 0) for p in path
+        ):
+            raise ValueError(f"bad path {path!r}")
+        if not isinstance(shape, list) or len(shape) > 32:
+            raise ValueError(f"bad shape {shape!r}")
+        n = 1
+        for d in shape:
+            if type(d) is not int or d < 0:
+                raise ValueError(f"bad shape {shape!r}")
+            n *= d
+        key = tuple(path)
+        if key in spans:
+            raise ValueError(f"path {path!r} listed twice")
+        spans[key] = (offset, tuple(shape))
+        offset += n
+
+    used = []
+
+    def compile_(o, path):
+        key = tuple(path)
+        if key in spans:
+            if o is not None:
+                raise ValueError(f"path {path!r} holds a value, not null")
+            used.append(key)
+            off, shape = spans[key]
+            return ("f", off) if not shape else ("a", off, shape)
+        if type(o) is dict:
+            return ("d", [(k, compile_(v, [*path, k])) for k, v in o.items()])
+        if type(o) is list:
+            return ("l", [compile_(v, [*path, i]) for i, v in enumerate(o)])
+        return ("c", o)
+
+    plan = compile_(meta["doc"], [])
+    if len(used) != len(spans):
+        raise ValueError("a float path is not in the document")
+    if len(_PLANS) >= 512:
+        _PLANS.clear()
+    _PLANS[body] = hit = (plan, offset)
+    return hit
+
+
+def _build(node, values):
+    tag = node[0]
+    if tag == "d":
+        return {k: _build(v, values) for k, v in node[1]}
+    if tag == "a":
+        return _nested(values, node[1], node[2])
+    if tag == "f":
+        return values[node[1]]
+    if tag == "l":
+        return [_build(v, values) for v in node[1]]
+    return node[1]
+
+
+def _nested(values, off, shape):
+    if len(shape) == 1:
+        return list(values[off : off + shape[0]])
+    if len(shape) == 2:
+        n, m = shape
+        return [list(values[off + i * m : off + (i + 1) * m]) for i in range(n)]
+    step = math.prod(shape[1:])
+    return [_nested(values, off + i * step, shape[1:]) for i in range(shape[0])]
+
+
+def _decode_record(body, arrays, where):
+    """The ``to_dict()`` document of a record."""
+    if not isinstance(body, str):
+        raise ModelFormatError(f"{where} holds no model record")
+    try:
+        plan, n = _plan_of(body)
+    except ModelFormatError:
+        raise ModelFormatError(f"{where} holds NaN or an infinity in its record body") from None
+    except (ValueError, TypeError, KeyError, RecursionError) as exc:
+        raise ModelFormatError(f"{where} has a damaged record body: {exc}") from None
+    if n == 0 and arrays is None:
+        arrays = b""
+    if not isinstance(arrays, bytes):
+        raise ModelFormatError(f"{where} holds no float BLOB")
+    if len(arrays) != 8 * n:
+        raise ModelFormatError(
+            f"{where} has a damaged float BLOB: {len(arrays)} bytes where its record "
+            f"describes {n} float64 ({8 * n} bytes)"
+        )
+    return _build(plan, _float_struct(n).unpack(arrays))
+
+
+def _decode_text(text, where):
+    if not isinstance(text, str):
+        raise ModelFormatError(f"{where} holds no model text")
+    try:
+        return json.loads(text, parse_constant=_reject_constant)
     except json.JSONDecodeError as exc:
         raise ModelFormatError(f"{where} is not valid JSON: {exc}") from None
     except RecursionError:
         raise ModelFormatError(f"{where} is nested too deeply") from None
+
+
+def _reject_constant(name):
+    raise ModelFormatError(f"the model holds {name}, which is not a finite number")
+
+
+def _from_dict(data, where):
+    """The model of a ``to_dict()`` document, of any kind registered in
+    :mod:`dmpkit.modelformat` (the learning kinds are registered on first need)."""
+    from .. import modelformat as mf
+
     fmt = data.get("format") if isinstance(data, dict) else None
+    if isinstance(fmt, str) and fmt.startswith("dmpkit.learning.") and fmt not in mf.kinds():
+        try:  # a sibling subpackage, looked up by name (docs/architecture.md)
+            importlib.import_module("dmpkit.learning")
+        except ImportError as exc:
+            raise ModelFormatError(f"{where} is a {fmt!r}, which needs {exc}") from None
     try:
-        if fmt == io.RHYTHMIC_FORMAT:
-            return io.rhythmic_from_dict(data)
-        if fmt == io.MANIFOLD_FORMAT:
-            return io.manifold_from_dict(data)
-        return io.dmp_from_dict(data)
-    except ModelFormatError as exc:
-        raise ModelFormatError(f"{where}: {exc}") from None
+        return mf.from_dict(data)
+    except (ModelFormatError, InvalidInputError, TypeError, ValueError, KeyError, IndexError) as e:
+        raise ModelFormatError(f"{where}: {e}") from None
 
 
+def _model_record(model, where="model"):
+    """``(codec, body, arrays, sha256)`` to store ``model``."""
+    to_dict = getattr(model, "to_dict", None)
+    if to_dict is None:
+        raise InvalidInputError(
+            f"{where} must be a dmpkit model with to_dict(), got {type(model).__name__}"
+        )
+    codec, body, arrays = _encode(to_dict())
+    return codec, body, arrays, _row_digest(codec, body, arrays)
+
+
+def _row_digest(codec, body, arrays) -> str:
+    """SHA-256 of what a row stores: the text (codec text), or body and BLOB (record)."""
+    if codec == RECORD:
+        h = hashlib.sha256(body.encode("utf-8"))
+        h.update(arrays)
+        return h.hexdigest()
+    return _digest(body)
+
+
+def _vector_blob(value) -> bytes | None:
+    """A start/goal as flattened little-endian float64 bytes (None stays None)."""
+    import numpy as np
+
+    if value is None:
+        return None
+    try:
+        return np.asarray(value, dtype="<f8").tobytes()
+    except (TypeError, ValueError):  # not a vector of numbers: no start/goal to query by
+        return None
+
+
+def _vector(blob) -> tuple[float, ...] | None:
+    """A stored start/goal; a damaged one reads as absent (the entry still lists, and the
+    model itself is checked when loaded)."""
+    if type(blob) is not bytes or len(blob) % 8:
+        return None
+    return _float_struct(len(blob) // 8).unpack(blob)
+
+
+# -- the save-format text (for export and model_text; never computed by add) -----------------
 def _dumps(data) -> str:
     """Exactly ``json.dumps(data, indent=1)``, several times faster for model dictionaries.
 
@@ -123,13 +412,8 @@ def _dumps(data) -> str:
     return template % tuple(values)
 
 
-class _Fallback(Exception):
-    pass
-
-
 _TEMPLATES: dict = {}
 _ESCAPE = json.encoder.encode_basestring_ascii
-_FLOAT_ONLY = {float}
 
 
 def _signature(o, values):
@@ -201,18 +485,8 @@ def _layout(sig, level) -> str:
     return "{" + inner + body + close + "}"
 
 
-def _endpoints(model) -> tuple[list[float] | None, list[float] | None]:
-    """Start and goal of ``model`` as flat lists of floats (None for models without them)."""
-    import numpy as np
-
-    out = []
-    for key in ("start", "goal"):
-        value = getattr(model, key, None)
-        out.append(None if value is None else np.asarray(value, dtype=float).ravel().tolist())
-    return out[0], out[1]
-
-
 # -- schema and migrations -------------------------------------------------------------------
+#: schema 1, the first file layout (still read: such files are migrated on open)
 _SCHEMA_V1 = """
 CREATE TABLE dmpkit_library (key TEXT PRIMARY KEY, value TEXT NOT NULL);
 CREATE TABLE schema_version (version INTEGER PRIMARY KEY, applied TEXT NOT NULL);
@@ -237,6 +511,54 @@ CREATE TABLE tags (
 ) WITHOUT ROWID;
 """
 
+#: the primitives table of schema 3 (``{table}``: its name)
+_PRIMITIVES_V3 = """
+CREATE TABLE {table} (
+    id INTEGER PRIMARY KEY,
+    name TEXT NOT NULL,
+    version INTEGER NOT NULL,
+    kind TEXT NOT NULL,
+    object TEXT,
+    frame TEXT,
+    created TEXT NOT NULL,
+    source TEXT,
+    start BLOB,
+    goal BLOB,
+    codec TEXT NOT NULL,
+    body TEXT NOT NULL,
+    arrays BLOB,
+    sha256 TEXT NOT NULL,
+    UNIQUE (name, version)
+)"""
+
+_SKILLS = """
+CREATE TABLE skills (
+    primitive INTEGER NOT NULL REFERENCES primitives(id) ON DELETE CASCADE,
+    name TEXT NOT NULL,
+    memory TEXT NOT NULL,
+    sha256 TEXT NOT NULL,
+    PRIMARY KEY (primitive, name)
+)"""
+
+#: what a new file is created with (the same tables a migrated file ends with)
+_SCHEMA_V3 = [
+    "CREATE TABLE dmpkit_library (key TEXT PRIMARY KEY, value TEXT NOT NULL)",
+    "CREATE TABLE schema_version (version INTEGER PRIMARY KEY, applied TEXT NOT NULL)",
+    _PRIMITIVES_V3.format(table="primitives"),
+    """CREATE TABLE tags (
+    primitive INTEGER NOT NULL REFERENCES primitives(id) ON DELETE CASCADE,
+    tag TEXT NOT NULL,
+    PRIMARY KEY (tag, primitive)
+) WITHOUT ROWID""",
+    "CREATE INDEX tags_primitive ON tags(primitive)",
+    _SKILLS,
+]
+
+_COLUMNS = (
+    "id, name, version, kind, object, frame, created, source, start, goal, codec, body, "
+    "arrays, sha256"
+)
+
 
 def _migrate_1_to_2(conn: sqlite3.Connection) -> None:
     """Schema 2: a SHA-256 of every model text, and the skill memories table."""
@@ -245,21 +567,82 @@ def _migrate_1_to_2(conn: sqlite3.Connection) -> None:
     conn.executemany(
         "UPDATE primitives SET sha256 = ? WHERE id = ?", [(_digest(m), i) for i, m in rows]
     )
-    conn.execute(
-        """CREATE TABLE skills (
-            primitive INTEGER NOT NULL REFERENCES primitives(id) ON DELETE CASCADE,
-            name TEXT NOT NULL,
-            memory TEXT NOT NULL,
-            sha256 TEXT NOT NULL,
-            PRIMARY KEY (primitive, name)
-        )"""
-    )
+    conn.execute(_SKILLS)
     conn.execute("CREATE INDEX tags_primitive ON tags(primitive)")
+
+
+def _migrate_2_to_3(conn: sqlite3.Connection) -> None:
+    """Schema 3: models as compact records (body + float64 BLOB), start/goal as float64 BLOBs.
+
+    The table is rebuilt (SQLite's documented procedure: new table, copy, drop, rename; the
+    caller has switched foreign keys off so that dropping the old table does not cascade to
+    tags and skills, and checks them afterwards). Row ids are kept, so tags and skill memories
+    stay attached. A model text becomes a record only if it is exactly the save-format text of
+    its document and matches its SHA-256; any other text (damaged, edited, or imported from a
+    file laid out by hand) is kept verbatim with its digest (codec ``text``), so nothing is
+    lost, a damaged row is still reported by name, and export still writes its bytes.
+    """
+    conn.execute(_PRIMITIVES_V3.format(table="primitives_v3"))
+    old = conn.execute(
+        "SELECT id, name, version, kind, object, frame, created, source, start, goal, model, "
+        "sha256 FROM primitives"
+    ).fetchall()
+    rows = [_migrated_row(*r) for r in old]
+    conn.executemany(
+        f"INSERT INTO primitives_v3 ({_COLUMNS}) VALUES (?,?,?,?,?,?,?,?,?,?,?,?,?,?)", rows
+    )
+    conn.execute("DROP TABLE primitives")
+    conn.execute("ALTER TABLE primitives_v3 RENAME TO primitives")
+
+
+def _migrated_row(pid, name, version, kind, obj, frame, created, source, start, goal, text, digest):
+    """A schema-2 row as a schema-3 row (see :func:`_migrate_2_to_3`)."""
+    if digest is None:
+        digest = _digest(text) if isinstance(text, str) else ""
+    codec, body, arrays = TEXT, text, None
+    if isinstance(text, str) and _digest(text) == digest:
+        try:
+            data = json.loads(text, parse_constant=_reject_constant)
+        except (ValueError, RecursionError, ModelFormatError):
+            data = None
+        if isinstance(data, dict) and _dumps(data) == text:
+            codec, body, arrays = _encode(data)
+            if codec == RECORD:
+                digest = _row_digest(codec, body, arrays)
+            else:
+                body = text
+    vectors = [_vector_blob(_floats(v)) for v in (start, goal)]
+    return (
+        pid,
+        name,
+        version,
+        kind,
+        obj,
+        frame,
+        created,
+        source,
+        *vectors,
+        codec,
+        body,
+        arrays,
+        digest,
+    )
 
 
 #: ``{from_version: function(connection)}``: each brings the schema to ``from_version + 1``
 #: inside the opening transaction
-MIGRATIONS = {1: _migrate_1_to_2}
+MIGRATIONS = {1: _migrate_1_to_2, 2: _migrate_2_to_3}
+
+
+def _floats(text):
+    """A schema-2 start/goal (JSON text); a damaged one reads as absent."""
+    if text is None:
+        return None
+    try:
+        values = json.loads(text)
+        return tuple(float(v) for v in values)
+    except (json.JSONDecodeError, TypeError, ValueError):
+        return None
 
 
 def _digest(text: str) -> str:
@@ -290,6 +673,18 @@ class Entry:
     def label(self) -> str:
         """``name@version``, how errors and the command line name an entry."""
         return f"{self.name}@{self.version}"
+
+
+_ENTRY_FIELDS = tuple(Entry.__dataclass_fields__)
+_new_entry = object.__new__
+
+
+def _entry(values: tuple) -> Entry:
+    """An Entry from its field values in declaration order, without the frozen dataclass's
+    per-field ``object.__setattr__`` (listing thousands of entries is dominated by it)."""
+    e = _new_entry(Entry)
+    e.__dict__.update(zip(_ENTRY_FIELDS, values, strict=True))
+    return e
 
 
 @dataclass
@@ -327,6 +722,59 @@ def _version(version) -> int | None:
     return version
 
 
+_ADD_KEYS = frozenset(
+    ("name", "model", "tags", "object", "frame", "source", "version", "created", "skills")
+)
+
+
+class _Pending:
+    """One model ready to insert: its validated metadata and encoded record."""
+
+    __slots__ = (
+        "name",
+        "kind",
+        "object",
+        "frame",
+        "created",
+        "source",
+        "start",
+        "goal",
+        "record",
+        "tags",
+        "version",
+        "skills",
+    )
+
+    def __init__(
+        self,
+        *,
+        name,
+        model,
+        tags=None,
+        object=None,
+        frame=None,
+        source=None,
+        version=None,
+        created=None,
+        skills=None,
+        kind=None,
+        record=None,
+        skill_texts=None,
+    ):
+        self.name = _text(name, "name", optional=False)
+        self.record = _model_record(model) if record is None else record
+        self.kind = type(model).__name__ if kind is None else _text(kind, "kind")
+        self.object = _text(object, "object")
+        self.frame = _text(frame, "frame")
+        self.source = _text(source, "source")
+        self.created = _now() if created is None else _text(created, "created")
+        self.start = _vector_blob(getattr(model, "start", None))
+        self.goal = _vector_blob(getattr(model, "goal", None))
+        self.tags = _tags(tags)
+        self.version = _version(version)
+        self.skills = _skill_rows(skills) if skill_texts is None else list(skill_texts.items())
+
+
 class Library:
     """A motion library in one SQLite file.
 
@@ -335,7 +783,9 @@ class Library:
     path : str or Path
         The database file; created (with its folder) if it does not exist. An existing file
         must be a dmpkit library: anything else raises :class:`ModelFormatError` and is not
-        modified.
+        modified. A library of an older schema is migrated in one transaction, after a copy of
+        it is written beside it (``<file>.schema<N>.bak``, see :attr:`backup_path`); if the
+        migration fails the file is left as it was and ModelFormatError says why.
     timeout : float, default 30
         Seconds a statement waits for another writer's lock (SQLite's busy timeout).
     retries : int, default 8
@@ -343,6 +793,11 @@ class Library:
         the database busy or locked after ``timeout``.
     readonly : bool, default False
         Open without write access (no migration; the file must exist).
+
+    Attributes
+    ----------
+    backup_path : Path or None
+        The copy of the file taken before this opening migrated it (None if it did not).
     """
 
     def __init__(self, path, *, timeout: float = 30.0, retries: int = 8, readonly=False):
@@ -352,6 +807,7 @@ class Library:
         if isinstance(retries, bool) or not isinstance(retries, int) or retries < 0:
             raise InvalidInputError(f"retries must be a non-negative integer, got {retries!r}")
         self.timeout, self.retries, self.readonly = float(timeout), retries, bool(readonly)
+        self.backup_path: Path | None = None
         self._depth = 0
         self._check_file()
         exists = self.path.exists() and self.path.stat().st_size > 0
@@ -365,11 +821,18 @@ class Library:
         self._conn = sqlite3.connect(
             uri, uri=True, timeout=self.timeout, isolation_level=None, check_same_thread=False
         )
-        self._conn.execute("PRAGMA foreign_keys = ON")
-        if not readonly:
-            self._retry(lambda: self._conn.execute("PRAGMA journal_mode = WAL"))
-            self._conn.execute("PRAGMA synchronous = NORMAL")
-            self._open_schema()
+        try:
+            self._conn.execute("PRAGMA foreign_keys = ON")
+            if not readonly:
+                self._retry(lambda: self._conn.execute("PRAGMA journal_mode = WAL"))
+                self._conn.execute("PRAGMA synchronous = NORMAL")
+                # a bulk add_many writes ~1.4 kB a model: a 32 MiB page cache (used only as
+                # needed) keeps SQLite from spilling pages mid-transaction (~20 % faster)
+                self._conn.execute("PRAGMA cache_size = -32768")
+                self._open_schema()
+        except BaseException:
+            self._conn.close()
+            raise
 
     # -- opening ---------------------------------------------------------------------------
     def _check_file(self):
@@ -415,23 +878,76 @@ class Library:
                 f"{name!r} has schema version {version}; open it writable once to migrate"
             )
 
+    def _stored_version(self) -> int | None:
+        """The file's schema version (None for a file without tables yet)."""
+        conn = self._conn
+        if not conn.execute("SELECT 1 FROM sqlite_master WHERE name = 'schema_version'").fetchone():
+            return None
+        return conn.execute("SELECT max(version) FROM schema_version").fetchone()[0]
+
     def _open_schema(self):
-        def create_or_migrate(conn):
-            tables = {r[0] for r in conn.execute("SELECT name FROM sqlite_master")}
-            if "schema_version" not in tables:
-                for statement in _SCHEMA_V1.split(";"):
-                    if statement.strip():
-                        conn.execute(statement)
-                conn.execute("INSERT INTO dmpkit_library VALUES ('application', ?)", (APPLICATION,))
-                conn.execute("INSERT INTO schema_version VALUES (1, ?)", (_now(),))
-                conn.execute(f"PRAGMA application_id = {APPLICATION_ID}")
-            version = conn.execute("SELECT max(version) FROM schema_version").fetchone()[0]
+        version = self._retry(self._stored_version)
+        if version is not None and version >= SCHEMA_VERSION:
+            return
+        # a migration rebuilds the primitives table: with foreign keys on, dropping the old
+        # table would delete every tag and skill memory (ON DELETE CASCADE). The pragma is a
+        # no-op inside a transaction, so it is set around it; the keys are checked at the end.
+        self._conn.execute("PRAGMA foreign_keys = OFF")
+        try:
+            self._write(self._create_or_migrate)
+        finally:
+            self._conn.execute("PRAGMA foreign_keys = ON")
+
+    def _create_or_migrate(self, conn):
+        version = self._stored_version()  # again, now under the write lock
+        if version is None:
+            for statement in _SCHEMA_V3:
+                conn.execute(statement)
+            conn.execute("INSERT INTO dmpkit_library VALUES ('application', ?)", (APPLICATION,))
+            conn.execute("INSERT INTO schema_version VALUES (?, ?)", (SCHEMA_VERSION, _now()))
+            conn.execute(f"PRAGMA application_id = {APPLICATION_ID}")
+            return
+        if version >= SCHEMA_VERSION:
+            return  # another process migrated it meanwhile
+        first = version
+        if conn.execute("SELECT 1 FROM primitives LIMIT 1").fetchone():
+            self.backup_path = self._backup(version)
+        try:
             while version < SCHEMA_VERSION:
                 MIGRATIONS[version](conn)
                 version += 1
                 conn.execute("INSERT INTO schema_version VALUES (?, ?)", (version, _now()))
+            broken = conn.execute("PRAGMA foreign_key_check").fetchall()
+            if broken:
+                raise ModelFormatError(f"{len(broken)} rows lost their primitive: {broken[:3]}")
+        except sqlite3.OperationalError as exc:
+            if "locked" in str(exc).lower() or "busy" in str(exc).lower():
+                raise  # retried by _write
+            raise self._migration_failed(first, exc) from exc
+        except Exception as exc:
+            raise self._migration_failed(first, exc) from exc
 
-        self._write(create_or_migrate)
+    def _migration_failed(self, version, exc) -> ModelFormatError:
+        kept = f"; a copy is in {str(self.backup_path)!r}" if self.backup_path else ""
+        return ModelFormatError(
+            f"{str(self.path)!r}: migrating schema {version} to {SCHEMA_VERSION} failed "
+            f"({type(exc).__name__}: {exc}); the file is left at schema {version}{kept}"
+        )
+
+    def _backup(self, version) -> Path:
+        """Copy the file (as committed; we hold the write lock) to ``<file>.schema<N>.bak``."""
+        target, k = Path(f"{self.path}.schema{version}.bak"), 1
+        while target.exists():
+            k += 1
+            target = Path(f"{self.path}.schema{version}.{k}.bak")
+        source = sqlite3.connect(
+            f"file:{self.path.resolve()}?mode=ro", uri=True, timeout=self.timeout
+        )
+        try:
+            source.execute("VACUUM INTO ?", (str(target),))
+        finally:
+            source.close()
+        return target
 
     @property
     def schema_version(self) -> int:
@@ -483,13 +999,15 @@ class Library:
         return self._retry(once)
 
     def transaction(self):
-        """Group many changes into one transaction (much faster for bulk additions)::
+        """Group many changes into one transaction::
 
             with lib.transaction():
                 for name, model in models.items():
                     lib.add(name, model)
+                lib.delete("old")
 
-        Changes are committed together at the end, or rolled back on an exception.
+        Changes are committed together at the end, or rolled back on an exception. For
+        additions alone :meth:`add_many` is simpler and faster (one statement for all rows).
         """
         return _Transaction(self)
 
@@ -527,64 +1045,121 @@ class Library:
         skills : dict of str to SkillMemory, optional
             Skill memories stored with the primitive.
         """
-        _text(name, "name", optional=False)
-        text, _ = _model_codec(model=model)
-        start, goal = _endpoints(model)
-        row = (
-            name,
-            type(model).__name__,
-            _text(object, "object"),
-            _text(frame, "frame"),
-            created or _now(),
-            _text(source, "source"),
-            None if start is None else json.dumps(start),
-            None if goal is None else json.dumps(goal),
-            text,
-            _digest(text),
-        )
-        return self._insert(row, _tags(tags), _version(version), _skill_rows(skills))
-
-    def _insert(self, row, tags, version, skill_rows):
-        name = row[0]
-
-        def insert(conn):
-            v = version
-            if v is None:
-                v = conn.execute(
-                    "SELECT coalesce(max(version), 0) + 1 FROM primitives WHERE name = ?", (name,)
-                ).fetchone()[0]
-            try:
-                cur = conn.execute(
-                    "INSERT INTO primitives (name, version, kind, object, frame, created, "
-                    "source, start, goal, model, sha256) VALUES (?,?,?,?,?,?,?,?,?,?,?)",
-                    (row[0], v) + row[1:],
-                )
-            except sqlite3.IntegrityError:
-                raise InvalidInputError(f"library entry {name}@{v} exists already") from None
-            pid = cur.lastrowid
-            if tags:
-                conn.executemany("INSERT INTO tags VALUES (?, ?)", [(pid, t) for t in tags])
-            if skill_rows:
-                conn.executemany(
-                    "INSERT INTO skills VALUES (?, ?, ?, ?)",
-                    [(pid, s, text, _digest(text)) for s, text in skill_rows],
-                )
-            return v
-
-        v = self._write(insert)
-        return Entry(
+        pending = _Pending(
             name=name,
-            version=v,
-            kind=row[1],
+            model=model,
             tags=tags,
-            object=row[2],
-            frame=row[3],
-            created=row[4],
-            source=row[5],
-            start=_floats(row[6]),
-            goal=_floats(row[7]),
-            skills=tuple(s for s, _ in skill_rows),
+            object=object,
+            frame=frame,
+            source=source,
+            version=version,
+            created=created,
+            skills=skills,
         )
+        return self._insert([pending])[0]
+
+    def add_many(self, items) -> list[tuple[str, int]]:
+        """Store many models in one transaction; returns their ``(name, version)`` in order.
+
+        Parameters
+        ----------
+        items : iterable
+            Each ``(name, model)``, ``(name, model, options)`` with ``options`` a dict of
+            :meth:`add`'s keyword arguments, or a dict with ``name``, ``model`` and those
+            arguments. Versions are assigned in order, as by successive :meth:`add` calls;
+            ``created`` defaults to one time for the whole batch.
+
+        All are stored, or (on any error, which names the item) none. This is the fast way to
+        fill a library: one ``INSERT`` statement for all rows, one commit.
+        """
+        now, pending = _now(), []
+        for j, item in enumerate(items):
+            try:
+                kwargs = _add_arguments(item)
+                if kwargs.get("created") is None:
+                    kwargs["created"] = now
+                pending.append(_Pending(**kwargs))
+            except InvalidInputError as exc:
+                raise InvalidInputError(f"items[{j}]: {exc}") from None
+        versions = self._write(lambda conn: self._insert_rows(conn, pending))
+        return [(p.name, v) for p, v in zip(pending, versions, strict=True)]
+
+    def _insert(self, pending: list[_Pending]) -> list[Entry]:
+        """Insert and return the entries (for add and import)."""
+        versions = self._write(lambda conn: self._insert_rows(conn, pending))
+        return [
+            _entry(
+                (
+                    p.name,
+                    v,
+                    p.kind,
+                    tuple(sorted(p.tags)),
+                    p.object,
+                    p.frame,
+                    p.created,
+                    p.source,
+                    _vector(p.start),
+                    _vector(p.goal),
+                    tuple(sorted(s for s, _ in p.skills)),
+                )
+            )
+            for p, v in zip(pending, versions, strict=True)
+        ]
+
+    @staticmethod
+    def _insert_rows(conn, pending: list[_Pending]) -> list[int]:
+        """Insert ``pending`` (inside the caller's transaction); returns their versions.
+
+        Row ids are assigned here (the write lock is held), so that all rows, tags and
+        skill memories go in with one ``executemany`` each.
+        """
+        if not pending:
+            return []
+        (next_id,) = conn.execute("SELECT coalesce(max(id), 0) + 1 FROM primitives").fetchone()
+        newest = _newest_versions(conn, {p.name for p in pending})
+        rows, tag_rows, skill_rows, versions, seen = [], [], [], [], set()
+        for p in pending:
+            v = p.version
+            if v is None:
+                v = newest.get(p.name, 0) + 1
+            elif (p.name, v) in seen or conn.execute(
+                "SELECT 1 FROM primitives WHERE name = ? AND version = ?", (p.name, v)
+            ).fetchone():
+                raise InvalidInputError(f"library entry {p.name}@{v} exists already")
+            seen.add((p.name, v))
+            if v > newest.get(p.name, 0):
+                newest[p.name] = v
+            pid, next_id = next_id, next_id + 1
+            rows.append(
+                (
+                    pid,
+                    p.name,
+                    v,
+                    p.kind,
+                    p.object,
+                    p.frame,
+                    p.created,
+                    p.source,
+                    p.start,
+                    p.goal,
+                    *p.record,
+                )
+            )
+            tag_rows.extend([(pid, t) for t in p.tags])
+            skill_rows.extend([(pid, s, text, _digest(text)) for s, text in p.skills])
+            versions.append(v)
+        try:
+            conn.executemany(
+                f"INSERT INTO primitives ({_COLUMNS}) VALUES (?,?,?,?,?,?,?,?,?,?,?,?,?,?)",
+                rows,
+            )
+        except sqlite3.IntegrityError as exc:  # pragma: no cover (checked above)
+            raise InvalidInputError(f"an entry exists already: {exc}") from None
+        if tag_rows:
+            conn.executemany("INSERT INTO tags VALUES (?, ?)", tag_rows)
+        if skill_rows:
+            conn.executemany("INSERT INTO skills VALUES (?, ?, ?, ?)", skill_rows)
+        return versions
 
     def add_skill(self, name: str, memory, *, skill: str = "default", version=None) -> None:
         """Attach (or replace) the skill memory ``skill`` of entry ``name`` (newest version)."""
@@ -614,6 +1189,13 @@ class Library:
             raise KeyError(f"library {str(self.path)!r} has no entry {which!r}")
         return row[0]
 
+    def _stored(self, name, version):
+        pid = self._row_id(self._conn, name, version)
+        return self._conn.execute(
+            "SELECT name, version, codec, body, arrays, sha256 FROM primitives WHERE id = ?",
+            (pid,),
+        ).fetchone()
+
     def get(self, name: str, version: int | None = None):
         """The model stored as ``name`` (the newest version unless ``version`` is given).
 
@@ -624,22 +1206,47 @@ class Library:
         ModelFormatError
             If the stored row is damaged (names the entry).
         """
-        pid = self._row_id(self._conn, name, version)
-        row = self._conn.execute(
-            "SELECT name, version, model, sha256 FROM primitives WHERE id = ?", (pid,)
-        ).fetchone()
-        return self._decode(*row)
+        return self._decode(*self._stored(name, version))
 
-    def _decode(self, name, version, text, digest):
-        where = f"library entry {name}@{version} in {str(self.path)!r}"
-        if not isinstance(text, str):
-            raise ModelFormatError(f"{where} holds no model text")
-        if digest is not None and _digest(text) != digest:
+    def _where(self, name, version) -> str:
+        return f"library entry {name}@{version} in {str(self.path)!r}"
+
+    def _document(self, name, version, codec, body, arrays, digest):
+        """The checked ``to_dict()`` document of a stored row."""
+        where = self._where(name, version)
+        if codec == RECORD:
+            if not isinstance(body, str) or not isinstance(arrays, bytes | None):
+                raise ModelFormatError(f"{where} holds no model record")
+            actual = _row_digest(RECORD, body, arrays or b"")
+        elif codec == TEXT:
+            if not isinstance(body, str):
+                raise ModelFormatError(f"{where} holds no model text")
+            actual = _digest(body)
+        else:
+            raise ModelFormatError(f"{where} has an unknown codec {codec!r}")
+        if actual != digest:
             raise ModelFormatError(
                 f"{where} was changed outside dmpkit (truncated or edited): its SHA-256 "
                 "does not match the stored one"
             )
-        return _model_codec(text=text, where=where)
+        if codec == RECORD:
+            return _decode_record(body, arrays, where)
+        return _decode_text(body, where)
+
+    def _decode(self, name, version, codec, body, arrays, digest):
+        data = self._document(name, version, codec, body, arrays, digest)
+        return _from_dict(data, self._where(name, version))
+
+    def _row_text(self, name, version, codec, body, arrays, digest, *, check=False) -> str:
+        data = self._document(name, version, codec, body, arrays, digest)
+        if check:  # a valid model, which dmpkit.load will read
+            _from_dict(data, self._where(name, version))
+        return body if codec == TEXT else _dumps(data)
+
+    def model_text(self, name: str, version: int | None = None) -> str:
+        """The JSON text of a stored model, exactly as :func:`dmpkit.io.save` writes it
+        (without the final newline); ModelFormatError if the row is damaged."""
+        return self._row_text(*self._stored(name, version))
 
     def entry(self, name: str, version: int | None = None) -> Entry:
         """Metadata of ``name`` (newest version unless ``version`` is given)."""
@@ -659,7 +1266,7 @@ class Library:
         if row is None:
             raise KeyError(f"library entry {name!r} has no skill memory {skill!r}")
         where = f"skill memory {skill!r} of library entry {row[0]}@{row[1]}"
-        if _digest(row[2]) != row[3]:
+        if not isinstance(row[2], str) or _digest(row[2]) != row[3]:
             raise ModelFormatError(f"{where} was changed outside dmpkit (SHA-256 mismatch)")
         try:
             data = json.loads(row[2])
@@ -672,30 +1279,30 @@ class Library:
 
     def _entries(self, where="", params=(), order="ORDER BY p.name, p.version"):
         sql = (
-            "SELECT p.id, p.name, p.version, p.kind, p.object, p.frame, p.created, p.source, "
-            "p.start, p.goal, "
+            "SELECT p.name, p.version, p.kind, "
             "(SELECT group_concat(tag, char(31)) FROM tags t WHERE t.primitive = p.id), "
+            "p.object, p.frame, p.created, p.source, p.start, p.goal, "
             "(SELECT group_concat(name, char(31)) FROM skills s WHERE s.primitive = p.id) "
             f"FROM primitives p {where} {order}"
         )
-        out = []
-        for r in self._conn.execute(sql, params):
-            out.append(
-                Entry(
-                    name=r[1],
-                    version=r[2],
-                    kind=r[3],
-                    object=r[4],
-                    frame=r[5],
-                    created=r[6],
-                    source=r[7],
-                    start=_floats(r[8]),
-                    goal=_floats(r[9]),
-                    tags=tuple(sorted(r[10].split("\x1f"))) if r[10] else (),
-                    skills=tuple(sorted(r[11].split("\x1f"))) if r[11] else (),
+        return [
+            _entry(
+                (
+                    r[0],
+                    r[1],
+                    r[2],
+                    tuple(sorted(r[3].split("\x1f"))) if r[3] else (),
+                    r[4],
+                    r[5],
+                    r[6],
+                    r[7],
+                    _vector(r[8]),
+                    _vector(r[9]),
+                    tuple(sorted(r[10].split("\x1f"))) if r[10] else (),
                 )
             )
-        return out
+            for r in self._conn.execute(sql, params)
+        ]
 
     def list(self, *, latest: bool = False) -> list[Entry]:
         """Every entry (metadata only), by name and version; ``latest``: newest versions only."""
@@ -728,12 +1335,14 @@ class Library:
         Parameters
         ----------
         tag : str or sequence of str, optional
-            Entries carrying every one of these tags.
+            Entries carrying every one of these tags (through the index on ``(tag,
+            primitive)``).
         object, frame : str, optional
         start, goal : array_like, optional
             Rank by the distance ``sqrt(|s - start|^2 + |g - goal|^2)`` between the entry's
-            (flattened) start and goal and the given ones, nearest first; entries whose
-            start/goal have another length, or that have none, are left out.
+            (flattened) start and goal and the given ones, nearest first (ties by name and
+            version); entries whose start/goal have another length, or that have none, are
+            left out.
         k : int, optional
             At most ``k`` entries.
         """
@@ -751,52 +1360,56 @@ class Library:
         if start is None and goal is None:
             entries = self._entries(where, params)
             return entries if k is None else entries[:k]
-        return self._nearest(self._entries(where, params), start, goal, k)
+        return self._nearest(where, params, start, goal, k)
 
-    @staticmethod
-    def _nearest(entries, start, goal, k):
+    def _nearest(self, where, params, start, goal, k):
+        """Rank by distance in one vectorized pass over the stored float64 start/goal BLOBs;
+        only the ``k`` nearest become entries."""
         import numpy as np
 
         from .._checks import as_array
 
-        targets = [
-            (key, as_array(v, key, ndim=1).ravel())
-            for key, v in (("start", start), ("goal", goal))
+        targets = [  # (column of the rows below, target)
+            (column, as_array(v, key, ndim=1).ravel())
+            for column, key, v in ((1, "start", start), (2, "goal", goal))
             if v is not None
         ]
-        kept, dist = [], []
-        for e in entries:
-            total = 0.0
-            for key, target in targets:
-                value = getattr(e, key)
-                if value is None or len(value) != target.size:
-                    break
-                total += float(np.sum((np.asarray(value) - target) ** 2))
-            else:
-                kept.append(e)
-                dist.append(math.sqrt(total))
-        order = np.argsort(np.asarray(dist), kind="stable")
-        ranked = [kept[i] for i in order]
-        return ranked if k is None else ranked[:k]
+        rows = self._conn.execute(
+            f"SELECT p.id, p.start, p.goal FROM primitives p {where} ORDER BY p.name, p.version",
+            params,
+        ).fetchall()
+        for column, target in targets:  # same length as the target (and undamaged) only
+            size = 8 * target.size
+            rows = [r for r in rows if type(r[column]) is bytes and len(r[column]) == size]
+        if not rows:
+            return []
+        d2 = np.zeros(len(rows))
+        for column, target in targets:
+            values = np.frombuffer(b"".join(r[column] for r in rows), dtype="<f8")
+            d2 += np.sum((values.reshape(len(rows), target.size) - target) ** 2, axis=1)
+        order = np.argsort(d2, kind="stable")[:k]
+        ids = [rows[i][0] for i in order]
+        found = {}
+        for i in range(0, len(ids), 500):
+            chunk = sorted(ids[i : i + 500])
+            marks = ",".join("?" * len(chunk))
+            entries = self._entries(f"WHERE p.id IN ({marks})", chunk, order="ORDER BY p.id")
+            found.update(zip(chunk, entries, strict=True))
+        return [found[i] for i in ids]
 
     def load_all(self) -> LoadReport:
         """Load every model; damaged rows are collected in ``errors`` instead of raising."""
         report = LoadReport()
         rows = self._conn.execute(
-            "SELECT name, version, model, sha256 FROM primitives ORDER BY name, version"
+            "SELECT name, version, codec, body, arrays, sha256 FROM primitives "
+            "ORDER BY name, version"
         ).fetchall()
-        for name, version, text, digest in rows:
+        for row in rows:
             try:
-                report.models[(name, version)] = self._decode(name, version, text, digest)
+                report.models[(row[0], row[1])] = self._decode(*row)
             except ModelFormatError as exc:
-                report.errors[(name, version)] = exc
+                report.errors[(row[0], row[1])] = exc
         return report
-
-    def model_text(self, name: str, version: int | None = None) -> str:
-        """The stored JSON text of a model, exactly as :func:`dmpkit.io.save` writes it
-        (without the final newline)."""
-        pid = self._row_id(self._conn, name, version)
-        return self._conn.execute("SELECT model FROM primitives WHERE id = ?", (pid,)).fetchone()[0]
 
     # -- deleting --------------------------------------------------------------------------
     def delete(self, name: str, version: int | None = None) -> int:
@@ -823,7 +1436,9 @@ class Library:
 
         Each model goes to ``<name>@<version>.json`` with exactly the bytes
         :func:`dmpkit.io.save` writes (so :func:`dmpkit.load` reads it), each skill memory to
-        ``<name>@<version>.skill.<skill>.json``, and the metadata to ``library.json``.
+        ``<name>@<version>.skill.<skill>.json``, and the metadata to ``library.json``. Every
+        model is checked first (digest, record, loader): a damaged row raises
+        ModelFormatError naming it.
         """
         folder = Path(folder)
         manifest_path = folder / "library.json"
@@ -833,8 +1448,8 @@ class Library:
             )
         folder.mkdir(parents=True, exist_ok=True)
         rows = self._conn.execute(
-            "SELECT id, name, version, kind, object, frame, created, source, model, sha256 "
-            "FROM primitives ORDER BY name, version"
+            "SELECT id, name, version, kind, object, frame, created, source, codec, body, "
+            "arrays, sha256 FROM primitives ORDER BY name, version"
         ).fetchall()
         tags = {}
         for pid, tag in self._conn.execute("SELECT primitive, tag FROM tags ORDER BY tag"):
@@ -845,19 +1460,16 @@ class Library:
         ):
             skills.setdefault(pid, []).append((s, text, digest))
         written, entries = [], []
-        for pid, name, version, kind, obj, frame, created, source, text, digest in rows:
+        for pid, name, version, kind, obj, frame, created, source, *stored in rows:
             label = f"{name}@{version}"
-            if digest is not None and _digest(text) != digest:
-                raise ModelFormatError(
-                    f"library entry {label} was changed outside dmpkit; not exported"
-                )
+            text = self._row_text(name, version, *stored, check=True)
             stem = _file_stem(label)
             model_file = f"{stem}.json"
             _write_text(folder / model_file, text + "\n")
             written.append(folder / model_file)
             skill_files = {}
             for s, s_text, s_digest in skills.get(pid, []):
-                if _digest(s_text) != s_digest:
+                if not isinstance(s_text, str) or _digest(s_text) != s_digest:
                     raise ModelFormatError(
                         f"skill memory {s!r} of {label} was changed outside dmpkit"
                     )
@@ -888,10 +1500,12 @@ class Library:
     def import_folder(self, folder, *, replace: bool = False) -> LoadReport:
         """Add the entries of a folder written by :meth:`export` (one transaction).
 
-        Model files are validated by loading them and stored byte for byte (so a later export
-        reproduces them exactly). An entry whose name and version exist already raises
-        InvalidInputError unless ``replace=True``. A damaged file raises ModelFormatError
-        naming it, and nothing is imported.
+        Model files are validated by loading them and stored so that a later export writes
+        them byte for byte: as a record when the file is the save-format text of its model
+        (what :func:`dmpkit.io.save` and :meth:`export` write), verbatim otherwise. An entry
+        whose name and version exist already raises InvalidInputError unless
+        ``replace=True``. A damaged file raises ModelFormatError naming it, and nothing is
+        imported.
 
         Returns
         -------
@@ -938,8 +1552,12 @@ class Library:
             except UnicodeDecodeError:
                 raise ModelFormatError(f"{str(path)!r} is not UTF-8 text") from None
             text = text[:-1] if text.endswith("\n") else text
-            model = _model_codec(text=text, where=repr(str(path)))
-            skill_rows = []
+            data = _decode_text(text, repr(str(path)))
+            model = _from_dict(data, repr(str(path)))
+            codec, body, arrays = _encode(data) if _dumps(data) == text else (TEXT, text, None)
+            if codec == TEXT:
+                body = text  # stored byte for byte
+            skills = {}
             for s, fname in (e.get("skills") or {}).items():
                 spath = _inside(folder, fname, where)
                 s_text = spath.read_text(encoding="utf-8")
@@ -948,39 +1566,71 @@ class Library:
                     SkillMemory.from_dict(json.loads(s_text))
                 except (json.JSONDecodeError, ModelFormatError) as exc:
                     raise ModelFormatError(f"{str(spath)!r}: {exc}") from None
-                skill_rows.append((s, s_text))
-            start, goal = _endpoints(model)
+                skills[s] = s_text
             try:
-                meta = [_text(e.get(k), k) for k in ("object", "frame", "source")]
-                tags = _tags(e.get("tags"))
+                pending = _Pending(
+                    name=name,
+                    model=model,
+                    tags=e.get("tags"),
+                    object=e.get("object"),
+                    frame=e.get("frame"),
+                    source=e.get("source"),
+                    version=version,
+                    created=e.get("created") or None,
+                    kind=e.get("kind") or type(model).__name__,
+                    record=(codec, body, arrays, _row_digest(codec, body, arrays)),
+                    skill_texts=skills,
+                )
             except InvalidInputError as exc:
                 raise ModelFormatError(f"{where}: {exc}") from None
-            row = (
-                name,
-                e.get("kind") or type(model).__name__,
-                meta[0],
-                meta[1],
-                e.get("created") or _now(),
-                meta[2],
-                None if start is None else json.dumps(start),
-                None if goal is None else json.dumps(goal),
-                text,
-                _digest(text),
-            )
-            staged.append((row, tags, version, skill_rows))
+            staged.append(pending)
             report.models[(name, version)] = model
 
-        def insert_all(conn):
-            for row, tags, version, skill_rows in staged:
-                if replace:
-                    conn.execute(
-                        "DELETE FROM primitives WHERE name = ? AND version = ?", (row[0], version)
-                    )
-                self._insert(row, tags, version, skill_rows)
-
         with self.transaction():
-            insert_all(self._conn)
+            if replace:
+                self._conn.executemany(
+                    "DELETE FROM primitives WHERE name = ? AND version = ?",
+                    [(p.name, p.version) for p in staged if p.version is not None],
+                )
+            self._insert(staged)
         return report
+
+
+def _add_arguments(item) -> dict:
+    """:meth:`Library.add_many`'s item as keyword arguments of :class:`_Pending`."""
+    if isinstance(item, Mapping):
+        kwargs = dict(item)
+        missing = [k for k in ("name", "model") if k not in kwargs]
+        if missing:
+            raise InvalidInputError(f"lacks {' and '.join(missing)}")
+    elif isinstance(item, tuple | list) and len(item) in (2, 3):
+        options = item[2] if len(item) == 3 else {}
+        if not isinstance(options, Mapping) or {"name", "model"} & set(options):
+            raise InvalidInputError("options must be a dict of add()'s keyword arguments")
+        kwargs = {"name": item[0], "model": item[1], **options}
+    else:
+        raise InvalidInputError(
+            f"must be (name, model), (name, model, options) or a dict, got {type(item).__name__}"
+        )
+    unknown = sorted(set(kwargs) - _ADD_KEYS)
+    if unknown:
+        raise InvalidInputError(f"unknown arguments {unknown} (add() takes {sorted(_ADD_KEYS)})")
+    return kwargs
+
+
+def _newest_versions(conn, names) -> dict[str, int]:
+    """``{name: newest stored version}`` of those of ``names`` that are stored."""
+    names, out = list(names), {}
+    for i in range(0, len(names), 500):
+        chunk = names[i : i + 500]
+        marks = ",".join("?" * len(chunk))
+        out.update(
+            conn.execute(
+                f"SELECT name, max(version) FROM primitives WHERE name IN ({marks}) GROUP BY name",
+                chunk,
+            )
+        )
+    return out
 
 
 class _Transaction:
@@ -1017,18 +1667,6 @@ def _skill_rows(skills) -> list[tuple[str, str]]:
             raise InvalidInputError(f"skills[{s!r}] must be a SkillMemory")
         out.append((s, _dumps(to_dict())))
     return out
-
-
-def _floats(text):
-    """A stored start/goal; a damaged one reads as absent (the entry still lists, and the
-    model itself is checked when loaded)."""
-    if text is None:
-        return None
-    try:
-        values = json.loads(text)
-        return tuple(float(v) for v in values)
-    except (json.JSONDecodeError, TypeError, ValueError):
-        return None
 
 
 def _file_stem(label: str) -> str:
