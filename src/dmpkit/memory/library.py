@@ -102,6 +102,7 @@ _LIST_ONLY = {list}
 _BODIES: dict = {}  # structure signature -> body text
 _PLANS: dict = {}  # body text -> (decoding plan, number of floats)
 _STRUCTS: dict = {}  # n -> struct.Struct("<nd")
+_BODY_HASHES: dict = {}  # body text -> SHA-256 state after hashing it
 
 
 def _float_struct(n: int) -> struct.Struct:
@@ -357,9 +358,17 @@ def _model_record(model, where="model"):
 
 
 def _row_digest(codec, body, arrays) -> str:
-    """SHA-256 of what a row stores: the text (codec text), or body and BLOB (record)."""
+    """SHA-256 of what a row stores: the text (codec text), or body and BLOB (record).
+
+    For a record, the hash state after the body is cached per body (models of one structure
+    share it), so only the BLOB is hashed per model."""
     if codec == RECORD:
-        h = hashlib.sha256(body.encode("utf-8"))
+        h = _BODY_HASHES.get(body)
+        if h is None:
+            if len(_BODY_HASHES) >= 512:
+                _BODY_HASHES.clear()
+            h = _BODY_HASHES[body] = hashlib.sha256(body.encode("utf-8"))
+        h = h.copy()
         h.update(arrays)
         return h.hexdigest()
     return _digest(body)
@@ -696,6 +705,8 @@ class LoadReport:
 
 
 def _text(value, name, *, optional=True) -> str | None:
+    if type(value) is str and 0 < len(value) <= 1000:
+        return value
     if value is None and optional:
         return None
     if not isinstance(value, str) or not value or len(value) > 1000:
@@ -1598,22 +1609,25 @@ class Library:
 
 def _add_arguments(item) -> dict:
     """:meth:`Library.add_many`'s item as keyword arguments of :class:`_Pending`."""
-    if isinstance(item, Mapping):
+    t = type(item)
+    if (t is tuple or t is list) and 2 <= len(item) <= 3:  # the common case first
+        kwargs = {"name": item[0], "model": item[1]}
+        if len(item) == 3:
+            options = item[2]
+            if not isinstance(options, Mapping) or "name" in options or "model" in options:
+                raise InvalidInputError("options must be a dict of add()'s keyword arguments")
+            kwargs.update(options)
+    elif isinstance(item, Mapping):
         kwargs = dict(item)
         missing = [k for k in ("name", "model") if k not in kwargs]
         if missing:
             raise InvalidInputError(f"lacks {' and '.join(missing)}")
-    elif isinstance(item, tuple | list) and len(item) in (2, 3):
-        options = item[2] if len(item) == 3 else {}
-        if not isinstance(options, Mapping) or {"name", "model"} & set(options):
-            raise InvalidInputError("options must be a dict of add()'s keyword arguments")
-        kwargs = {"name": item[0], "model": item[1], **options}
     else:
         raise InvalidInputError(
             f"must be (name, model), (name, model, options) or a dict, got {type(item).__name__}"
         )
-    unknown = sorted(set(kwargs) - _ADD_KEYS)
-    if unknown:
+    if not _ADD_KEYS.issuperset(kwargs):
+        unknown = sorted(set(kwargs) - _ADD_KEYS)
         raise InvalidInputError(f"unknown arguments {unknown} (add() takes {sorted(_ADD_KEYS)})")
     return kwargs
 
