@@ -330,6 +330,8 @@ def test_migrates_a_schema_2_file_written_by_the_old_code(tmp_path):
         "learning_weights",
     ]
     assert lib.entry("dmp_pastor", 1).skills == ("wrench",)
+    assert lib.entry("dmp_pastor", 1).tags == ("primitive", "t2")
+    assert lib.entry("hand").tags == ("hand",) and lib.entry("dmp_pastor", 2).tags == ("primitive",)
     assert lib.skill("dmp_pastor", "wrench", version=1).n_executions == 1
     assert lib.entry("dmp_pastor", 2).frame == "base"
     assert lib.entry("so3").object == "cup" and lib.entry("so3").source == "so3.json"
@@ -599,6 +601,8 @@ def test_bad_input(tmp_path):
         lib.add("x", object())
     with pytest.raises(InvalidInputError, match="tags"):
         lib.add("x", reach([1, 1]), tags=[3])
+    with pytest.raises(InvalidInputError, match="tags must not contain"):
+        lib.add("x", reach([1, 1]), tags=["a\x1fb"])
     with pytest.raises(InvalidInputError, match="version"):
         lib.get("x", version=0)
     with pytest.raises(InvalidInputError, match="folder"):

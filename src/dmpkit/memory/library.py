@@ -533,6 +533,7 @@ CREATE TABLE {table} (
     source TEXT,
     start BLOB,
     goal BLOB,
+    tag_list TEXT,
     codec TEXT NOT NULL,
     body TEXT NOT NULL,
     arrays BLOB,
@@ -564,9 +565,17 @@ _SCHEMA_V3 = [
 ]
 
 _COLUMNS = (
-    "id, name, version, kind, object, frame, created, source, start, goal, codec, body, "
-    "arrays, sha256"
+    "id, name, version, kind, object, frame, created, source, start, goal, tag_list, codec, "
+    "body, arrays, sha256"
 )
+_INSERT = f"INSERT INTO {{table}} ({_COLUMNS}) VALUES ({', '.join('?' * 15)})"
+
+
+def _tag_list(tags) -> str | None:
+    """The ``tag_list`` column: the sorted tags joined by the unit separator (a copy of the
+    ``tags`` table's rows of the entry, which the tag query searches, so that listing needs
+    no subquery)."""
+    return "\x1f".join(sorted(tags)) if tags else None
 
 
 def _migrate_1_to_2(conn: sqlite3.Connection) -> None:
@@ -596,15 +605,18 @@ def _migrate_2_to_3(conn: sqlite3.Connection) -> None:
         "SELECT id, name, version, kind, object, frame, created, source, start, goal, model, "
         "sha256 FROM primitives"
     ).fetchall()
-    rows = [_migrated_row(*r) for r in old]
-    conn.executemany(
-        f"INSERT INTO primitives_v3 ({_COLUMNS}) VALUES (?,?,?,?,?,?,?,?,?,?,?,?,?,?)", rows
-    )
+    tags = {}
+    for pid, tag in conn.execute("SELECT primitive, tag FROM tags"):
+        tags.setdefault(pid, []).append(tag)
+    rows = [_migrated_row(*r, _tag_list(tags.get(r[0]))) for r in old]
+    conn.executemany(_INSERT.format(table="primitives_v3"), rows)
     conn.execute("DROP TABLE primitives")
     conn.execute("ALTER TABLE primitives_v3 RENAME TO primitives")
 
 
-def _migrated_row(pid, name, version, kind, obj, frame, created, source, start, goal, text, digest):
+def _migrated_row(
+    pid, name, version, kind, obj, frame, created, source, start, goal, text, digest, tag_list
+):
     """A schema-2 row as a schema-3 row (see :func:`_migrate_2_to_3`)."""
     if digest is None:
         digest = _digest(text) if isinstance(text, str) else ""
@@ -631,6 +643,7 @@ def _migrated_row(pid, name, version, kind, obj, frame, created, source, start, 
         created,
         source,
         *vectors,
+        tag_list,
         codec,
         body,
         arrays,
@@ -721,7 +734,9 @@ def _tags(tags) -> tuple[str, ...]:
         tags = [tags]
     out = []
     for tag in tags:
-        out.append(_text(tag, "tags", optional=False))
+        if "\x1f" in _text(tag, "tags", optional=False):
+            raise InvalidInputError("tags must not contain the unit separator '\\x1f'")
+        out.append(tag)
     return tuple(dict.fromkeys(out))
 
 
@@ -1153,6 +1168,7 @@ class Library:
                     p.source,
                     p.start,
                     p.goal,
+                    _tag_list(p.tags),
                     *p.record,
                 )
             )
@@ -1160,10 +1176,7 @@ class Library:
             skill_rows.extend([(pid, s, text, _digest(text)) for s, text in p.skills])
             versions.append(v)
         try:
-            conn.executemany(
-                f"INSERT INTO primitives ({_COLUMNS}) VALUES (?,?,?,?,?,?,?,?,?,?,?,?,?,?)",
-                rows,
-            )
+            conn.executemany(_INSERT.format(table="primitives"), rows)
         except sqlite3.IntegrityError as exc:  # pragma: no cover (checked above)
             raise InvalidInputError(f"an entry exists already: {exc}") from None
         if tag_rows:
@@ -1290,9 +1303,8 @@ class Library:
 
     def _entries(self, where="", params=(), order="ORDER BY p.name, p.version"):
         sql = (
-            "SELECT p.name, p.version, p.kind, "
-            "(SELECT group_concat(tag, char(31)) FROM tags t WHERE t.primitive = p.id), "
-            "p.object, p.frame, p.created, p.source, p.start, p.goal, "
+            "SELECT p.name, p.version, p.kind, p.tag_list, p.object, p.frame, p.created, "
+            "p.source, p.start, p.goal, "
             "(SELECT group_concat(name, char(31)) FROM skills s WHERE s.primitive = p.id) "
             f"FROM primitives p {where} {order}"
         )
@@ -1302,7 +1314,7 @@ class Library:
                     r[0],
                     r[1],
                     r[2],
-                    tuple(sorted(r[3].split("\x1f"))) if r[3] else (),
+                    tuple(r[3].split("\x1f")) if r[3] else (),
                     r[4],
                     r[5],
                     r[6],
