@@ -659,6 +659,40 @@ def test_a_record_rebuilds_the_document_and_its_text_exactly(doc):
     assert libmod._decode_record(body, arrays, "doc") == back or "NaN" in json.dumps(doc)
 
 
+def _floats_replaced(doc, rng):
+    """The same structure with other float values."""
+    if type(doc) is float:
+        return float(rng.normal())
+    if isinstance(doc, dict):
+        return {k: _floats_replaced(v, rng) for k, v in doc.items()}
+    if isinstance(doc, list):
+        return [_floats_replaced(v, rng) for v in doc]
+    return doc
+
+
+def _bits(values):
+    return struct.pack(f"<{len(values)}d", *values)
+
+
+@settings(max_examples=150, deadline=None)
+@given(JSON, JSON, st.integers(0, 2**32 - 1))
+def test_the_compiled_matcher_agrees_with_the_structure_walk(doc, other, seed):
+    """match(doc) is True exactly when the walk gives doc the matcher's structure, and then
+    it collects the same floats."""
+    values = []
+    sig = libmod._structure(doc, values)
+    match = libmod._matcher(sig)
+    for candidate in (doc, _floats_replaced(doc, np.random.default_rng(seed)), other):
+        got, want = [], []
+        try:
+            same = libmod._structure(candidate, want) == sig
+        except libmod._Fallback:
+            same = False
+        assert match(candidate, got) == same
+        if same:
+            assert _bits(got) == _bits(want)
+
+
 def test_documents_a_record_cannot_describe_are_stored_as_text():
     assert libmod._encode({1: [0.5]}) == ("text", '{\n "1": [\n  0.5\n ]\n}', None)
     with pytest.raises(InvalidInputError, match="not a JSON document"):

@@ -194,8 +194,18 @@ def _body_of(sig) -> str:
 
 
 def _encode(data) -> tuple[str, str, bytes | None]:
-    """``(codec, body, arrays)`` of a ``to_dict()`` document."""
-    values: list = []
+    """``(codec, body, arrays)`` of a ``to_dict()`` document.
+
+    The structures met last are tried first through their compiled matchers
+    (:func:`_matcher`); a document of a new structure is walked by :func:`_structure`.
+    """
+    for k, (match, body, pack) in enumerate(_MATCHERS):
+        values: list = []
+        if match(data, values):
+            if k:
+                _MATCHERS.insert(0, _MATCHERS.pop(k))
+            return RECORD, body, pack(*values)
+    values = []
     try:
         sig = _structure(data, values)
         body = _BODIES.get(sig)
@@ -206,7 +216,84 @@ def _encode(data) -> tuple[str, str, bytes | None]:
         if len(_BODIES) >= 512:
             _BODIES.clear()
         _BODIES[sig] = body
-    return RECORD, body, _float_struct(len(values)).pack(*values)
+    pack = _float_struct(len(values)).pack
+    match = _matcher(sig)
+    if match is not None:
+        _MATCHERS.insert(0, (match, body, pack))
+        del _MATCHERS[8:]
+    return RECORD, body, pack(*values)
+
+
+_MATCHERS: list = []  # (matcher, body, struct pack) of the structures met last, newest first
+
+
+def _matcher(sig, max_nodes: int = 2000):
+    """A function ``match(doc, values) -> bool`` for one structure signature, compiled from it.
+
+    ``match`` returns True, having appended the floats in document order to ``values``,
+    exactly when :func:`_structure` would give ``doc`` the signature ``sig`` (it checks every
+    key and its order, every string and integer, every type and shape; a float subclass, which
+    the walk accepts, makes it return False, and the walk is used). It is straight-line code
+    without the walk's per-node dispatch and signature tuples. None for a very large
+    structure.
+    """
+    lines, counter = [], iter(range(10**9))
+
+    def emit(node, var, depth):
+        if len(lines) > max_nodes or depth > 200:
+            raise _Fallback
+        if node == "f":
+            lines.append(f"if type({var}) is not float: return False")
+            lines.append(f"ap({var})")
+            return
+        if node is True or node is False or node is None:
+            lines.append(f"if {var} is not {node!r}: return False")
+            return
+        tag = node[0]
+        if tag == "s":
+            lines.append(f"if type({var}) is not str or {var} != {node[1]!r}: return False")
+        elif tag == "i":
+            lines.append(f"if type({var}) is not int or {var} != {node[1]!r}: return False")
+        elif tag == "a" and len(node) == 2:
+            lines.append(
+                f"if (type({var}) is not list and type({var}) is not tuple) or len({var}) != "
+                f"{node[1]} or set(map(type, {var})) != F: return False"
+            )
+            lines.append(f"ex({var})")
+        elif tag == "a":
+            lines.append(
+                f"if type({var}) is not list or len({var}) != {node[1]} or "
+                f"set(map(type, {var})) != L or set(map(len, {var})) != {{{node[2]}}} or "
+                f"set(map(type, ch({var}))) != F: return False"
+            )
+            lines.append(f"ex(ch({var}))")
+        elif tag == "d":
+            keys = list(node[1::2])
+            lines.append(f"if type({var}) is not dict or list({var}) != {keys!r}: return False")
+            for key, child in zip(node[1::2], node[2::2], strict=True):
+                sub = f"v{next(counter)}"
+                lines.append(f"{sub} = {var}[{key!r}]")
+                emit(child, sub, depth + 1)
+        else:  # "l"
+            n = len(node) - 1
+            lines.append(
+                f"if (type({var}) is not list and type({var}) is not tuple) or len({var}) != "
+                f"{n}: return False"
+            )
+            for i, child in enumerate(node[1:]):
+                sub = f"v{next(counter)}"
+                lines.append(f"{sub} = {var}[{i}]")
+                emit(child, sub, depth + 1)
+
+    try:
+        emit(sig, "doc", 0)
+    except _Fallback:
+        return None
+    source = "def match(doc, values):\n    ap = values.append\n    ex = values.extend\n"
+    source += "".join(f"    {line}\n" for line in lines) + "    return True\n"
+    scope = {"F": _FLOAT_ONLY, "L": _LIST_ONLY, "ch": _chain}
+    exec(compile(source, "<dmpkit.memory.library record matcher>", "exec"), scope)  # noqa: S102
+    return scope["match"]
 
 
 def _text_of(data) -> str:
