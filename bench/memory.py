@@ -149,9 +149,9 @@ def run() -> list[str]:
         f"({m['serialize_cpu']:.2f} s); wall time is longer when other processes take the "
         "cores. "
         f"Load average during the run: {m['load']:.1f} ({os.cpu_count()} cores). Adding "
-        "never formats the indented text: a model's `to_dict()` is walked once (its "
-        "structure, cached, gives the record's JSON; its floats go into one `struct.pack`), "
-        "hashed (SHA-256) and inserted. `export` rebuilds the document and writes exactly what "
+        "never formats the indented text: a model's `to_dict()` is matched against the "
+        "structures met last (code compiled per structure, which also gives the record's "
+        "JSON), its floats go into one `struct.pack`, it is hashed (SHA-256) and inserted. `export` rebuilds the document and writes exactly what "
         "`dmpkit.save` writes.",
         "",
     ]

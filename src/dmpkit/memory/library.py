@@ -87,8 +87,9 @@ RECORD, TEXT = "record", "text"
 #
 # The body depends only on the document's structure (keys, strings, integers, shapes), never on
 # a float value, so all models of one kind and size share one body: it is built once per
-# structure and cached, and adding a model costs a walk of its document, one struct.pack and a
-# SHA-256, instead of formatting every float as decimal text (what makes json.dumps slow).
+# structure and cached with a matcher compiled from the structure, and adding a model costs
+# one match of its document, one struct.pack and a SHA-256, instead of formatting every float
+# as decimal text (what makes json.dumps slow).
 # Float64 bytes round-trip exactly (NaN, infinities and -0.0 included), and integers, strings
 # and the key order are kept by the JSON body, so the rebuilt document is equal to the one
 # stored and json.dumps of it gives the save-format text byte for byte. A document the record
