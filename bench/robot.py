@@ -43,7 +43,8 @@ def _median(fn, repeat=7, number=None, budget=0.3):
 
 
 def _per_step(prepare, n_steps, repeat=5):
-    """Median seconds per call of the step ``prepare()`` returns, a fresh one per round."""
+    """Fastest seconds per call of the step ``prepare()`` returns, a fresh one per round
+    (``prepare`` warms its runner up: the steps timed are steps 3..N)."""
 
     def once():
         step = prepare()
@@ -70,7 +71,7 @@ def pose_dmp(arm):
 def measure() -> dict:
     from dmpkit.robot import models
     from dmpkit.robot.execute import KinematicRobot, execute
-    from dmpkit.robot.ik import WDLS, _rotation_error
+    from dmpkit.robot.ik import WDLS, _quaternion_error
 
     arm = models.panda()
     dmp, demo = pose_dmp(arm)
@@ -83,7 +84,8 @@ def measure() -> dict:
     def plain(model):
         def prepare():
             r = model.runner()
-            r.step(DT)  # the first step builds the step matrices for DT: set-up, not timed
+            r.step(DT)  # the first steps build the step matrices for DT: set-up, not timed
+            r.step(DT)
             return lambda: r.step(DT)
 
         return prepare
@@ -94,49 +96,67 @@ def measure() -> dict:
     def fed_pose():
         r = dmp.runner()
         r.step(DT)
+        r.step(DT)
         y = r.state.y
         return lambda: r.step(DT, y=y)
 
     res["pose step with measured pose"] = _per_step(fed_pose, n_ticks)
 
     q = arm.home.copy()
-    res["FK + Jacobian"] = _median(lambda: arm.transform_and_jacobian(q))
+    res["FK + Jacobian (tip_state: pose and J)"] = _median(lambda: arm.tip_state(q))
     ik = WDLS(arm)
-    p, rot, jac = arm.transform_and_jacobian(q)
-    xdot = np.array([0.1, -0.05, 0.02, 0.1, 0.2, -0.1])
-    res["WDLS velocity (7 x 6)"] = _median(lambda: ik.velocity(q, xdot, jac, dt=DT, rotation=rot))
-    target = arm.forward(q)
-    res["pose error (quaternion log)"] = _median(lambda: _rotation_error(target[3:].tolist(), rot))
+    xl, jac = arm.tip_state(q)
+    xdot = [0.1, -0.05, 0.02, 0.1, 0.2, -0.1]
+    ik._qd_prev = np.array([0.1, -0.2, 0.3, -0.1, 0.2, -0.3, 0.1])  # weights in play
+    res["WDLS velocity (7 x 6)"] = _median(lambda: ik.velocity(q, xdot, jac, dt=DT))
+    target = arm.forward(q + 0.01)
+    tq = target[3:].tolist()
+    res["pose error (quaternion log)"] = _median(lambda: _quaternion_error(tq, xl[3:]))
 
-    def bare_tick(feedback):
+    def bare_tick(feedback, with_runner=True):
+        """execute()'s tick without its log: measure, FK + J, DMP step, error, IK, command."""
+
         def prepare():
             r = dmp.runner()
+            r.step(DT)
             r.step(DT)
             robot = KinematicRobot(arm)
             ik.reset()
             box = [r.state]
+            stay = r.state
 
             def tick():
                 qm = robot.joint_positions()
-                p, rot, jac = arm.transform_and_jacobian(qm)
+                xl, jac = arm.tip_state(qm)
                 s0 = box[0]
-                new = r.step(DT, y=s0.y) if feedback else r.step(DT)
-                ex, ey, ez = _rotation_error(s0.y[3:].tolist(), rot)
-                e = np.array([s0.y[0] - p[0], s0.y[1] - p[1], s0.y[2] - p[2], ex, ey, ez])
-                qd = ik.velocity(qm, 0.5 * (s0.yd + new.yd) + 500.0 * e, jac, dt=DT, rotation=rot)
-                robot.command(qm + qd * DT, qd, DT)
+                if with_runner:
+                    x = np.array(xl)
+                    new = r.step(DT, y=x) if feedback else r.step(DT)
+                else:  # the IK side alone: a runner that stands still
+                    new = stay
+                cx, cy, cz, *cq = s0.y.tolist()
+                ex, ey, ez = _quaternion_error(cq, xl[3:])
+                el = (cx - xl[0], cy - xl[1], cz - xl[2], ex, ey, ez)
+                xdot_r = [
+                    0.5 * (a + b) + 500.0 * c
+                    for a, b, c in zip(s0.yd.tolist(), new.yd.tolist(), el, strict=True)
+                ]
+                qd = ik.velocity(qm, xdot_r, jac, dt=DT)
+                robot.command(ik.q_next, qd, DT)
                 box[0] = new
 
             return tick
 
         return _per_step(prepare, n_ticks)
 
+    res["IK side of a tick (no runner step)"] = bare_tick(False, with_runner=False)
     res["control tick (no feedback)"] = bare_tick(False)
     res["control tick (measured pose fed back)"] = bare_tick(True)
 
     def through_execute(tol):
         r = dmp.runner()
-        r.step(DT)  # set-up of the step matrices outside the timing (the robot lags one tick)
+        r.step(DT)  # set-up of the step matrices outside the timing (the robot lags 2 ticks)
+        r.step(DT)
         robot = KinematicRobot(arm)
         t0 = time.process_time()
         log = execute(r, robot, ik, DT, end_time=DURATION, feedback_tolerance=tol)

@@ -40,6 +40,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from operator import gt, lt
 
 import numpy as np
 
@@ -47,7 +48,6 @@ from .._checks import choice, positive, seconds
 from ..errors import InvalidInputError
 from ..spaces import Pose
 from .ik import WDLS, _quaternion_error
-from .kinematics import _quat_from_rotation
 
 __all__ = ["KinematicRobot", "ExecutionLog", "execute"]
 
@@ -74,6 +74,7 @@ class KinematicRobot:
             raise InvalidInputError(f"q0 must have shape ({kinematics.n_joints},), got {q.shape}")
         self._lo = np.asarray(kinematics.lower, dtype=float)
         self._hi = np.asarray(kinematics.upper, dtype=float)
+        self._lol, self._hil = self._lo.tolist(), self._hi.tolist()
         self._q = np.clip(q.astype(float), self._lo, self._hi)
         self._qd = np.zeros_like(self._q)
         self.t = 0.0
@@ -92,7 +93,11 @@ class KinematicRobot:
     def command(self, q_ref, qd_ref, dt: float) -> None:
         """Follow ``q_ref`` exactly (clipped into the limits) unless held; time advances by dt."""
         if not self.held:
-            self._q = np.minimum(np.maximum(q_ref, self._lo), self._hi)
+            q = np.array(q_ref, dtype=float)  # a copy: the caller may reuse its array
+            ql = q.tolist()
+            if any(map(lt, ql, self._lol)) or any(map(gt, ql, self._hil)):
+                q = np.minimum(np.maximum(q, self._lo), self._hi)
+            self._q = q
             self._qd = qd_ref
         else:
             self._qd = np.zeros_like(self._q)
@@ -337,11 +342,14 @@ def execute(
     pose_mode = mode == "pose"
     tip_weights = ik is not None and ik.weights_frame == "tip"
     joint_mode = mode == "joints"
+    velocity = None if ik is None else ik.velocity
+    tip_state = None if (joint_mode or planar) else kin.tip_state
+    jac = rot = None
     while True:
         q = robot.joint_positions()  # a new array each call (the log keeps it)
         if type(q) is not np.ndarray or q.dtype != np.float64:
             q = np.array(q, dtype=float)
-        if q.shape != (n,) or not math.isfinite(float(q.sum())):
+        if q.shape != (n,) or not math.isfinite(sum(q.tolist())):
             if q.shape != (n,):
                 raise InvalidInputError(
                     f"robot.joint_positions() must return shape ({n},), got {q.shape}"
@@ -349,37 +357,33 @@ def execute(
             raise InvalidInputError(
                 f"measured joint positions (robot.joint_positions()) contain NaN or inf at t={t:.6g} s"
             )
-        # measured point and Jacobian in one pass
+        # measured point and Jacobian in one pass; the tracking error at t_k in plain floats
+        yd_prev = state.y
         if joint_mode:
             x = q
-            jac = rot = None
+            el = (yd_prev - q).tolist()
         elif planar:
             p, jac = kin.position_and_jacobian(q)
-            rot = None
             x = p
+            el = (yd_prev - p).tolist()
         else:
-            p, rot, jac = kin.transform_and_jacobian(q)
+            xl, jac = tip_state(q)
             if tip_weights:  # R is read after the runner step (and any measurement callback)
-                rot = rot.copy()
+                rot = kin.tip_rotation()
             if pose_mode:
-                pl = p.tolist()
-                ql = _quat_from_rotation(rot)
-                x = np.array(pl + ql)
+                x = np.array(xl)
+                cx, cy, cz, *cq = yd_prev.tolist()
+                ex, ey, ez = _quaternion_error(cq, xl[3:])
+                el = [cx - xl[0], cy - xl[1], cz - xl[2], ex, ey, ez]
             else:
-                x = p.copy()
-        yd_prev = state.y
-        # tracking error at t_k
+                x = np.array(xl[:3])
+                el = [c - p for c, p in zip(yd_prev.tolist(), xl, strict=False)]
         if pose_mode:
-            cx, cy, cz, *cq = yd_prev.tolist()
-            px, py, pz = pl
-            ex, ey, ez = _quaternion_error(cq, ql)
-            dx, dy, dz = cx - px, cy - py, cz - pz
-            e = np.array([dx, dy, dz, ex, ey, ez])
+            dx, dy, dz, ex, ey, ez = el
             ep = math.sqrt(dx * dx + dy * dy + dz * dz)
             eo = math.sqrt(ex * ex + ey * ey + ez * ez)
         else:
-            e = yd_prev - x
-            ep = math.sqrt(float(e @ e))
+            ep = math.sqrt(sum([v * v for v in el]))
             eo = 0.0
         log_t.append(t)
         log_cmd.append(yd_prev)
@@ -404,8 +408,12 @@ def execute(
             log_scaled.append(False)
             log_damped.append(False)
         else:
-            xdot_r = 0.5 * (state.yd + new.yd) + kp * e
-            qd = ik.velocity(q, xdot_r, jac, dt=dt, rotation=rot)
+            # xdot_r = (xdot_d(t_k) + xdot_d(t_k+1)) / 2 + K_p e, as floats (the IK takes them)
+            xdot_r = [
+                0.5 * (a + b) + kp * c
+                for a, b, c in zip(state.yd.tolist(), new.yd.tolist(), el, strict=True)
+            ]
+            qd = velocity(q, xdot_r, jac, dt=dt, rotation=rot)
             q_ref = ik.q_next
             log_scaled.append(ik.scale < 1.0)
             log_clamped.append(ik.clamped)

@@ -36,8 +36,15 @@ posture term :math:`\dot q_0` moves only in the null space of the task,
   Maciejewski & Klein 1988 (damping from the smallest singular value), in the form of Chiaverini,
   Siciliano & Egeland 1994 (IEEE TCST 2(2)). Away from singularities the solution is exact.
   :math:`\sigma_{min}^2` is the smallest eigenvalue of the ``m x m`` matrix
-  :math:`J W^{-1} J^T` (LAPACK ``dsyevd``, eigenvalues only) and the solve is a Cholesky solve
-  of :math:`(J W^{-1} J^T + \lambda^2 I) y = \dot x` (``dposv``); only an undamped, exactly
+  :math:`A = J W^{-1} J^T` and the solve is a Cholesky solve of
+  :math:`(A + \lambda^2 I) y = \dot x` (LAPACK ``dposv``). To spare the eigenvalues on
+  every tick, the undamped solve is tried first and kept when the bound
+  :math:`\lambda_{min}(A) \ge 1/\mathrm{tr}(A^{-1}) = 1/\|L^{-1}\|_F^2` (``dtrtri`` on
+  the Cholesky factor; :math:`\lambda_{min} \le m/\mathrm{tr}(A^{-1})`, so it decides
+  everywhere but within a factor :math:`\sqrt m` of the threshold) proves
+  :math:`\sigma_{min} \ge \varepsilon`, where the damping is exactly 0. Otherwise
+  :math:`\sigma_{min}` comes from LAPACK ``dsyevd`` (eigenvalues only) and the damping from
+  the formula above: the result is the formula's either way. Only an undamped, exactly
   singular matrix (``damping=0``) falls back to a truncated eigen-decomposition.
 * **Task**: ``"pose"`` (6 rows, ``[v; omega]``, world-aligned) or ``"position"`` (3 rows; 2 for a
   :class:`~dmpkit.robot.planar.PlanarArm`). The pose error is ``[p_d - p; Log(q_d q^*)]``, the
@@ -61,10 +68,11 @@ error as the task velocity (damped Gauss-Newton, Levenberg-Marquardt style), the
 from __future__ import annotations
 
 import math
+from operator import gt, lt, mul
 from typing import NamedTuple
 
 import numpy as np
-from scipy.linalg.lapack import dposv, dsyevd
+from scipy.linalg.lapack import dposv, dsyevd, dtrtri
 
 from .._checks import as_array, choice, count, positive
 from ..errors import InvalidInputError
@@ -264,12 +272,25 @@ class WDLS:
         self._h2 = (0.5 * (hi - lo)) ** 2
         self._two_h2 = 2.0 * self._h2
         self._d_floor = 1e-6 * self._h2  # bounds the gradient (and w) at a limit: no inf
+        # the hot path's plain-float copies
+        self._jl = list(
+            zip(
+                self._mid.tolist(),
+                self._h2.tolist(),
+                self._two_h2.tolist(),
+                self._d_floor.tolist(),
+                strict=True,
+            )
+        )
+        self._ivl = self._inv_vlim.tolist()
+        self._lo_ml, self._hi_ml = self._lo_m.tolist(), self._hi_m.tolist()
         self.reset()
 
     def reset(self) -> None:
         """Forget the previous tick (the joint-limit weighting's direction test)."""
         self._qd_prev = np.zeros(self.n)
-        self.sigma_min = math.nan
+        self._sigma_min = math.nan
+        self._gram = None
         self.damping_used = 0.0
         self.scale = 1.0
         self.clamped = False
@@ -305,7 +326,7 @@ class WDLS:
         ----------
         q : ndarray (n,)
             Current joints (finite; not checked here: the hot path).
-        xdot : ndarray (m,)
+        xdot : ndarray (m,) or sequence of m floats
             Task velocity ``[v; omega]`` (pose), ``v`` (position).
         jacobian : ndarray (6, n) or (m, n)
             The world-aligned Jacobian at ``q`` (a pose Jacobian is cut to the task's rows).
@@ -313,56 +334,89 @@ class WDLS:
             The tick: joints are then stopped at their position limits.
         rotation : ndarray (3, 3), optional
             The tip's rotation (needed for ``weights_frame="tip"``).
+
+        Notes
+        -----
+        The hot path of a control tick, written for few numpy calls (each costs microseconds
+        on a 7 x 6 problem): the Chan & Lawrence weights in plain floats, one product for
+        :math:`A = J W^{-1} J^T`, one Cholesky factorization :math:`A = L L^T` (``dpotrf``)
+        and, to decide whether damping is needed without an eigen-decomposition, the bound
+        :math:`\\sigma_{min}^2 = \\lambda_{min}(A) \\ge 1 / \\mathrm{tr}(A^{-1})
+        = 1 / \\|L^{-1}\\|_F^2` (``dtrtri``; true for any symmetric positive definite
+        matrix, within a factor ``m`` of :math:`\\lambda_{min}`). When the bound is at
+        least :math:`\\varepsilon^2` the damping is exactly 0 and the solve is ``dpotrs``
+        on the factor. Otherwise (within a factor ``m`` of the threshold, or ``A`` not
+        positive definite) :math:`\\sigma_{min}` is computed exactly (``dsyevd``) and the
+        damping follows the formula of the module notes. Either way the result is the one of
+        the formula; only the work differs. :attr:`sigma_min` is then computed on demand
+        from the last :math:`A` when it is read.
         """
         jac = jacobian
-        if jac.shape[0] != self.m:
-            jac = jac[: self.m]
+        m = self.m
+        if jac.shape[0] != m:
+            jac = jac[:m]
         if not self._all_ones:
+            xdot = np.asarray(xdot, dtype=float)
             if self.weights_frame == "tip":
                 rt = rotation.T
-                jac = np.vstack([rt @ jac[:3], rt @ jac[3:]]) if self.m == 6 else rt @ jac
-                xdot = np.concatenate([rt @ xdot[:3], rt @ xdot[3:]]) if self.m == 6 else rt @ xdot
+                jac = np.vstack([rt @ jac[:3], rt @ jac[3:]]) if m == 6 else rt @ jac
+                xdot = np.concatenate([rt @ xdot[:3], rt @ xdot[3:]]) if m == 6 else rt @ xdot
             jac = jac[self._keep] * self._sqrt_w[:, None]
             xdot = xdot[self._keep] * self._sqrt_w
+        ql = q.tolist()
+        if not math.isfinite(sum(ql)):
+            raise InvalidInputError("xdot, q or the Jacobian contains NaN or inf values")
         if self.joint_limit_weighting:
-            winv = self._inverse_weights(q, self._qd_prev)
-            jw = jac * winv
+            # 1/w_i = d^2 / (d^2 + 2 h^2 |u|) while joint i moves towards its nearer limit
+            # (u = q - mid and qd_prev of one sign), else 1; d = max(h^2 - u^2, floor)
+            winv = []
+            put = winv.append
+            for qi, vi, (mi, hh, tt, ff) in zip(ql, self._qd_prev.tolist(), self._jl, strict=True):
+                u = qi - mi
+                if (u > 0.0 and vi > 0.0) or (u < 0.0 and vi < 0.0):
+                    d = hh - u * u
+                    if d < ff:
+                        d = ff
+                    d2 = d * d
+                    put(d2 / (d2 + tt * (u if u > 0.0 else -u)))
+                else:
+                    put(1.0)
+            jw = jac * np.array(winv)
         else:
-            winv = None
             jw = jac
-        a = jw @ jac.T  # J W^-1 J^T, (m, m)
-        e, _, info = dsyevd(a, compute_v=0)  # ascending eigenvalues: sigma_min^2 = e[0]
-        if info != 0:  # pragma: no cover - LAPACK failure on a finite symmetric matrix
-            raise InvalidInputError("the Jacobian is not finite")
-        e0 = float(e[0])
-        smin2 = e0 if e0 > 0.0 else 0.0
-        eps2 = self.epsilon * self.epsilon
-        lam2 = 0.0 if smin2 >= eps2 else self.lambda_max * self.lambda_max * (1.0 - smin2 / eps2)
-        self.sigma_min = math.sqrt(smin2)
-        self.damping_used = math.sqrt(lam2)
+        a = np.dot(jw, jac.T)  # J W^-1 J^T, (m, m)
         if self.posture_gain > 0.0:
             qd0 = self.posture_gain * (self.posture - q)
-            rhs = xdot - jac @ qd0
+            rhs = np.subtract(xdot, np.dot(jac, qd0))
         else:
             qd0 = None
             rhs = xdot
-        sol = None
-        if e0 + lam2 > 1e-12:  # (J W^-1 J^T + lambda^2 I) y = rhs by Cholesky
-            if lam2 > 0.0:
-                a = a + lam2 * self._eye
-            _, sol, info = dposv(a, rhs)
-            if info != 0:
+        # the undamped solve and the Cholesky factor A = L L^T in one call; then the bound
+        # lambda_min >= 1 / tr(A^-1) = 1 / |L^-1|_F^2 decides whether it stands (dposv leaves
+        # A's strictly upper part in the array, which only adds to the sum: still a bound)
+        chol, sol, info = dposv(a, rhs, lower=1)
+        if info == 0:
+            inv_l, info = dtrtri(chol, lower=1)
+            r = inv_l.ravel("K")
+            eps2 = self.epsilon * self.epsilon
+            if info == 0 and float(r @ r) * (eps2 if eps2 > 2e-12 else 2e-12) <= 0.999:
+                self._gram = a
+                self._sigma_min = None  # computed from the Gram matrix when read
+                self.damping_used = 0.0
+            else:
                 sol = None
-        if sol is None:  # undamped and singular: a truncated pseudo-inverse
-            e, v, _ = dsyevd(a)
-            den = np.maximum(e, 0.0) + lam2
-            inv = np.where(den > 1e-12, 1.0 / np.maximum(den, 1e-12), 0.0)
-            sol = v @ (inv * (v.T @ rhs))
-        qd = jw.T @ sol if qd0 is None else qd0 + jw.T @ sol
+        else:
+            sol = None
+        if sol is None:
+            sol = self._damped_solve(a, rhs)
+        qd = np.dot(sol, jw)  # W^-1 J^T y
+        if qd0 is not None:
+            qd += qd0
         # joint speed limits: scale the whole vector (keeps the direction)
-        ratio = float((np.abs(qd) * self._inv_vlim).max())
-        if not math.isfinite(ratio):  # never a NaN command
+        qdl = qd.tolist()
+        if not math.isfinite(sum(qdl)):  # never a NaN command
             raise InvalidInputError("xdot, q or the Jacobian contains NaN or inf values")
+        ratio = max(map(abs, map(mul, qdl, self._ivl)))
         if ratio > 1.0:
             qd = qd / ratio
             self.scale = 1.0 / ratio
@@ -370,14 +424,55 @@ class WDLS:
             self.scale = 1.0
         self.clamped = False
         if dt is not None:  # stop each joint at its position limit within this tick
-            q_next = q + qd * dt
-            q_safe = np.minimum(np.maximum(q_next, self._lo_m), self._hi_m)
-            if (q_safe != q_next).any():
+            if ratio > 1.0:
+                qdl = qd.tolist()
+            qn = [a + b * dt for a, b in zip(ql, qdl, strict=True)]
+            if any(map(lt, qn, self._lo_ml)) or any(map(gt, qn, self._hi_ml)):
+                q_safe = np.minimum(np.maximum(np.array(qn), self._lo_m), self._hi_m)
                 qd = (q_safe - q) / dt
                 self.clamped = True
-            self.q_next = q_safe  # q + qd dt within the limits (the joint reference)
+                self.q_next = q_safe
+            else:
+                self.q_next = np.array(qn)  # q + qd dt within the limits (the joint reference)
         self._qd_prev = qd
         return qd
+
+    def _damped_solve(self, a, rhs):
+        """``(A + lambda^2 I)^-1 rhs`` with the damping from the exact sigma_min of ``A``."""
+        e, _, info = dsyevd(a, compute_v=0)  # ascending eigenvalues: sigma_min^2 = e[0]
+        if info != 0:  # LAPACK failure: a matrix with NaN or inf
+            raise InvalidInputError("xdot, q or the Jacobian contains NaN or inf values")
+        e0 = float(e[0])
+        smin2 = e0 if e0 > 0.0 else 0.0
+        eps2 = self.epsilon * self.epsilon
+        lam2 = 0.0 if smin2 >= eps2 else self.lambda_max * self.lambda_max * (1.0 - smin2 / eps2)
+        self._gram = None
+        self._sigma_min = math.sqrt(smin2)
+        self.damping_used = math.sqrt(lam2)
+        sol = None
+        if e0 + lam2 > 1e-12:  # (J W^-1 J^T + lambda^2 I) y = rhs by Cholesky
+            if lam2 > 0.0:
+                a = a + lam2 * np.eye(a.shape[0])
+            _, sol, info = dposv(a, rhs)
+            if info != 0:
+                sol = None
+        if sol is None:  # undamped and singular: a truncated pseudo-inverse
+            e, v, _ = dsyevd(a)
+            den = np.maximum(e, 0.0) + lam2
+            inv = np.where(den > 1e-12, 1.0 / np.maximum(den, 1e-12), 0.0)
+            sol = v @ (inv * (v.T @ np.asarray(rhs, dtype=float)))
+        return sol
+
+    @property
+    def sigma_min(self) -> float:
+        """Smallest singular value of the weighted Jacobian :math:`J W^{-1/2}` of the last
+        :meth:`velocity` call (``nan`` before the first)."""
+        s = self._sigma_min
+        if s is None:
+            e, _, _ = dsyevd(self._gram, compute_v=0)
+            e0 = float(e[0])
+            s = self._sigma_min = math.sqrt(e0 if e0 > 0.0 else 0.0)
+        return s
 
     # -- task-space tracking -------------------------------------------------------------
     def error(self, q, target) -> np.ndarray:

@@ -168,6 +168,10 @@ class Kinematics:
             pin.framesForwardKinematics(model, self.data, pin.neutral(model))
             root = self.data.oMf[model.getFrameId(base)].copy()
         self.base = base
+        # a live reference to the tip's placement in ``data`` (updated by every kinematics
+        # call on this object; ``data`` is never replaced)
+        self._oMtip = self.data.oMf[self._fid]
+        self._last = self._oMtip
         self._root_inv = root.inverse()
         self._placement = pin.SE3.Identity()
         self._update_offset()
@@ -270,6 +274,8 @@ class Kinematics:
         self._identity = bool(np.abs(off.homogeneous - np.eye(4)).max() == 0.0)
         self._r_off = off.rotation.copy()
         self._p_off = off.translation.copy()
+        self._r6 = np.zeros((6, 6))  # blockdiag(R, R): rotates [v; omega] into the world
+        self._r6[:3, :3] = self._r6[3:, 3:] = self._r_off
 
     def __repr__(self) -> str:
         return (
@@ -336,14 +342,11 @@ class Kinematics:
         q = self.check_q(q)
         fid = self._frame(frame)
         if q.ndim == 1:
-            m = self._placement_of(q, fid)
-            return np.array([*m.translation, *_quat_from_rotation(m.rotation)])
+            return np.array(_xyzquat(self._placement_of(q, fid)))
         flat = q.reshape(-1, self.n_joints)
         out = np.empty((flat.shape[0], 7))
         for i, qi in enumerate(flat):
-            m = self._placement_of(qi, fid)
-            out[i, :3] = m.translation
-            out[i, 3:] = _quat_from_rotation(m.rotation)
+            out[i] = _xyzquat(self._placement_of(qi, fid))
         return out.reshape(*q.shape[:-1], 7)
 
     def position(self, q, *, frame: str | None = None) -> np.ndarray:
@@ -365,12 +368,12 @@ class Kinematics:
         return self._jacobian(q, self._frame(frame))[1]
 
     def _jacobian(self, q: np.ndarray, fid: int):
+        # computeFrameJacobian runs the forward kinematics and places the frame (data.oMf)
         jac = pin.computeFrameJacobian(self.model, self.data, q, fid, _LWA)
-        m = self.data.oMf[fid]
+        m = self._oMtip if fid == self._fid else self.data.oMf[fid]
         if self._identity:
             return m, jac
-        r = self._r_off
-        return self._offset * m, np.vstack([r @ jac[:3], r @ jac[3:]])
+        return self._offset * m, self._r6 @ jac
 
     def forward_and_jacobian(self, q, *, frame: str | None = None):
         """Pose ``(7,)`` and Jacobian ``(6, n)`` from one kinematics pass (the fast path)."""
@@ -378,7 +381,7 @@ class Kinematics:
         if q.ndim != 1:
             raise InvalidInputError(f"q must have shape ({self.n_joints},), got {q.shape}")
         m, jac = self._jacobian(q, self._frame(frame))
-        return np.array([*m.translation, *_quat_from_rotation(m.rotation)]), jac
+        return np.array(_xyzquat(m)), jac
 
     def transform_and_jacobian(self, q: np.ndarray):
         """Unchecked hot path for the IK: ``(p (3,), R (3, 3), J (6, n))`` of the tip.
@@ -389,6 +392,50 @@ class Kinematics:
         """
         m, jac = self._jacobian(q, self._fid)
         return m.translation, m.rotation, jac
+
+    def tip_state(self, q: np.ndarray):
+        """Unchecked hot path of a control tick: the tip pose and the world-aligned Jacobian.
+
+        One Pinocchio call (``computeFrameJacobian``: forward kinematics, the frame's
+        placement and its ``LOCAL_WORLD_ALIGNED`` Jacobian) and one conversion
+        (``SE3ToXYZQUAT``) of the live placement; no other objects are made.
+
+        Parameters
+        ----------
+        q : ndarray (n,)
+            Finite joint positions (not checked).
+
+        Returns
+        -------
+        pose : list of 7 floats
+            ``[x, y, z, qw, qx, qy, qz]`` (``qw >= 0``), the same numbers as :meth:`forward`.
+        jacobian : ndarray (6, n)
+            A new array, as :meth:`jacobian`.
+
+        See :meth:`tip_rotation` for the rotation matrix of the same pose.
+        """
+        jac = pin.computeFrameJacobian(self.model, self.data, q, self._fid, _LWA)
+        if self._identity:
+            m = self._last = self._oMtip
+        else:
+            m = self._last = self._offset * self._oMtip
+            jac = self._r6 @ jac
+        x, y, z, qx, qy, qz, qw = pin.SE3ToXYZQUAT(m).tolist()
+        if qw < 0.0:
+            return [x, y, z, -qw, -qx, -qy, -qz], jac
+        return [x, y, z, qw, qx, qy, qz], jac
+
+    def tip_rotation(self) -> np.ndarray:
+        """The tip's rotation matrix ``(3, 3)`` (a copy) at the last :meth:`tip_state`."""
+        return self._last.rotation.copy()
+
+
+def _xyzquat(m: pin.SE3) -> list[float]:
+    """``[x, y, z, qw, qx, qy, qz]`` of a placement, ``qw >= 0`` (Pinocchio's conversion)."""
+    x, y, z, qx, qy, qz, qw = pin.SE3ToXYZQUAT(m).tolist()
+    if qw < 0.0:
+        return [x, y, z, -qw, -qx, -qy, -qz]
+    return [x, y, z, qw, qx, qy, qz]
 
 
 def _fixed_configuration(full: pin.Model, q_fixed) -> np.ndarray:

@@ -1,0 +1,273 @@
+"""The lean control tick (issue 10) against the implementation it replaced.
+
+``reference_velocity`` is the WDLS solve as it was before it was rewritten for speed: the
+Chan & Lawrence weights as numpy vectors, ``dsyevd`` for sigma_min every call, ``dposv``
+for the solve. The fast path (plain-float weights, one Cholesky factor, the certified bound
+``lambda_min >= 1 / tr(A^-1)`` instead of an eigen-decomposition away from singularities)
+must give the same joint velocities, joint references and flags to rounding, over random
+configurations, directions of motion, task options and near-singular Jacobians.
+"""
+
+import math
+
+import numpy as np
+import pytest
+
+pytest.importorskip("pinocchio")
+
+from hypothesis import given, settings  # noqa: E402
+from hypothesis import strategies as st  # noqa: E402
+from scipy.linalg.lapack import dposv, dsyevd  # noqa: E402
+
+import dmpkit as dk  # noqa: E402
+from dmpkit.robot import models  # noqa: E402
+from dmpkit.robot.execute import KinematicRobot, execute  # noqa: E402
+from dmpkit.robot.ik import WDLS, _rotation_error  # noqa: E402
+from dmpkit.robot.kinematics import Kinematics  # noqa: E402
+from dmpkit.spaces import Pose, quat_exp, quat_multiply  # noqa: E402
+
+PANDA = models.panda()
+ARM5 = Kinematics.from_urdf(
+    models.data_path(models.PANDA_URDF),
+    "panda_hand",
+    joints=[f"panda_joint{i}" for i in range(1, 6)],
+    q_fixed={"panda_joint6": 1.6, "panda_joint7": 0.8},
+)
+
+
+def reference_velocity(ik, q, xdot, jac, qd_prev, dt=None, rotation=None):
+    """The WDLS solve before the rewrite; returns (qd, q_next, sigma_min, damping, scale,
+    clamped)."""
+    kin = ik.kinematics
+    lo, hi = np.asarray(kin.lower, float), np.asarray(kin.upper, float)
+    m = ik.m
+    xdot = np.asarray(xdot, dtype=float)
+    jac = jac[:m]
+    w = ik.weights
+    if not (np.all(w == 1.0) and ik.weights_frame == "world"):
+        if ik.weights_frame == "tip":
+            rt = rotation.T
+            jac = np.vstack([rt @ jac[:3], rt @ jac[3:]]) if m == 6 else rt @ jac
+            xdot = np.concatenate([rt @ xdot[:3], rt @ xdot[3:]]) if m == 6 else rt @ xdot
+        keep = np.flatnonzero(w > 0)
+        jac = jac[keep] * np.sqrt(w[keep])[:, None]
+        xdot = xdot[keep] * np.sqrt(w[keep])
+    if ik.joint_limit_weighting:
+        mid, h2 = 0.5 * (hi + lo), (0.5 * (hi - lo)) ** 2
+        u = q - mid
+        d = np.maximum(h2 - u * u, 1e-6 * h2)
+        d2 = d * d
+        winv = d2 / (d2 + 2.0 * h2 * np.maximum(u * np.sign(qd_prev), 0.0))
+        jw = jac * winv
+    else:
+        jw = jac
+    a = jw @ jac.T
+    e, _, _ = dsyevd(a, compute_v=0)
+    e0 = float(e[0])
+    smin2 = max(e0, 0.0)
+    eps2 = ik.epsilon**2
+    lam2 = 0.0 if smin2 >= eps2 else ik.lambda_max**2 * (1.0 - smin2 / eps2)
+    if ik.posture_gain > 0.0:
+        qd0 = ik.posture_gain * (ik.posture - q)
+        rhs = xdot - jac @ qd0
+    else:
+        qd0 = None
+        rhs = xdot
+    sol = None
+    if e0 + lam2 > 1e-12:
+        _, sol, info = dposv(a + lam2 * np.eye(a.shape[0]), rhs)
+        if info != 0:
+            sol = None
+    if sol is None:
+        e, v, _ = dsyevd(a)
+        den = np.maximum(e, 0.0) + lam2
+        inv = np.where(den > 1e-12, 1.0 / np.maximum(den, 1e-12), 0.0)
+        sol = v @ (inv * (v.T @ rhs))
+    qd = jw.T @ sol if qd0 is None else qd0 + jw.T @ sol
+    ratio = float((np.abs(qd) / ik.velocity_limit).max())
+    scale = 1.0
+    if ratio > 1.0:
+        qd = qd / ratio
+        scale = 1.0 / ratio
+    clamped = False
+    q_next = None
+    if dt is not None:
+        q_next = q + qd * dt
+        q_safe = np.clip(q_next, lo + ik.limit_margin, hi - ik.limit_margin)
+        if (q_safe != q_next).any():
+            qd = (q_safe - q) / dt
+            clamped = True
+        q_next = q_safe
+    return qd, q_next, math.sqrt(smin2), math.sqrt(lam2), scale, clamped
+
+
+def compare(ik, q, xdot, jac, qd_prev, dt=None, rotation=None, as_list=False):
+    want = reference_velocity(ik, q, xdot, jac, qd_prev, dt, rotation)
+    ik._qd_prev = np.array(qd_prev, dtype=float)
+    x_in = [float(v) for v in xdot] if as_list else np.array(xdot, dtype=float)
+    qd = ik.velocity(q, x_in, jac, dt=dt, rotation=rotation)
+    scale_qd = max(1.0, float(np.abs(want[0]).max()))
+    np.testing.assert_allclose(qd, want[0], rtol=1e-9, atol=1e-11 * scale_qd)
+    if dt is not None:
+        np.testing.assert_allclose(ik.q_next, want[1], rtol=0, atol=1e-12)
+    np.testing.assert_allclose(ik.sigma_min, want[2], rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(ik.damping_used, want[3], rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(ik.scale, want[4], rtol=1e-12)
+    assert ik.clamped == want[5]
+    return qd
+
+
+unit = st.floats(0.0, 1.0)
+
+
+@settings(max_examples=300, deadline=None)
+@given(
+    st.lists(unit, min_size=7, max_size=7),
+    st.lists(st.sampled_from([-1.0, 0.0, 1.0, 0.3, -2.0]), min_size=7, max_size=7),
+    st.lists(st.floats(-2.0, 2.0), min_size=6, max_size=6),
+    st.sampled_from([None, 1e-3, 0.05]),
+    st.sampled_from(["plain", "posture", "position", "no_weighting", "tip", "world_drop"]),
+    st.sampled_from([1.0, 0.2, 0.05, 0.01, 0.0]),
+    st.booleans(),
+)
+def test_fast_wdls_equals_the_reference(frac, prev, xdot, dt, option, shrink, as_list):
+    """Random configurations (also at and near the limits), previous velocities (signs and
+    zeros), task velocities, ticks, task options; ``shrink`` scales the Jacobian's weakest
+    direction towards a singularity so that both the certified and the damped paths run."""
+    lo, hi = PANDA.lower, PANDA.upper
+    f = np.array(frac)
+    f = np.where(f < 0.05, 0.0, np.where(f > 0.95, 1.0, f))  # some joints exactly at a limit
+    q = lo + (hi - lo) * f
+    jac = PANDA.jacobian(q)
+    u, s, vt = np.linalg.svd(jac, full_matrices=False)
+    s[-1] *= shrink
+    jac = (u * s) @ vt
+    kw = {}
+    if option == "posture":
+        kw = {"posture_gain": 1.5}
+    elif option == "position":
+        kw = {"task": "position"}
+    elif option == "no_weighting":
+        kw = {"joint_limit_weighting": False}
+    elif option == "tip":
+        kw = {"weights": [1, 1, 1, 0.5, 0.5, 0], "weights_frame": "tip"}
+    elif option == "world_drop":
+        kw = {"weights": [1, 2, 1, 0, 1, 1]}
+    ik = WDLS(PANDA, **kw)
+    x = np.array(xdot)[: ik.m]
+    rot = PANDA.forward_matrix(q)[:3, :3]
+    compare(ik, q, x, jac, prev, dt=dt, rotation=rot, as_list=as_list)
+
+
+def test_both_paths_are_taken_and_damping_rises_near_the_singularity():
+    """Stretch the Panda towards its straight-arm singularity: far from it the damping is 0
+    and sigma_min is not computed in the solve (the certified bound suffices; it is computed
+    when read); as sigma_min falls below the threshold the damping rises monotonically, as
+    ``lambda^2 = (1 - (sigma/eps)^2) lambda_max^2`` says, equal to the reference."""
+    ik = WDLS(PANDA, joint_limit_weighting=False, damping=0.05, threshold=0.1)
+    xdot = np.array([0.1, 0.0, -0.05, 0.0, 0.1, 0.0])
+    q0 = PANDA.home.copy()
+    q0[3] = -2.4  # elbow bent
+    q1 = PANDA.home.copy()
+    q1[3] = -0.0698  # the elbow's upper limit: arm almost straight
+    sigmas, damping, certified = [], [], []
+    for s in np.linspace(0.0, 1.0, 60):
+        q = (1 - s) * q0 + s * q1
+        jac = PANDA.jacobian(q)
+        compare(ik, q, xdot, jac, np.zeros(7), dt=1e-3)
+        ik.velocity(q, xdot, jac, dt=1e-3)
+        certified.append(ik._gram is not None)  # the bound decided: no eigenvalues computed
+        sigmas.append(ik.sigma_min)
+        damping.append(ik.damping_used)
+        lam2 = 0.0 if ik.sigma_min >= 0.1 else 0.05**2 * (1 - (ik.sigma_min / 0.1) ** 2)
+        np.testing.assert_allclose(ik.damping_used**2, lam2, rtol=1e-9, atol=1e-15)
+    sigmas, damping, certified = map(np.array, (sigmas, damping, certified))
+    assert certified[0] and not certified[-1]
+    assert sigmas[0] > 0.2 and sigmas[-1] < 0.06  # from dexterous to nearly singular
+    assert np.all(damping[certified] == 0.0)
+    near = sigmas < 0.1
+    assert near.sum() > 5 and np.all(damping[near] > 0)
+    order = np.argsort(sigmas[near])  # smaller sigma, larger damping
+    assert np.all(np.diff(damping[near][order]) <= 1e-15)
+    # the certificate never claims too much: certified implies sigma_min >= threshold
+    assert np.all(sigmas[certified] >= 0.1)
+
+
+def test_exactly_singular_jacobian_is_finite_with_and_without_damping():
+    jac = PANDA.jacobian(PANDA.home)
+    jac[5] = jac[4]  # rank 5
+    for lam in (0.04, 0.0):
+        ik = WDLS(PANDA, damping=lam)
+        qd = compare(ik, PANDA.home, np.ones(6) * 0.1, jac, np.ones(7), dt=1e-3)
+        assert np.all(np.isfinite(qd))
+        assert ik.sigma_min < 1e-7
+
+
+def test_five_dof_arm_with_a_dropped_tip_axis_equals_the_reference():
+    rng = np.random.default_rng(3)
+    ik = WDLS(ARM5, weights=[1, 1, 1, 1, 1, 0], weights_frame="tip")
+    for _ in range(20):
+        q = ARM5.random_configuration(rng)
+        pose_jac = ARM5.jacobian(q)
+        rot = ARM5.forward_matrix(q)[:3, :3]
+        compare(ik, q, rng.normal(size=6), pose_jac, rng.normal(size=5), 1e-3, rot)
+
+
+@settings(max_examples=100, deadline=None)
+@given(st.lists(st.floats(0.0, 1.0), min_size=7, max_size=7), st.booleans())
+def test_tip_state_is_forward_and_jacobian(frac, placed):
+    """The tick's one-call kinematics equals forward / jacobian / forward_matrix (with and
+    without a base placement)."""
+    arm = models.panda()
+    if placed:
+        arm.placement = np.concatenate([[0.3, -0.2, 0.1], quat_exp(np.array([0.1, -0.2, 0.7]))])
+    q = arm.lower + (arm.upper - arm.lower) * np.array(frac)
+    pose, jac = arm.tip_state(q)
+    assert isinstance(pose, list) and len(pose) == 7 and pose[3] >= 0.0
+    np.testing.assert_allclose(pose, arm.forward(q), atol=1e-14)
+    np.testing.assert_allclose(jac, arm.jacobian(q), atol=1e-14)
+    np.testing.assert_allclose(arm.tip_rotation(), arm.forward_matrix(q)[:3, :3], atol=1e-14)
+    p, r, j2 = arm.transform_and_jacobian(q)
+    np.testing.assert_allclose(p, pose[:3], atol=1e-14)
+    np.testing.assert_allclose(j2, jac, atol=1e-14)
+    jac[:] = 0.0  # a fresh array each call: the caller may keep or change it
+    assert np.abs(arm.tip_state(q)[1]).max() > 0
+
+
+def reference_execute(runner, arm, ik, dt, end_time):
+    """execute()'s pose loop as it was (numpy error vector, numpy reference velocity, the
+    reference solve), without logging: the joint references sent every tick."""
+    q = arm.home.copy()
+    lo, hi = arm.lower, arm.upper
+    state = runner.state
+    qd_prev = np.zeros(7)
+    sent = []
+    for _ in range(int(round(end_time / dt))):
+        p, rot, jac = (a.copy() for a in arm.transform_and_jacobian(q))
+        x = arm.forward(q)
+        ex, ey, ez = _rotation_error(state.y[3:].tolist(), rot)
+        e = np.array([*(state.y[:3] - p), ex, ey, ez])
+        new = runner.step(dt, y=x)
+        xdot = 0.5 * (state.yd + new.yd) + (0.5 / dt) * e
+        qd, q_next, *_ = reference_velocity(ik, q, xdot, jac, qd_prev, dt, rot)
+        qd_prev = qd
+        q = np.clip(q_next, lo, hi)
+        sent.append(q)
+        state = new
+    return np.array(sent)
+
+
+def test_execute_sends_the_reference_loops_commands():
+    """The whole loop (lean kinematics, float error and reference velocity, fast solve) sends
+    the same joint references as the loop it replaced, tick by tick, on a Pose DMP."""
+    x0 = PANDA.forward(PANDA.home)
+    t = np.linspace(0.0, 1.0, 201)
+    s = 0.5 - 0.5 * np.cos(np.pi * t)
+    pos = x0[:3] + np.stack([0.15 * s, 0.2 * np.sin(np.pi * s), -0.1 * s], 1)
+    quat = quat_multiply(quat_exp(np.stack([0.3 * s, -0.2 * s, 0.5 * s], 1)), x0[3:])
+    dmp = dk.DMP(n_basis=20, space=Pose()).fit(dk.Trajectory(t, np.concatenate([pos, quat], 1)))
+    dt, end = 0.002, 1.2
+    want = reference_execute(dmp.runner(), PANDA, WDLS(PANDA), dt, end)
+    log = execute(dmp.runner(), KinematicRobot(PANDA), WDLS(PANDA), dt, end_time=end)
+    np.testing.assert_allclose(log.joints[1:], want, rtol=0, atol=1e-10)
+    assert log.position_error.max() < 1e-4
