@@ -19,10 +19,32 @@ near an obstacle hands it to the arm. When both caps are 0 (a singular arm on a 
 obstacle), nothing moves: both shares are 0 and the step is flagged ``stalled``.
 
 The base (:class:`MobileBase`) is planar and kinematic: position ``(x, y)`` and heading
-``theta``. A translation of the base carries the end effector with it, so the base executes the
-horizontal part of :math:`v_b` (scaled to its speed limit, keeping the direction) and the arm is
-given the rest, :math:`v - v_b^{executed}`: the vertical part, the rotation and whatever the base
-could not do. Without a speed limit and for a horizontal ``v`` this is exactly (11)-(12).
+``theta``, driven by a planar twist ``(v_x, v_y, omega)`` of its centre (an omnidirectional
+base such as seed 001's YouBot). Its translation is the horizontal part of :math:`v_b` (12),
+scaled to ``max_speed`` (direction kept). Its heading rate is the base's share, by the same
+caps, of
+
+.. math::
+
+    \omega = \frac{b_{cap}}{m_{cap} + b_{cap}}\,(\omega_z + k_\theta\, \phi)
+
+clipped to ``max_yaw_rate``: :math:`\omega_z` is the tip's desired rotation about the
+vertical (``task="pose"``; 0 for a position task) and :math:`k_\theta \phi` a *facing* term,
+:math:`\phi` the angle from the arm's forward axis (the mount's x axis) to the bearing of the
+target from the base centre, wrapped to :math:`(-\pi, \pi]`, ``heading_gain``
+:math:`k_\theta` in 1/s (not used within ``face_radius`` of the centre, where the bearing is
+undefined). So the base turns to keep the target in front of the arm, where the arm is most
+dexterous: a target behind or beside the base is reached by turning and driving; an arm near a
+singularity hands the turning to the base as it hands it the translation; near an obstacle
+(:math:`b_{cap} \to 0`) the base neither drives nor turns.
+
+The arm is given the rest at the tip: with ``r`` the horizontal vector from the base centre to
+the tip, the base's twist moves the tip by :math:`v_{base} = v_t + \omega e_z \times r`, and the
+arm gets :math:`v - v_{base}` (the vertical part, the sweep of the turning, whatever the base
+could not do) and, for a pose task, :math:`\omega_{task} - \omega e_z` (it turns the hand back
+by what the base's turning adds). Without a speed limit, for a horizontal ``v`` and a base that
+does not turn this is exactly (11)-(12); turning adds the sweep :math:`\omega e_z \times r` to
+the base's part and takes it from the arm's.
 """
 
 from __future__ import annotations
@@ -106,9 +128,20 @@ class MobileBase:
         Where the arm's base sits on the mobile base (default 0.3 m above its centre).
     max_speed : float
         Largest planar speed in m/s (default 0.5); faster commands are scaled (direction kept).
+    max_yaw_rate : float
+        Largest heading rate in rad/s (default 1.0); faster commands are clipped.
     """
 
-    def __init__(self, x=0.0, y=0.0, theta=0.0, *, mount=None, max_speed: float = 0.5):
+    def __init__(
+        self,
+        x=0.0,
+        y=0.0,
+        theta=0.0,
+        *,
+        mount=None,
+        max_speed: float = 0.5,
+        max_yaw_rate: float = 1.0,
+    ):
         self.x, self.y, self.theta = float(x), float(y), float(theta)
         for name, value in (("x", self.x), ("y", self.y), ("theta", self.theta)):
             if not math.isfinite(value):
@@ -120,6 +153,12 @@ class MobileBase:
         if self.mount.shape != (4, 4):
             raise InvalidInputError(f"mount must have shape (4, 4), got {self.mount.shape}")
         self.max_speed = positive(max_speed, "max_speed")
+        self.max_yaw_rate = positive(max_yaw_rate, "max_yaw_rate")
+
+    @property
+    def forward_angle(self) -> float:
+        """World angle of the arm's forward axis (the mount's x axis turned by ``theta``)."""
+        return self.theta + math.atan2(self.mount[1, 0], self.mount[0, 0])
 
     @property
     def position(self) -> np.ndarray:
@@ -140,8 +179,14 @@ class MobileBase:
             return np.asarray(v, dtype=float) * (self.max_speed / speed)
         return np.asarray(v, dtype=float)
 
+    def limit_yaw_rate(self, omega: float) -> float:
+        """A heading rate clipped to ``[-max_yaw_rate, max_yaw_rate]``."""
+        w = self.max_yaw_rate
+        return -w if omega < -w else (w if omega > w else float(omega))
+
     def command(self, v, dt: float, omega: float = 0.0) -> None:
-        """Move with the planar world velocity ``v`` (2,) (and heading rate ``omega``) for dt."""
+        """Move with the planar world velocity ``v`` (2,) of the centre and the heading rate
+        ``omega`` for ``dt`` (explicit Euler)."""
         self.x += float(v[0]) * dt
         self.y += float(v[1]) * dt
         self.theta += omega * dt
@@ -170,6 +215,12 @@ class WholeBody:
         0.8 m reach and 0.04 at 0.85 m).
     d_l, d_h : float
         Equation 10's limits on the obstacle distance in metres (defaults 0.3 and 1.0).
+    heading_gain : float
+        :math:`k_\\theta` of the facing term in 1/s (default 1.0; 0 turns the base only with
+        a pose task's rotation about the vertical).
+    face_radius : float
+        Within this horizontal distance (m) of the base centre the target's bearing is not
+        used (default 0.15).
     q0 : array_like (n,), optional
         The arm's start joints (default ``arm.home``).
     """
@@ -185,6 +236,8 @@ class WholeBody:
         sigma_h: float = 0.15,
         d_l: float = 0.3,
         d_h: float = 1.0,
+        heading_gain: float = 1.0,
+        face_radius: float = 0.15,
         q0=None,
     ):
         if not isinstance(arm, Kinematics):
@@ -198,6 +251,8 @@ class WholeBody:
         self.sigma_l, self.sigma_h, self.d_l, self.d_h = map(float, (sigma_l, sigma_h, d_l, d_h))
         manipulability_cap(0.0, self.sigma_l, self.sigma_h)  # checks the order
         base_cap(0.0, self.d_l, self.d_h)
+        self.heading_gain = positive(heading_gain, "heading_gain", allow_zero=True)
+        self.face_radius = positive(face_radius, "face_radius", allow_zero=True)
         self.obstacles = obstacles
         q = arm.home.copy() if q0 is None else arm.check_q(q0, "q0")
         self.q = np.clip(q, arm.lower, arm.upper)
@@ -249,8 +304,11 @@ class WholeBody:
         Returns
         -------
         dict
-            ``v`` (the reference velocity), ``v_arm`` and ``v_base`` (world), ``m_cap``,
-            ``b_cap``, ``sigma_min``, ``distance``, ``stalled``, ``error``.
+            ``v`` (the reference velocity), ``v_arm`` (the arm's share, world) and ``v_base``
+            (3,: the tip velocity the base's twist gives, eq. 12 up to speed limits),
+            ``base_twist`` (``v_x, v_y, omega`` of the base centre), ``heading_error``
+            (:math:`\\phi`, rad), ``m_cap``, ``b_cap``, ``sigma_min``, ``distance``,
+            ``stalled``, ``error``, ``qd``.
         """
         dt = seconds(dt, "dt")
         kp = 0.5 / dt if gain is None else positive(gain, "gain", allow_zero=True)
@@ -276,20 +334,38 @@ class WholeBody:
         )
         m, b = float(m), float(b)
         stalled = m + b == 0.0
-        vb = self.base.limit(v_b[:2])
+        share = 0.0 if stalled else b / (m + b)
+        base = self.base
+        # the target's bearing from the base centre against the arm's forward axis
+        tx, ty = float(target[0]) - base.x, float(target[1]) - base.y
+        phi = 0.0
+        if math.hypot(tx, ty) > self.face_radius:
+            phi = math.atan2(ty, tx) - base.forward_angle
+            phi = math.atan2(math.sin(phi), math.cos(phi))
+        omega_task = float(v[5]) if ik.m == 6 else 0.0
+        omega = base.limit_yaw_rate(share * (omega_task + self.heading_gain * phi))
+        # the base's translation is its share (eq. 12); turning about its centre sweeps the tip
+        # by omega e_z x r, which the arm takes back
+        rx, ry = float(p[0]) - base.x, float(p[1]) - base.y
+        v_trans = base.limit(v_b[:2])
+        v_tip = np.array([v_trans[0] - omega * ry, v_trans[1] + omega * rx, 0.0])
         v_arm = v.copy()
         if stalled:
             v_arm[:] = 0.0
         else:
-            v_arm[:2] -= vb
+            v_arm[:2] -= v_tip[:2]
+            if ik.m == 6:
+                v_arm[5] -= omega
         qd = ik.velocity(self.q, v_arm, jac, dt=dt, rotation=rot)
         self.q = self.q + qd * dt
-        self.base.command(vb, dt)
-        self.arm.placement = self.base.matrix()
+        base.command(v_trans, dt, omega)
+        self.arm.placement = base.matrix()
         return {
             "v": v,
             "v_arm": v_arm,
-            "v_base": np.array([vb[0], vb[1], 0.0]),
+            "v_base": v_tip,
+            "base_twist": np.array([v_trans[0], v_trans[1], omega]),
+            "heading_error": phi,
             "m_cap": m,
             "b_cap": b,
             "sigma_min": sigma,
