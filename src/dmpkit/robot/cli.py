@@ -19,13 +19,14 @@ SCENE_NAMES = (
     "square",
     "reach",
     "pick_place",
+    "tray",
     "obstacle",
     "held",
     "force",
     "wholebody",
     "drawing",
 )
-_TRIALS = {"reach": "n_goals", "pick_place": "n_trials"}
+_TRIALS = {"reach": "n_goals", "pick_place": "n_trials", "tray": "n_trials"}
 
 
 def add_parser(subparsers):
@@ -48,9 +49,11 @@ def add_parser(subparsers):
         "--trials",
         type=int,
         default=None,
-        help="number of goals (reach) or cube/target pairs (pick_place); default 10",
+        help="number of goals (reach) or cube/target pairs (pick_place, tray); default 10",
     )
-    s.add_argument("--seed", type=int, default=None, help="random seed of reach / pick_place")
+    s.add_argument(
+        "--seed", type=int, default=None, help="random seed of reach / pick_place / tray"
+    )
     s.set_defaults(func=cmd_sim)
     return s
 

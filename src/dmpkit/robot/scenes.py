@@ -9,6 +9,7 @@ robot and returns a :class:`SceneResult` (figures of merit, the files written, t
 * :func:`reach_scene` -- a Pose DMP reach generalized to new goal poses (final errors).
 * :func:`pick_and_place_scene` -- two DMPs in sequence (approach-grasp, lift-carry-place)
   that grasp a cube with the Panda's gripper and put it at a new place.
+* :func:`tray_scene` -- the same two DMPs put cubes from random spots into a tray.
 * :func:`obstacle_scene` -- a sphere on the demonstrated path, avoided through the scene's
   obstacle couplings (clearance).
 * :func:`held_scene` -- the arm held still by a constraint for a while (phase stopping).
@@ -40,6 +41,7 @@ __all__ = [
     "trajectory_scene",
     "reach_scene",
     "pick_and_place_scene",
+    "tray_scene",
     "obstacle_scene",
     "held_scene",
     "force_scene",
@@ -192,6 +194,7 @@ def _run(
     callback=None,
     tolerance=(1e-3, 0.25 * math.pi / 180),
     dt=None,
+    feedback_tolerance=0.0,
 ):
     """:func:`~dmpkit.robot.execute.execute` on the simulated arm every ``CONTROL_DT``.
 
@@ -242,6 +245,7 @@ def _run(
         end_time=end_time,
         max_time=None if end_time is not None else 6.0 * runner.duration + 2.0,
         feedback=feedback,
+        feedback_tolerance=feedback_tolerance,
         measurements=measure if force else None,
         callback=stop,
     )
@@ -259,12 +263,12 @@ def _line(start, goal, duration, n=200):
     return Trajectory(t, np.hstack([p, q]))
 
 
-def _move_to(arm, pose, duration, *, settle: float = 0.3):
+def _move_to(arm, pose, duration, *, settle: float = 0.3, feedback_tolerance: float = 0.0):
     """Set-up move of the hand to ``pose``: a straight-line Pose DMP, executed until the hand
     is there (within 1 mm and 0.25 degrees), then ``settle`` s of the motors holding."""
     start = _measured(arm)
     dmp = DMP(n_basis=10, space=Pose()).fit(_line(start, np.asarray(pose, float), duration))
-    log = _run(arm, dmp.runner(), None)
+    log = _run(arm, dmp.runner(), None, feedback_tolerance=feedback_tolerance)
     if settle > 0:
         arm.sim.wait(settle)
     return log
@@ -514,15 +518,32 @@ def random_pick_place(n: int, rng=None):
     return out
 
 
-def _pick_place_once(sim, arm, approach, carry, cube_xy, cube_yaw, target_xy, record=False):
-    """One pick and place; returns (position error, tilt (deg), height above the table,
-    logs, details)."""
+def _pick_place_once(
+    sim,
+    arm,
+    approach,
+    carry,
+    cube_xy,
+    cube_yaw,
+    target_xy,
+    record=False,
+    surface=None,
+    feedback_tolerance=0.0,
+):
+    """One pick and place; returns (position error, tilt (deg), height above the surface,
+    logs, details). ``surface``: height the cube is put down on (default the table's top; the
+    tray's floor for :func:`tray_scene`). ``feedback_tolerance``: the dead band of
+    :func:`~dmpkit.robot.execute.execute` (0: the measured pose every tick)."""
+    fb = feedback_tolerance
     from .sim import TABLE_TOP
 
     z_c = TABLE_TOP + 0.025
+    z_place = (TABLE_TOP if surface is None else float(surface)) + 0.025
     info = {}
     cube = sim.add_cube([cube_xy[0], cube_xy[1], z_c], cube_yaw)
-    marker = sim.add_marker([target_xy[0], target_xy[1], TABLE_TOP + 0.0005], 0.03)
+    marker = None
+    if surface is None:
+        marker = sim.add_marker([target_xy[0], target_xy[1], TABLE_TOP + 0.0005], 0.03)
     sim.wait(0.1)
     if record:
         sim.start_recording(fps=10)
@@ -532,7 +553,12 @@ def _pick_place_once(sim, arm, approach, carry, cube_xy, cube_yaw, target_xy, re
     yaw = (cube_yaw + math.pi / 4) % (math.pi / 2) - math.pi / 4
     hand = _yaw_down(yaw)
     start = _measured(arm)
-    log1 = _run(arm, Oriented(approach.runner(start=start[:3], goal=grasp), hand), None)
+    log1 = _run(
+        arm,
+        Oriented(approach.runner(start=start[:3], goal=grasp), hand),
+        None,
+        feedback_tolerance=fb,
+    )
     info["approach_error_m"] = float(np.linalg.norm(_measured(arm)[:3] - grasp))
     info["cube_pushed_m"] = float(np.linalg.norm(sim.body_pose(cube)[:2] - grasp[:2]))
     arm.close_gripper()
@@ -540,9 +566,9 @@ def _pick_place_once(sim, arm, approach, carry, cube_xy, cube_yaw, target_xy, re
     held = sim.body_pose(cube)[:3] - _measured(arm)[:3]  # where the cube sits in the hand
     # carry with the hand turned as it grasped (a cube looks the same every 90 degrees);
     # the cube's centre goes to the target: correct for where it sits in the hand
-    place = np.array([target_xy[0], target_xy[1], z_c + 0.004]) - [held[0], held[1], 0.0]
+    place = np.array([target_xy[0], target_xy[1], z_place + 0.004]) - [held[0], held[1], 0.0]
     run = Oriented(carry.runner(start=_measured(arm)[:3], goal=place), hand)
-    log2 = _run(arm, run, None)
+    log2 = _run(arm, run, None, feedback_tolerance=fb)
     info["held_offset_m"] = float(np.linalg.norm(held[:2]))
     info["carry_error_m"] = float(np.linalg.norm(_measured(arm)[:3] - place))
     info["slip_m"] = float(np.linalg.norm(sim.body_pose(cube)[:3] - _measured(arm)[:3] - held))
@@ -552,7 +578,7 @@ def _pick_place_once(sim, arm, approach, carry, cube_xy, cube_yaw, target_xy, re
     sim.wait(0.25)
     up = _measured(arm)
     up[2] += 0.1
-    _move_to(arm, up, 0.5, settle=0.0)
+    _move_to(arm, up, 0.5, settle=0.0, feedback_tolerance=fb)
     sim.wait(0.1)
     info["frames"] = sim.stop_recording() if record else []
     pose = sim.body_pose(cube)
@@ -560,9 +586,11 @@ def _pick_place_once(sim, arm, approach, carry, cube_xy, cube_yaw, target_xy, re
     # upright: one of its faces points up (a cube looks the same on each face), i.e. the
     # largest |z component| of its axes is cos(tilt)
     tilt = math.degrees(math.acos(min(1.0, float(np.max(np.abs(_rot_of(pose[3:])[2]))))))
-    height = float(pose[2] - z_c)
+    height = float(pose[2] - z_place)
+    info["cube_pose"] = pose
     sim.remove(cube)
-    sim.remove(marker)
+    if marker is not None:
+        sim.remove(marker)
     return err, tilt, height, (log1, log2), info
 
 
@@ -632,6 +660,126 @@ def pick_and_place_scene(
             logs=logs,
         )
         result.details = infos  # per trial
+        if record:
+            _write(result, sim, frames, output_dir, gif, fps=10)
+        return result
+    finally:
+        sim.close()
+
+
+#: where :func:`tray_scene` puts the tray on the table (its centre), and its scale (0.24 m)
+TRAY_XY = (0.5, -0.3)
+TRAY_SCALE = 0.4
+
+
+def tray_footprint(scale: float = TRAY_SCALE) -> tuple[float, float]:
+    """``(half width of the tray's flat floor, height of the floor's top above the position
+    given to Simulation.add_tray)`` in metres for ``tray/traybox.urdf`` at ``scale``.
+
+    The URDF's floor is a 0.6 m square, 0.02 m thick, centred 0.005 m above its origin, with
+    walls sloping outwards from ``+-0.25`` (tilted 0.575 rad, 0.15 m long, 0.02 m thick): the
+    walls' inner faces meet the floor ``0.25 - 0.075 sin(0.575) - 0.01 cos(0.575)`` = 0.2 from
+    the centre (at scale 1). ``add_tray`` lifts the origin by 0.0104 scale.
+    """
+    k = float(scale)
+    half = (0.25 - 0.075 * math.sin(0.575469961) - 0.01 * math.cos(0.575469961)) * k
+    return half, (0.0104 + 0.015) * k
+
+
+def random_tray_picks(n: int, rng=None, tray_xy=TRAY_XY):
+    """``n`` (cube xy, cube yaw) on the table, clear of the tray (at least 0.12 m from its
+    rim) and within the Panda's comfortable reach."""
+    rng = np.random.default_rng(rng)
+    out = []
+    while len(out) < n:
+        a = rng.uniform([0.35, -0.3], [0.65, 0.3])
+        if np.max(np.abs(a - tray_xy)) < 0.3 * TRAY_SCALE + 0.12:  # the rim at 0.3 scale
+            continue
+        out.append((a, rng.uniform(-0.7, 0.7)))
+    return out
+
+
+def tray_scene(
+    n_trials: int = 10,
+    rng=0,
+    output_dir=None,
+    gif: bool = False,
+    tray_xy=TRAY_XY,
+    feedback_tolerance: float = 2e-3,
+):
+    """Pick and place into the tray (``tray/traybox.urdf``): each of ``n_trials`` cubes at a
+    random spot on the table is grasped and put down in the tray beside it.
+
+    The same two DMPs as :func:`pick_and_place_scene` (approach-grasp, lift-carry-place); the
+    carry's goal is the tray's centre at the height of its floor, its lift (0.15 m) clears the
+    tray's walls (about 0.05 m), and the cube is let go 4 mm above the floor. The measured
+    pose is passed to the runners only when the tracking error exceeds ``feedback_tolerance``
+    (default 2 mm, about four times the arm's normal lag behind its command in physics): phase
+    stopping then waits only for an arm that is really held back, and each movement ends at its
+    nominal time instead of running slowed by the lag (:func:`pick_and_place_scene` feeds
+    every tick and takes about twice as long).
+
+    Metrics: ``successes`` (the cube's centre inside the tray's flat floor by at least half a
+    cube, upright within 10 degrees, resting on the floor within 5 mm), ``offsets_m`` (the
+    cube's distance from the tray's centre in the plane), ``tilts_deg``, ``heights_m`` (above
+    the floor), ``margin_m`` (the smallest distance kept from the floor's edge by a cube's
+    side, over the successes), ``max_slip_m``.
+    """
+    from .sim import TABLE_TOP
+
+    approach = DMP(n_basis=30, formulation="ijspeert").fit(_approach_demo())
+    carry = DMP(n_basis=30).fit(_carry_demo())
+    trials = random_tray_picks(n_trials, rng, np.asarray(tray_xy, dtype=float))
+    half, floor = tray_footprint(TRAY_SCALE)
+    target = np.asarray(tray_xy, dtype=float)
+    sim, arm = _world()
+    try:
+        tray = sim.add_tray([target[0], target[1], TABLE_TOP], TRAY_SCALE)
+        surface = TABLE_TOP + floor
+        record = output_dir is not None
+        frames, infos, offsets, tilts, heights, inner, logs = [], [], [], [], [], [], []
+        for k, (a, ya) in enumerate(trials):
+            e, tilt, h, lg, info = _pick_place_once(
+                sim,
+                arm,
+                approach,
+                carry,
+                a,
+                ya,
+                target,
+                record=record and k == 0,
+                surface=surface,
+                feedback_tolerance=feedback_tolerance,
+            )
+            frames = frames or info.pop("frames")
+            infos.append(info)
+            pose = info["cube_pose"]
+            # the cube's farthest corner from the floor's edge, along the tray's (world) axes
+            extent = 0.025 * np.abs(_rot_of(pose[3:])[:2]).sum(axis=1)
+            inner.append(half - float(np.max(np.abs(pose[:2] - target) + extent)))
+            offsets.append(e)
+            tilts.append(tilt)
+            heights.append(h)
+            logs.extend(lg)
+        offsets, tilts, heights, inner = map(np.array, (offsets, tilts, heights, inner))
+        ok = (inner >= 0.0) & (tilts <= 10.0) & (np.abs(heights) < 5e-3)
+        result = SceneResult(
+            "tray",
+            {
+                "n_trials": n_trials,
+                "successes": int(ok.sum()),
+                "offsets_m": offsets.tolist(),
+                "tilts_deg": tilts.tolist(),
+                "heights_m": heights.tolist(),
+                "margin_m": float(inner[ok].min()) if ok.any() else float("nan"),
+                "floor_half_width_m": half,
+                "max_slip_m": max(i["slip_m"] for i in infos),
+                "mean_task_time_s": float(np.mean([i["time_s"] for i in infos])),
+            },
+            logs=logs,
+        )
+        result.details = infos
+        result.tray = tray
         if record:
             _write(result, sim, frames, output_dir, gif, fps=10)
         return result
@@ -1064,6 +1212,7 @@ SCENES = {
     "square": lambda **kw: trajectory_scene("square", **kw),
     "reach": reach_scene,
     "pick_place": pick_and_place_scene,
+    "tray": tray_scene,
     "obstacle": obstacle_scene,
     "held": held_scene,
     "force": force_scene,
