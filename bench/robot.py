@@ -68,6 +68,60 @@ def pose_dmp(arm):
     return dk.DMP(n_basis=30, space=Pose()).fit(demo), demo
 
 
+def _replaced_parts(arm):
+    """The tick's kinematics and WDLS solve as they were before the rewrite for speed (kept
+    here only to time them in the same process; ``tests/test_robot_fast_tick.py`` checks the
+    new code against the same formulas): the frame Jacobian, then the placement's translation
+    and rotation, the quaternion by ``pin.Quaternion``; the weights as numpy vectors,
+    ``dsyevd`` for sigma_min on every call, ``dposv`` for the solve."""
+    import math
+
+    import pinocchio as pin
+    from scipy.linalg.lapack import dposv, dsyevd
+
+    from dmpkit.robot.ik import WDLS
+    from dmpkit.robot.kinematics import _quat_from_rotation
+
+    lwa = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
+
+    def fk(q):
+        jac = pin.computeFrameJacobian(arm.model, arm.data, q, arm._fid, lwa)
+        m = arm.data.oMf[arm._fid]
+        p, r = m.translation, m.rotation
+        return p.tolist() + _quat_from_rotation(r), jac
+
+    class Replaced(WDLS):
+        def velocity(self, q, xdot, jac, *, dt=None, rotation=None):
+            winv = self._inverse_weights(q, self._qd_prev)
+            jw = jac * winv
+            a = jw @ jac.T
+            e, _, info = dsyevd(a, compute_v=0)
+            e0 = float(e[0])
+            smin2 = e0 if e0 > 0.0 else 0.0
+            eps2 = self.epsilon * self.epsilon
+            lam2 = 0.0 if smin2 >= eps2 else self.lambda_max**2 * (1.0 - smin2 / eps2)
+            self._sigma_min = math.sqrt(smin2)
+            self.damping_used = math.sqrt(lam2)
+            if lam2 > 0.0:
+                a = a + lam2 * self._eye
+            _, sol, info = dposv(a, xdot)
+            qd = jw.T @ sol
+            ratio = float((np.abs(qd) * self._inv_vlim).max())
+            if ratio > 1.0:
+                qd = qd / ratio
+            self.scale = min(1.0, 1.0 / ratio)
+            if dt is not None:
+                q_next = q + qd * dt
+                q_safe = np.minimum(np.maximum(q_next, self._lo_m), self._hi_m)
+                if (q_safe != q_next).any():
+                    qd = (q_safe - q) / dt
+                self.q_next = q_safe
+            self._qd_prev = qd
+            return qd
+
+    return fk, Replaced(arm)
+
+
 def measure() -> dict:
     from dmpkit.robot import models
     from dmpkit.robot.execute import KinematicRobot, execute
@@ -112,6 +166,13 @@ def measure() -> dict:
     target = arm.forward(q + 0.01)
     tq = target[3:].tolist()
     res["pose error (quaternion log)"] = _median(lambda: _quaternion_error(tq, xl[3:]))
+    old_fk, old_ik = _replaced_parts(arm)
+    old_ik._qd_prev = ik._qd_prev.copy()
+    xdot_a = np.array(xdot)
+    res["replaced FK + Jacobian + quaternion (before the rewrite)"] = _median(lambda: old_fk(q))
+    res["replaced WDLS velocity (before the rewrite)"] = _median(
+        lambda: old_ik.velocity(q, xdot_a, jac, dt=DT)
+    )
 
     def bare_tick(feedback, with_runner=True):
         """execute()'s tick without its log: measure, FK + J, DMP step, error, IK, command."""
@@ -229,7 +290,10 @@ def run() -> list[str]:
         "3-D runner step measured in the same run (robust to machine load). `execute()` includes "
         "its per-tick log; with `feedback_tolerance=1e-5` the measured pose is passed to the "
         "runner only on ticks where the tracking error exceeds 10 um (a held robot exceeds it at "
-        "once), so a robot that follows runs on the runner's nominal step.",
+        "once), so a robot that follows runs on the runner's nominal step. The two `replaced` "
+        "rows time the kinematics and the WDLS solve as they were before they were rewritten "
+        "for speed (same formulas, more numpy calls), in the same process. Steps 3..N of a "
+        "warmed-up runner are timed (the first steps build its tables).",
         "",
         "| operation | time | / plain 3-D step |",
         "|---|---|---|",
@@ -238,6 +302,17 @@ def run() -> list[str]:
         if key.startswith(("mp ", "ours ")) or key == "movement_primitives":
             continue
         lines.append(f"| {key} | {_us(v)} | {v / unit:.2f}x |")
+    fed = res["control tick (measured pose fed back)"]
+    ik_side = res["IK side of a tick (no runner step)"]
+    lines += [
+        "",
+        f"Against the issue's 30 us for one tick: {_us(fed)} with the pose fed back, of which "
+        f"the pose runner's step with the measured pose is {_us(res['pose step with measured pose'])}"
+        f" and the IK side (measure, FK + Jacobian, error, WDLS, command) {_us(ik_side)}. "
+        f"New / replaced in this run: FK + Jacobian + quaternion "
+        f"{res['FK + Jacobian (tip_state: pose and J)'] / res['replaced FK + Jacobian + quaternion (before the rewrite)']:.2f}x, "
+        f"WDLS {res['WDLS velocity (7 x 6)'] / res['replaced WDLS velocity (before the rewrite)']:.2f}x.",
+    ]
     lines += [
         "",
         "movement_primitives 0.9.1 kinematics on the same URDF (`Kinematics(urdf).create_chain(...)`):",
