@@ -271,3 +271,16 @@ def test_execute_sends_the_reference_loops_commands():
     log = execute(dmp.runner(), KinematicRobot(PANDA), WDLS(PANDA), dt, end_time=end)
     np.testing.assert_allclose(log.joints[1:], want, rtol=0, atol=1e-10)
     assert log.position_error.max() < 1e-4
+
+
+def test_a_deep_copy_has_its_own_live_tip_reference():
+    import copy
+
+    arm = models.panda()
+    twin = copy.deepcopy(arm)
+    qa, qb = arm.home, arm.home + 0.3
+    pose_a, _ = arm.tip_state(qa)
+    pose_b, _ = twin.tip_state(qb)
+    np.testing.assert_allclose(pose_a, arm.forward(qa), atol=1e-14)
+    np.testing.assert_allclose(pose_b, arm.forward(qb), atol=1e-14)
+    np.testing.assert_allclose(twin.tip_rotation(), arm.forward_matrix(qb)[:3, :3], atol=1e-14)

@@ -19,6 +19,7 @@ Conventions
 
 from __future__ import annotations
 
+import copy
 import math
 from pathlib import Path
 
@@ -254,6 +255,16 @@ class Kinematics:
         model = pin.buildReducedModel(full, locked, q_ref) if locked else full
         return cls(model, tip, base=base, source=source)
 
+    def __deepcopy__(self, memo):
+        """A copy with its own Pinocchio data (the live tip reference re-bound to it)."""
+        new = object.__new__(type(self))
+        memo[id(self)] = new
+        for key, value in self.__dict__.items():
+            if key not in ("_oMtip", "_last"):
+                setattr(new, key, copy.deepcopy(value, memo))
+        new._oMtip = new._last = new.data.oMf[new._fid]
+        return new
+
     # -- names and placement -------------------------------------------------------------
     @property
     def frame_names(self) -> list[str]:
@@ -426,7 +437,8 @@ class Kinematics:
         return [x, y, z, qw, qx, qy, qz], jac
 
     def tip_rotation(self) -> np.ndarray:
-        """The tip's rotation matrix ``(3, 3)`` (a copy) at the last :meth:`tip_state`."""
+        """The tip's rotation matrix ``(3, 3)`` (a copy) of the last :meth:`tip_state`; read it
+        before any other kinematics call on this object (which moves Pinocchio's data)."""
         return self._last.rotation.copy()
 
 
