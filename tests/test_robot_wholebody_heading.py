@@ -136,3 +136,17 @@ def test_bad_input():
         WholeBody(arm, MobileBase(), heading_gain=-1.0)
     with pytest.raises(InvalidInputError, match="face_radius"):
         WholeBody(arm, MobileBase(), face_radius=np.nan)
+
+
+def test_in_physics_a_path_to_the_side_is_followed_by_driving_and_turning():
+    """pybullet: the Panda's joints in physics on a kinematic base, the inverse parabola run
+    1.2 m to the robot's left (beyond the arm's reach): the base turns towards it."""
+    pytest.importorskip("pybullet")
+    from dmpkit.robot import scenes
+
+    m = scenes.wholebody_scene(direction=math.pi / 2).metrics
+    assert m["final_error_m"] < 5e-3, m
+    assert m["tracking_max_m"] < 5e-3
+    assert m["goal_from_start_base_m"] > 1.0  # beyond the arm's 0.85 m
+    assert m["base_travel_m"] > 0.5
+    assert 0.4 < m["base_turn_rad"] < math.pi / 2  # turned left, towards the path

@@ -1000,9 +1000,19 @@ def force_scene(
 
 
 # -- whole body --------------------------------------------------------------------------------
-def wholebody_scene(output_dir=None, gif: bool = False, length: float = 1.2, height: float = 0.25):
+def wholebody_scene(
+    output_dir=None,
+    gif: bool = False,
+    length: float = 1.2,
+    height: float = 0.25,
+    direction: float = 0.0,
+):
     """Seed 001's whole-body inverse parabola: an end-effector path ``length`` m long, far
     beyond the Panda's 0.85 m reach, executed by the arm on a mobile base.
+
+    ``direction`` (rad) turns the path about the vertical from straight ahead (0): at
+    ``pi/2`` it runs to the robot's left, and the base turns towards it (heading control of
+    :class:`~dmpkit.robot.wholebody.WholeBody`) while it drives.
 
     The Panda stands on a :class:`~dmpkit.robot.wholebody.MobileBase` (0.3 m above the floor).
     Every control tick the reference velocity of the DMP is split between arm and base by
@@ -1015,7 +1025,7 @@ def wholebody_scene(output_dir=None, gif: bool = False, length: float = 1.2, hei
     commanded tip), ``path_length_m``, ``base_travel_m``, ``goal_from_start_base_m`` (the
     goal's horizontal distance from where the base started: beyond the arm's reach),
     ``arm_reach_max_m`` (largest horizontal tip distance from the arm's base during the run),
-    ``mean_m_cap`` / ``mean_b_cap``.
+    ``mean_m_cap`` / ``mean_b_cap``, ``base_turn_rad`` (the base's final heading).
     """
     from ..runner import State
     from .ik import WDLS
@@ -1041,14 +1051,16 @@ def wholebody_scene(output_dir=None, gif: bool = False, length: float = 1.2, hei
         start = wb.tip()
         t = np.linspace(0.0, 6.0, 600)
         s = _smoothstep(t / 6.0)
-        path = start[:3] + s[:, None] * np.array([length, 0.0, 0.0])
+        path = start[:3] + s[:, None] * (
+            length * np.array([math.cos(direction), math.sin(direction), 0.0])
+        )
         path[:, 2] += height * (1.0 - (2.0 * s - 1.0) ** 2)  # inverse parabola
         demo = Trajectory(t, path)
         dmp = DMP(n_basis=30).fit(demo)
         run = Oriented(dmp.runner(), start[3:])
         dt = CONTROL_DT
         state = run.state
-        rows = {k: [] for k in ("t", "cmd", "meas", "base", "m", "b", "reach")}
+        rows = {k: [] for k in ("t", "cmd", "meas", "base", "theta", "m", "b", "reach")}
         if output_dir is not None:
             for p in path[::25]:  # the demonstrated path, as dots
                 sim.add_marker(p, 0.012, (0.95, 0.55, 0.1, 1.0), shape="sphere")
@@ -1066,6 +1078,7 @@ def wholebody_scene(output_dir=None, gif: bool = False, length: float = 1.2, hei
             rows["cmd"].append(state.y[:3])
             rows["meas"].append(x[:3])
             rows["base"].append([base.x, base.y])
+            rows["theta"].append(base.theta)
             rows["m"].append(info["m_cap"])
             rows["b"].append(info["b_cap"])
             rows["reach"].append(math.hypot(x[0] - base.x, x[1] - base.y))
@@ -1086,6 +1099,7 @@ def wholebody_scene(output_dir=None, gif: bool = False, length: float = 1.2, hei
                 "arm_reach_max_m": float(r["reach"].max()),
                 "mean_m_cap": float(np.mean(r["m"])),
                 "mean_b_cap": float(np.mean(r["b"])),
+                "base_turn_rad": float(r["theta"][-1]),
             },
             logs=[r],
         )
