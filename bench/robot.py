@@ -43,7 +43,8 @@ def _median(fn, repeat=7, number=None, budget=0.3):
 
 
 def _per_step(prepare, n_steps, repeat=5):
-    """Median seconds per call of the step ``prepare()`` returns, a fresh one per round."""
+    """Fastest seconds per call of the step ``prepare()`` returns, a fresh one per round
+    (``prepare`` warms its runner up: the steps timed are steps 3..N)."""
 
     def once():
         step = prepare()
@@ -67,10 +68,64 @@ def pose_dmp(arm):
     return dk.DMP(n_basis=30, space=Pose()).fit(demo), demo
 
 
+def _replaced_parts(arm):
+    """The tick's kinematics and WDLS solve as they were before the rewrite for speed (kept
+    here only to time them in the same process; ``tests/test_robot_fast_tick.py`` checks the
+    new code against the same formulas): the frame Jacobian, then the placement's translation
+    and rotation, the quaternion by ``pin.Quaternion``; the weights as numpy vectors,
+    ``dsyevd`` for sigma_min on every call, ``dposv`` for the solve."""
+    import math
+
+    import pinocchio as pin
+    from scipy.linalg.lapack import dposv, dsyevd
+
+    from dmpkit.robot.ik import WDLS
+    from dmpkit.robot.kinematics import _quat_from_rotation
+
+    lwa = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
+
+    def fk(q):
+        jac = pin.computeFrameJacobian(arm.model, arm.data, q, arm._fid, lwa)
+        m = arm.data.oMf[arm._fid]
+        p, r = m.translation, m.rotation
+        return p.tolist() + _quat_from_rotation(r), jac
+
+    class Replaced(WDLS):
+        def velocity(self, q, xdot, jac, *, dt=None, rotation=None):
+            winv = self._inverse_weights(q, self._qd_prev)
+            jw = jac * winv
+            a = jw @ jac.T
+            e, _, info = dsyevd(a, compute_v=0)
+            e0 = float(e[0])
+            smin2 = e0 if e0 > 0.0 else 0.0
+            eps2 = self.epsilon * self.epsilon
+            lam2 = 0.0 if smin2 >= eps2 else self.lambda_max**2 * (1.0 - smin2 / eps2)
+            self._sigma_min = math.sqrt(smin2)
+            self.damping_used = math.sqrt(lam2)
+            if lam2 > 0.0:
+                a = a + lam2 * self._eye
+            _, sol, info = dposv(a, xdot)
+            qd = jw.T @ sol
+            ratio = float((np.abs(qd) * self._inv_vlim).max())
+            if ratio > 1.0:
+                qd = qd / ratio
+            self.scale = min(1.0, 1.0 / ratio)
+            if dt is not None:
+                q_next = q + qd * dt
+                q_safe = np.minimum(np.maximum(q_next, self._lo_m), self._hi_m)
+                if (q_safe != q_next).any():
+                    qd = (q_safe - q) / dt
+                self.q_next = q_safe
+            self._qd_prev = qd
+            return qd
+
+    return fk, Replaced(arm)
+
+
 def measure() -> dict:
     from dmpkit.robot import models
     from dmpkit.robot.execute import KinematicRobot, execute
-    from dmpkit.robot.ik import WDLS, _rotation_error
+    from dmpkit.robot.ik import WDLS, _quaternion_error
 
     arm = models.panda()
     dmp, demo = pose_dmp(arm)
@@ -83,7 +138,8 @@ def measure() -> dict:
     def plain(model):
         def prepare():
             r = model.runner()
-            r.step(DT)  # the first step builds the step matrices for DT: set-up, not timed
+            r.step(DT)  # the first steps build the step matrices for DT: set-up, not timed
+            r.step(DT)
             return lambda: r.step(DT)
 
         return prepare
@@ -94,49 +150,74 @@ def measure() -> dict:
     def fed_pose():
         r = dmp.runner()
         r.step(DT)
+        r.step(DT)
         y = r.state.y
         return lambda: r.step(DT, y=y)
 
     res["pose step with measured pose"] = _per_step(fed_pose, n_ticks)
 
     q = arm.home.copy()
-    res["FK + Jacobian"] = _median(lambda: arm.transform_and_jacobian(q))
+    res["FK + Jacobian (tip_state: pose and J)"] = _median(lambda: arm.tip_state(q))
     ik = WDLS(arm)
-    p, rot, jac = arm.transform_and_jacobian(q)
-    xdot = np.array([0.1, -0.05, 0.02, 0.1, 0.2, -0.1])
-    res["WDLS velocity (7 x 6)"] = _median(lambda: ik.velocity(q, xdot, jac, dt=DT, rotation=rot))
-    target = arm.forward(q)
-    res["pose error (quaternion log)"] = _median(lambda: _rotation_error(target[3:].tolist(), rot))
+    xl, jac = arm.tip_state(q)
+    xdot = [0.1, -0.05, 0.02, 0.1, 0.2, -0.1]
+    ik._qd_prev = np.array([0.1, -0.2, 0.3, -0.1, 0.2, -0.3, 0.1])  # weights in play
+    res["WDLS velocity (7 x 6)"] = _median(lambda: ik.velocity(q, xdot, jac, dt=DT))
+    target = arm.forward(q + 0.01)
+    tq = target[3:].tolist()
+    res["pose error (quaternion log)"] = _median(lambda: _quaternion_error(tq, xl[3:]))
+    old_fk, old_ik = _replaced_parts(arm)
+    old_ik._qd_prev = ik._qd_prev.copy()
+    xdot_a = np.array(xdot)
+    res["replaced FK + Jacobian + quaternion (before the rewrite)"] = _median(lambda: old_fk(q))
+    res["replaced WDLS velocity (before the rewrite)"] = _median(
+        lambda: old_ik.velocity(q, xdot_a, jac, dt=DT)
+    )
 
-    def bare_tick(feedback):
+    def bare_tick(feedback, with_runner=True):
+        """execute()'s tick without its log: measure, FK + J, DMP step, error, IK, command."""
+
         def prepare():
             r = dmp.runner()
+            r.step(DT)
             r.step(DT)
             robot = KinematicRobot(arm)
             ik.reset()
             box = [r.state]
+            stay = r.state
 
             def tick():
                 qm = robot.joint_positions()
-                p, rot, jac = arm.transform_and_jacobian(qm)
+                xl, jac = arm.tip_state(qm)
                 s0 = box[0]
-                new = r.step(DT, y=s0.y) if feedback else r.step(DT)
-                ex, ey, ez = _rotation_error(s0.y[3:].tolist(), rot)
-                e = np.array([s0.y[0] - p[0], s0.y[1] - p[1], s0.y[2] - p[2], ex, ey, ez])
-                qd = ik.velocity(qm, 0.5 * (s0.yd + new.yd) + 500.0 * e, jac, dt=DT, rotation=rot)
-                robot.command(qm + qd * DT, qd, DT)
+                if with_runner:
+                    x = np.array(xl)
+                    new = r.step(DT, y=x) if feedback else r.step(DT)
+                else:  # the IK side alone: a runner that stands still
+                    new = stay
+                cx, cy, cz, *cq = s0.y.tolist()
+                ex, ey, ez = _quaternion_error(cq, xl[3:])
+                el = (cx - xl[0], cy - xl[1], cz - xl[2], ex, ey, ez)
+                xdot_r = [
+                    0.5 * (a + b) + 500.0 * c
+                    for a, b, c in zip(s0.yd.tolist(), new.yd.tolist(), el, strict=True)
+                ]
+                qd = ik.velocity(qm, xdot_r, jac, dt=DT)
+                robot.command(ik.q_next, qd, DT)
                 box[0] = new
 
             return tick
 
         return _per_step(prepare, n_ticks)
 
+    res["IK side of a tick (no runner step)"] = bare_tick(False, with_runner=False)
     res["control tick (no feedback)"] = bare_tick(False)
     res["control tick (measured pose fed back)"] = bare_tick(True)
 
     def through_execute(tol):
         r = dmp.runner()
-        r.step(DT)  # set-up of the step matrices outside the timing (the robot lags one tick)
+        r.step(DT)  # set-up of the step matrices outside the timing (the robot lags 2 ticks)
+        r.step(DT)
         robot = KinematicRobot(arm)
         t0 = time.process_time()
         log = execute(r, robot, ik, DT, end_time=DURATION, feedback_tolerance=tol)
@@ -209,7 +290,10 @@ def run() -> list[str]:
         "3-D runner step measured in the same run (robust to machine load). `execute()` includes "
         "its per-tick log; with `feedback_tolerance=1e-5` the measured pose is passed to the "
         "runner only on ticks where the tracking error exceeds 10 um (a held robot exceeds it at "
-        "once), so a robot that follows runs on the runner's nominal step.",
+        "once), so a robot that follows runs on the runner's nominal step. The two `replaced` "
+        "rows time the kinematics and the WDLS solve as they were before they were rewritten "
+        "for speed (same formulas, more numpy calls), in the same process. Steps 3..N of a "
+        "warmed-up runner are timed (the first steps build its tables).",
         "",
         "| operation | time | / plain 3-D step |",
         "|---|---|---|",
@@ -218,6 +302,17 @@ def run() -> list[str]:
         if key.startswith(("mp ", "ours ")) or key == "movement_primitives":
             continue
         lines.append(f"| {key} | {_us(v)} | {v / unit:.2f}x |")
+    fed = res["control tick (measured pose fed back)"]
+    ik_side = res["IK side of a tick (no runner step)"]
+    lines += [
+        "",
+        f"Against the issue's 30 us for one tick: {_us(fed)} with the pose fed back, of which "
+        f"the pose runner's step with the measured pose is {_us(res['pose step with measured pose'])}"
+        f" and the IK side (measure, FK + Jacobian, error, WDLS, command) {_us(ik_side)}. "
+        f"New / replaced in this run: FK + Jacobian + quaternion "
+        f"{res['FK + Jacobian (tip_state: pose and J)'] / res['replaced FK + Jacobian + quaternion (before the rewrite)']:.2f}x, "
+        f"WDLS {res['WDLS velocity (7 x 6)'] / res['replaced WDLS velocity (before the rewrite)']:.2f}x.",
+    ]
     lines += [
         "",
         "movement_primitives 0.9.1 kinematics on the same URDF (`Kinematics(urdf).create_chain(...)`):",
