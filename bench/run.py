@@ -415,6 +415,7 @@ SECTIONS = (
     "memory",
     "policy",
     "learning",
+    "studio",
 )
 
 
