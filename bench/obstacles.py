@@ -2,7 +2,10 @@
 
 Runnable alone (``python bench/obstacles.py``); ``run()`` returns Markdown lines. Speeds are
 ratios within one process (a step with the coupling / a plain step of the same runner), which
-survive a loaded machine; times are medians of a few rounds of this process's CPU time.
+survive a loaded machine. Every case times warmed-up steps: a fresh runner takes two steps
+untimed (the first builds its tables), then steps 3 .. N are timed (CPU time of this process).
+The cases are interleaved round by round, and a ratio is the median over rounds of the ratio
+within a round, so that a burst of load on the machine hits the step and its reference alike.
 """
 
 from __future__ import annotations
@@ -23,21 +26,42 @@ from run import N_BASIS, demo_arrays, mp_steps  # noqa: E402
 import dmpkit as dk  # noqa: E402
 from dmpkit.couplings import ObstacleAvoidance, PotentialField  # noqa: E402
 
+N_WARM = 2  # untimed steps of every fresh runner (the first one builds the step tables)
 
-def step_time(prepare, n_steps, repeat=5):
-    """Median CPU seconds per call of the step function ``prepare()`` returns, over
-    ``n_steps`` calls on a fresh one each round (one warm-up round). CPU time of this process,
-    not wall time: on a shared machine it is what the step costs."""
 
-    def once():
-        step = prepare()
-        t0 = time.process_time()
-        for _ in range(n_steps):
-            step()
-        return (time.process_time() - t0) / n_steps
+class _Zero(dk.Coupling):
+    """A coupling that costs nothing: what is left is the runner's share of a coupled step."""
 
-    once()
-    return float(np.median([once() for _ in range(repeat)]))
+    _trusted = True
+
+    def __init__(self, n_dims):
+        self._zero = np.zeros(n_dims)
+
+    def _fast(self, y, yd, tau):
+        return self._zero
+
+
+def warm_step_times(prepares, n_steps, rounds=7, reference="plain"):
+    """Seconds per warmed-up step and ratio to ``reference`` for each ``prepare()`` (which
+    returns a fresh step function): per round and case, ``N_WARM`` untimed steps, then
+    ``n_steps`` timed ones; cases interleaved within a round. Returns ``{key: (median
+    seconds, median ratio)}``."""
+    times = {k: [] for k in prepares}
+    for _ in range(rounds + 1):  # the first round warms caches and is dropped
+        for key, prepare in prepares.items():
+            step = prepare()
+            for _ in range(N_WARM):
+                step()
+            t0 = time.process_time()
+            for _ in range(n_steps):
+                step()
+            times[key].append((time.process_time() - t0) / n_steps)
+    times = {k: np.array(v[1:]) for k, v in times.items()}
+    ref = times.get(reference)
+    return {
+        k: (float(np.median(v)), float(np.median(v / ref)) if ref is not None else float("nan"))
+        for k, v in times.items()
+    }
 
 
 def _setting(dims):
@@ -59,21 +83,28 @@ def _couplings(ext, one, many):
     }
 
 
-def bench_steps(dims, repeat=7):
-    """Seconds per runner step at the demonstration's rate: plain and with each coupling."""
+def _n_steps(dmp):
+    """Steps 3 .. 800 of the demonstration's 1000: inside the movement, where obstacles act."""
+    return min(798, int(round(dmp.duration / dmp.dt)) - N_WARM)
+
+
+def bench_steps(dims, rounds=7):
+    """Seconds per warmed-up runner step at the demonstration's rate and ratio to a plain
+    step: plain, a zero coupling (the runner's share) and each obstacle coupling."""
     t, y, dmp, ext, one, many = _setting(dims)
     dt = dmp.dt
-    n_steps = int(round(dmp.duration / dt))
-    res = {}
-    cases = {"plain": []} | _couplings(ext, one, many)
-    for key, c in cases.items():
-        prepare = lambda c=c: functools.partial(dmp.runner(couplings=c).step, dt)  # noqa: E731
-        res[key] = step_time(prepare, n_steps, repeat=repeat)
-    return res
+    cases = {"plain": [], "zero coupling (runner's share)": [_Zero(dims)]}
+    cases |= _couplings(ext, one, many)
+    prepares = {
+        key: (lambda c=c: functools.partial(dmp.runner(couplings=c).step, dt))
+        for key, c in cases.items()
+    }
+    return warm_step_times(prepares, _n_steps(dmp), rounds=rounds)
 
 
-def bench_mp_2d():
-    """movement_primitives' 2-D step with and without its obstacle term (None if missing)."""
+def bench_mp_2d(rounds=3, n_steps=300):
+    """movement_primitives' 2-D step with and without its obstacle term (None if missing),
+    warmed up the same way."""
     try:
         from movement_primitives.dmp import DMP, CouplingTermObstacleAvoidance2D
     except ImportError:
@@ -81,11 +112,11 @@ def bench_mp_2d():
     t, y, dmp, ext, one, many = _setting(2)
     mp = DMP(n_dims=2, execution_time=t[-1], dt=dmp.dt, n_weights_per_dim=N_BASIS)
     mp.imitate(t, y)
-    n_steps = int(round(dmp.duration / dmp.dt))
-    res = {}
-    for key, term in (("plain", None), ("obstacle", CouplingTermObstacleAvoidance2D(one))):
-        res[key] = step_time(mp_steps(mp, y[0], y[-1], 2, coupling_term=term), n_steps, repeat=5)
-    return res
+    prepares = {
+        key: mp_steps(mp, y[0], y[-1], 2, coupling_term=term)
+        for key, term in (("plain", None), ("obstacle", CouplingTermObstacleAvoidance2D(one)))
+    }
+    return warm_step_times(prepares, n_steps, rounds=rounds)
 
 
 def bench_coupled_rollout(dims=3, dt=1e-3, repeat=5):
@@ -125,10 +156,13 @@ def run() -> list[str]:
     lines = [
         "## Obstacle couplings per control step",
         "",
-        "A runner step (demonstration of 1000 samples, 50 basis functions) with one coupling, "
-        "against a plain step of the same runner; obstacles near the path (radius 5 % of the "
-        "extent for one, 2 % for 20), the parameters the docstrings recommend. Targets: at most "
-        "1.5x for one obstacle and 3x for 20.",
+        "A warmed-up runner step (steps 3 to 800 of a fresh runner; demonstration of 1000 "
+        "samples, 50 basis functions) with one coupling, against a plain step of the same "
+        "runner (ratio: median over 7 interleaved rounds of the ratio within a round); "
+        "obstacles near the path (radius 5 % of the extent for one, 2 % for 20), the "
+        "parameters the docstrings recommend. Targets: at most 1.5x for one obstacle and 3x "
+        "for 20. The zero-coupling row is a coupling that does no work: the runner's share "
+        "of every coupled step (holding the term over the step).",
         "",
         "| coupling | 2-D step | 2-D ratio | 3-D step | 3-D ratio |",
         "|---|---|---|---|---|",
@@ -136,20 +170,21 @@ def run() -> list[str]:
     for key in steps[2]:
         row = [key]
         for d in (2, 3):
-            s = steps[d]
-            row += [_us(s[key]), f"{s[key] / s['plain']:.2f}x"]
+            sec, ratio = steps[d][key]
+            row += [_us(sec), f"{ratio:.2f}x"]
         lines.append("| " + " | ".join(row) + " |")
     lines.append("")
     if mp is None:
         lines.append("movement_primitives not installed: no side-by-side 2-D row.")
     else:
+        ours = steps[2]
+        plain, steer = ours["plain"][0], ours["steering, 1 obstacle"][0]
         lines += [
             "| 2-D step, one obstacle (steering angle) | dmpkit | movement_primitives 0.9.1 | speed-up |",
             "|---|---|---|---|",
-            f"| plain | {_us(steps[2]['plain'])} | {_us(mp['plain'])} | "
-            f"{mp['plain'] / steps[2]['plain']:.0f}x |",
-            f"| with the obstacle | {_us(steps[2]['steering, 1 obstacle'])} | "
-            f"{_us(mp['obstacle'])} | {mp['obstacle'] / steps[2]['steering, 1 obstacle']:.0f}x |",
+            f"| plain | {_us(plain)} | {_us(mp['plain'][0])} | {mp['plain'][0] / plain:.0f}x |",
+            f"| with the obstacle | {_us(steer)} | {_us(mp['obstacle'][0])} | "
+            f"{mp['obstacle'][0] / steer:.0f}x |",
         ]
     lines += [
         "",

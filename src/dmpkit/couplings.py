@@ -22,6 +22,17 @@ Write your own by subclassing :class:`Coupling` and overriding one or both metho
 
 Velocities follow the literature's convention ``v = z = tau * dy/dt`` (scaled velocity).
 Couplings are held constant over one control step.
+
+Evaluation of the obstacle couplings (:class:`ObstacleAvoidance`, :class:`PotentialField`):
+the runner calls them on its own position and velocity arrays, without a :class:`Context`.
+Up to 32 obstacles the term is computed in one loop of plain Python floats (``math.acos``,
+``math.sqrt``, ...): on 2-3 coordinates a numpy call costs as much as 20-40 float operations,
+so the loop is the cheaper evaluation up to about 40 obstacles on the machine it was measured
+on (``bench/obstacles.py``). Above that a vectorized pass over the obstacles is used. Both
+compute the same equations (tests/test_coupling_speedpath.py checks them against each other
+and against independent vectorized code to rounding); the potential field's loop skips,
+before computing its distance, a sphere (``r > 0``) the velocity moves away from (``(y -
+o)^T v / |v| >= r``, that is ``psi >= pi/2``), where its term is zero.
 """
 
 from __future__ import annotations
@@ -118,7 +129,7 @@ def _radii(value, n):
     return r
 
 
-_FEW = 4  # up to this many obstacles, a control step computes in plain floats
+_FEW = 32  # up to this many obstacles a control step computes in plain floats (measured)
 _HALF_PI = 0.5 * math.pi
 _MIN_GAP = 1e-9  # smallest distance to a surface the potential field divides by
 _TINY = 1e-300  # keeps a denominator non-zero where its term is masked to zero
@@ -274,28 +285,34 @@ class ObstacleAvoidance(_Obstacles):
                 )
                 for j in range(rel.shape[0])
             )
-        if self._obstacles.shape[0] <= _FEW:
-            return self._few(y.tolist(), [tau * v for v in yd.tolist()])
+        if len(self._flat) <= _FEW:
+            return self._few(y.tolist(), yd.tolist(), tau)
         return self._many(y, tau * yd)
 
-    def _few(self, y, v):
-        """The term in plain floats: a control step on 2-3 numbers gains nothing from numpy's
-        per-call overhead. With ``R_j v = |v| (-d_perp) / |d_perp|``, ``d_perp`` the part of
-        ``d = o_j - y`` across ``v`` (``|d_perp| = |d| sin phi_j``), the sum is
-        ``v * sum_j w_j (d^T v) - |v|^2 sum_j w_j d`` with ``w_j = gain_j / (|d| |v| sin phi_j)``.
+    def _few(self, y, v, tau=1.0):
+        """The term in plain floats for the velocity ``tau * v`` (``y``, ``v`` lists): on this
+        scale a numpy call costs as much as 20-40 float operations, so up to ``_FEW``
+        obstacles one loop in floats is the cheapest evaluation. With ``R_j v = |v|
+        (-d_perp) / |d_perp|``, ``d_perp`` the part of ``d = o_j - y`` across ``v``
+        (``|d_perp| = |d| sin phi_j``), the sum is ``v * sum_j w_j (d^T v) - |v|^2 sum_j w_j
+        d`` with ``w_j = gain_j / (|d| |v| sin phi_j)``.
         """
-        gamma, beta, scale = self.gamma, self.beta, self.distance_scale
+        beta, scale = self.beta, self.distance_scale
         inv_scale = 0.0 if scale is None else 1.0 / scale
         acos, asin, exp, sqrt = math.acos, math.asin, math.exp, math.sqrt
         if len(y) == 2:
             y0, y1 = y
             v0, v1 = v
+            v0 *= tau
+            v1 *= tau
             speed2 = v0 * v0 + v1 * v1
+            speed = sqrt(speed2)
             c0 = c1 = cv = 0.0
             for o0, o1, radius in self._flat:
-                d0, d1 = o0 - y0, o1 - y1
+                d0 = o0 - y0
+                d1 = o1 - y1
                 dist = sqrt(d0 * d0 + d1 * d1)
-                ds = dist * sqrt(speed2)
+                ds = dist * speed
                 if ds < 1e-12:
                     continue
                 proj = d0 * v0 + d1 * v1
@@ -304,23 +321,34 @@ class ObstacleAvoidance(_Obstacles):
                 if sin2 < 1e-24 or cos < -1.0:
                     continue
                 phi = acos(cos) if cos < 1.0 else 0.0
-                alpha = asin(radius / dist) if radius < dist else _HALF_PI
-                expo = (dist - radius) * inv_scale if dist > radius else 0.0
+                if radius < dist:
+                    alpha = asin(radius / dist)
+                    expo = (dist - radius) * inv_scale
+                else:
+                    alpha = _HALF_PI
+                    expo = 0.0
                 if phi > alpha:
                     expo += beta * (phi - alpha)
-                w = gamma * phi * exp(-expo) / (ds * sqrt(sin2))
+                w = phi * exp(-expo) / (ds * sqrt(sin2))
                 cv += w * proj
                 c0 += w * d0
                 c1 += w * d1
-            return np.array((cv * v0 - speed2 * c0, cv * v1 - speed2 * c1))
+            g = self.gamma
+            return np.array((g * (cv * v0 - speed2 * c0), g * (cv * v1 - speed2 * c1)))
         y0, y1, y2 = y
         v0, v1, v2 = v
+        v0 *= tau
+        v1 *= tau
+        v2 *= tau
         speed2 = v0 * v0 + v1 * v1 + v2 * v2
+        speed = sqrt(speed2)
         c0 = c1 = c2 = cv = 0.0
         for o0, o1, o2, radius in self._flat:
-            d0, d1, d2 = o0 - y0, o1 - y1, o2 - y2
+            d0 = o0 - y0
+            d1 = o1 - y1
+            d2 = o2 - y2
             dist = sqrt(d0 * d0 + d1 * d1 + d2 * d2)
-            ds = dist * sqrt(speed2)
+            ds = dist * speed
             if ds < 1e-12:
                 continue
             proj = d0 * v0 + d1 * v1 + d2 * v2
@@ -329,16 +357,23 @@ class ObstacleAvoidance(_Obstacles):
             if sin2 < 1e-24 or cos < -1.0:
                 continue
             phi = acos(cos) if cos < 1.0 else 0.0
-            alpha = asin(radius / dist) if radius < dist else _HALF_PI
-            expo = (dist - radius) * inv_scale if dist > radius else 0.0
+            if radius < dist:
+                alpha = asin(radius / dist)
+                expo = (dist - radius) * inv_scale
+            else:
+                alpha = _HALF_PI
+                expo = 0.0
             if phi > alpha:
                 expo += beta * (phi - alpha)
-            w = gamma * phi * exp(-expo) / (ds * sqrt(sin2))
+            w = phi * exp(-expo) / (ds * sqrt(sin2))
             cv += w * proj
             c0 += w * d0
             c1 += w * d1
             c2 += w * d2
-        return np.array((cv * v0 - speed2 * c0, cv * v1 - speed2 * c1, cv * v2 - speed2 * c2))
+        g = self.gamma
+        return np.array(
+            (g * (cv * v0 - speed2 * c0), g * (cv * v1 - speed2 * c1), g * (cv * v2 - speed2 * c2))
+        )
 
     def _many(self, y, v):
         """The same term vectorized over many obstacles for one state (masks as arithmetic:
@@ -429,56 +464,106 @@ class PotentialField(_Obstacles):
 
     def _fast(self, y, yd, tau):
         """The term from position and velocity arrays (the runner's shortcut, no Context)."""
-        if self._obstacles.shape[0] <= _FEW:
-            return self._few(y.tolist(), [tau * v for v in yd.tolist()])
+        if len(self._flat) <= _FEW:
+            return self._few(y.tolist(), yd.tolist(), tau)
         return self._many(y, tau * yd)
 
-    def _few(self, y, v):
-        """The term in plain floats (few obstacles). With ``theta'`` and ``alpha`` from their
-        sines and cosines, ``cos psi = cos theta' cos alpha + sin theta' sin alpha`` and
-        ``sin psi = sin theta' cos alpha - cos theta' sin alpha`` need no trigonometry."""
-        n = len(v)
-        speed = math.sqrt(sum(a * a for a in v))
-        if speed < 1e-12:
-            return np.zeros(n)
-        inv = 1.0 / speed
+    def _few(self, y, v, tau=1.0):
+        """The term in plain floats for the velocity ``tau * v`` (lists; few obstacles). With
+        ``theta'`` and ``alpha`` from their sines and cosines, ``cos psi = cos theta' cos alpha
+        + sin theta' sin alpha`` and ``sin psi = sin theta' cos alpha - cos theta' sin alpha``
+        need no trigonometry. A sphere (``r > 0``) the velocity moves away from (``psi >=
+        pi/2``, that is ``(y - o)^T v / |v| >= r``) contributes nothing and is skipped before
+        its distance is computed."""
         beta = self.beta
+        pw = beta - 1.0
         sqrt = math.sqrt
-        cu = e0 = e1 = e2 = 0.0  # coefficient of v / |v|; sum of (coefficient of e) * e
-        three = n == 3
-        if three:
-            u0, u1, u2 = v[0] * inv, v[1] * inv, v[2] * inv
-            y0, y1, y2 = y
-        else:
-            u0, u1, u2 = v[0] * inv, v[1] * inv, 0.0
+        if len(y) == 2:
             y0, y1 = y
-            y2 = 0.0
-        for row in self._flat:
-            if three:
-                d0, d1, d2, radius = y0 - row[0], y1 - row[1], y2 - row[2], row[3]
-            else:
-                d0, d1, d2, radius = y0 - row[0], y1 - row[1], 0.0, row[2]
+            v0, v1 = v
+            v0 *= tau
+            v1 *= tau
+            speed = sqrt(v0 * v0 + v1 * v1)
+            if speed < 1e-12:
+                return np.zeros(2)
+            inv = 1.0 / speed
+            u0, u1 = v0 * inv, v1 * inv
+            cu = e0 = e1 = 0.0  # coefficient of v / |v|; sum of (coefficient of e) * e
+            for o0, o1, radius in self._flat:
+                d0 = y0 - o0
+                d1 = y1 - o1
+                du = d0 * u0 + d1 * u1
+                if du >= radius and radius > 0.0:  # moving away from the sphere: no term
+                    continue
+                dist = sqrt(d0 * d0 + d1 * d1)
+                if dist < 1e-12:
+                    continue
+                ct = -du / dist  # cos theta'
+                ct = -1.0 if ct < -1.0 else 1.0 if ct > 1.0 else ct
+                st = sqrt(1.0 - ct * ct)
+                inside = radius >= dist
+                sa = 1.0 if inside else radius / dist
+                ca = 0.0 if inside else sqrt(1.0 - sa * sa)
+                sp = st * ca - ct * sa  # sin psi; <= 0 while v points into the sphere
+                if sp > 0.0:
+                    cp = ct * ca + st * sa
+                    if cp <= 0.0:  # psi >= pi / 2: moving away
+                        continue
+                else:
+                    sp, cp = 0.0, 1.0
+                p = dist - radius if dist - radius > _MIN_GAP else _MIN_GAP
+                cpb = cp**pw
+                a_e = cpb * cp / (p * p)  # radial part, along e
+                if sp > 0.0 and st > 1e-12:
+                    # grad theta' = (u - c e) / (|d| sin theta'), c = -ct; grad alpha along e
+                    a_u = beta * cpb * sp / (p * dist * st)
+                    cu += a_u
+                    a_e += a_u * ct
+                    if not inside:
+                        a_e += a_u * st * sa / ca
+                a_e /= dist
+                e0 += a_e * d0
+                e1 += a_e * d1
+            k = self.strength * speed
+            return np.array((k * (cu * u0 + e0), k * (cu * u1 + e1)))
+        y0, y1, y2 = y
+        v0, v1, v2 = v
+        v0 *= tau
+        v1 *= tau
+        v2 *= tau
+        speed = sqrt(v0 * v0 + v1 * v1 + v2 * v2)
+        if speed < 1e-12:
+            return np.zeros(3)
+        inv = 1.0 / speed
+        u0, u1, u2 = v0 * inv, v1 * inv, v2 * inv
+        cu = e0 = e1 = e2 = 0.0
+        for o0, o1, o2, radius in self._flat:
+            d0 = y0 - o0
+            d1 = y1 - o1
+            d2 = y2 - o2
+            du = d0 * u0 + d1 * u1 + d2 * u2
+            if du >= radius and radius > 0.0:  # moving away from the sphere: no term
+                continue
             dist = sqrt(d0 * d0 + d1 * d1 + d2 * d2)
             if dist < 1e-12:
                 continue
-            ct = -(d0 * u0 + d1 * u1 + d2 * u2) / dist  # cos theta'
+            ct = -du / dist
             ct = -1.0 if ct < -1.0 else 1.0 if ct > 1.0 else ct
             st = sqrt(1.0 - ct * ct)
             inside = radius >= dist
             sa = 1.0 if inside else radius / dist
             ca = 0.0 if inside else sqrt(1.0 - sa * sa)
-            sp = st * ca - ct * sa  # sin psi; <= 0 while v points into the sphere
+            sp = st * ca - ct * sa
             if sp > 0.0:
                 cp = ct * ca + st * sa
-                if cp <= 0.0:  # psi >= pi / 2: moving away
+                if cp <= 0.0:
                     continue
             else:
                 sp, cp = 0.0, 1.0
             p = dist - radius if dist - radius > _MIN_GAP else _MIN_GAP
-            cpb = cp ** (beta - 1.0)
-            a_e = cpb * cp / (p * p)  # radial part, along e
+            cpb = cp**pw
+            a_e = cpb * cp / (p * p)
             if sp > 0.0 and st > 1e-12:
-                # grad theta' = (u - c e) / (|d| sin theta'), c = -ct; grad alpha along e
                 a_u = beta * cpb * sp / (p * dist * st)
                 cu += a_u
                 a_e += a_u * ct
@@ -489,9 +574,7 @@ class PotentialField(_Obstacles):
             e1 += a_e * d1
             e2 += a_e * d2
         k = self.strength * speed
-        if three:
-            return np.array((k * (cu * u0 + e0), k * (cu * u1 + e1), k * (cu * u2 + e2)))
-        return np.array((k * (cu * u0 + e0), k * (cu * u1 + e1)))
+        return np.array((k * (cu * u0 + e0), k * (cu * u1 + e1), k * (cu * u2 + e2)))
 
     def _many(self, y, v):
         """The same term vectorized over many obstacles for one state (masks as arithmetic)."""
@@ -510,7 +593,11 @@ class PotentialField(_Obstacles):
         cp = np.where(sp > 0.0, np.maximum(ct * ca + ss, 0.0), 1.0)  # cos psi (0: away)
         sp = np.maximum(sp, 0.0)
         p = np.maximum(dist - r, _MIN_GAP)
-        cpb = cp ** (self.beta - 1.0)
+        if self.beta > 1.0:
+            cpb = cp ** (self.beta - 1.0)  # zero where the velocity points away (cp = 0)
+        else:  # cp^(beta - 1) would be 1 or infinite there: the term is zero, as in _few
+            towards = cp > 0.0
+            cpb = np.where(towards, cp, 1.0) ** (self.beta - 1.0) * towards
         # sp / st is finite where the term acts (st = 0 there only for r = 0, where sp = st)
         a_u = (self.beta * cpb) * sp / (p * dist * (st + _TINY))
         a_e = cpb * cp / (p * p) + a_u * (ct + np.where(ca > 0.0, ss / (ca + _TINY), 0.0))

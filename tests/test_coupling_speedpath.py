@@ -1,0 +1,133 @@
+"""The obstacle couplings' fast evaluation (plain floats up to ``_FEW`` obstacles, vectorized
+above) computes the documented formulas: checked against independent vectorized code on
+random states, including the edge states the loops special-case, and through a runner."""
+
+import numpy as np
+import pytest
+from conftest import smooth_demo
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+import dmpkit as dk
+from dmpkit import couplings
+from dmpkit.couplings import ObstacleAvoidance, PotentialField, steering_term
+
+
+def _state(seed, dims, m, edge):
+    """Obstacles, radii, position and velocity; ``edge`` moves the state onto a special case."""
+    rng = np.random.default_rng(seed)
+    obs = rng.standard_normal((m, dims))
+    radius = 0.4 * rng.random(m) * (rng.random(m) < 0.8)  # some point obstacles
+    y, v = rng.standard_normal(dims), rng.standard_normal(dims)
+    if edge == "inside":  # inside the first sphere
+        radius[0] = 0.5
+        y = obs[0] + 0.2 * rng.standard_normal(dims) / np.sqrt(dims)
+    elif edge == "towards":  # velocity exactly at the first centre
+        v = 2.0 * (obs[0] - y)
+    elif edge == "away":  # velocity exactly away from the first centre
+        v = y - obs[0]
+    elif edge == "at centre":
+        y = obs[0].copy()
+    elif edge == "at rest":
+        v = np.zeros(dims)
+    return obs, radius, y, v
+
+
+EDGES = st.sampled_from(["none", "none", "inside", "towards", "away", "at centre", "at rest"])
+
+
+@settings(max_examples=150, deadline=None)
+@given(
+    dims=st.sampled_from([2, 3]),
+    m=st.integers(1, 40),
+    seed=st.integers(0, 2**32 - 1),
+    scale=st.sampled_from([None, 0.5]),
+    tau=st.sampled_from([1.0, 0.7]),
+    edge=EDGES,
+)
+def test_steering_fast_path_is_the_formula(dims, m, seed, scale, tau, edge):
+    obs, radius, y, yd = _state(seed, dims, m, edge)
+    c = ObstacleAvoidance(obs, radius, gamma=3000.0, distance_scale=scale)
+    ref = steering_term(y, tau * yd, obs, radius, c.gamma, c.beta, scale)
+    got = c._fast(y, yd, tau)
+    # each obstacle's term is at most gamma pi |v|: agreement to rounding on that scale
+    tol = 1e-12 * c.gamma * max(np.linalg.norm(tau * yd), 1e-300) * m
+    assert got.shape == (dims,) and np.all(np.isfinite(got))
+    assert np.allclose(got, ref, rtol=0, atol=tol)
+
+
+def _pf_parts(obs, radius, y, v, **kw):
+    """Each obstacle's term on its own, by the vectorized formula (PotentialField._many)."""
+    return [PotentialField(obs[j], radius[j], **kw)._many(y, v) for j in range(len(obs))]
+
+
+@settings(max_examples=150, deadline=None)
+@given(
+    dims=st.sampled_from([2, 3]),
+    m=st.integers(1, 40),
+    seed=st.integers(0, 2**32 - 1),
+    beta=st.sampled_from([2.0, 2.0, 3.0, 1.5]),
+    tau=st.sampled_from([1.0, 0.7]),
+    edge=st.sampled_from(["none", "none", "inside", "towards", "at rest"]),
+)
+def test_potential_field_fast_path_is_the_formula(dims, m, seed, beta, tau, edge):
+    obs, radius, y, yd = _state(seed, dims, m, edge)
+    c = PotentialField(obs, radius, strength=1.0, beta=beta)
+    parts = _pf_parts(obs, radius, y, tau * yd, strength=1.0, beta=beta)
+    ref = np.sum(parts, axis=0)
+    got = c._fast(y, yd, tau)
+    # p = |y - o| - r cancels near a surface: rounding grows by |y - o| / p there
+    dist = np.linalg.norm(y - obs, axis=1)
+    cond = np.max(dist / np.maximum(dist - radius, couplings._MIN_GAP))
+    tol = 1e-12 * cond * (sum(np.abs(p).max() for p in parts) + 1e-300)
+    assert got.shape == (dims,) and np.all(np.isfinite(got))
+    assert np.allclose(got, ref, rtol=0, atol=tol)
+
+
+def test_potential_field_skips_exactly_the_spheres_moved_away_from():
+    # obstacles behind the motion contribute nothing: the float loop skips them without
+    # computing their distance; the result equals the one without them
+    v = np.array([1.0, 0.2, 0.0])
+    ahead = np.array([[1.0, 0.3, 0.1], [2.0, -0.2, 0.0]])
+    behind = np.array([[-1.0, 0.1, 0.0], [-0.5, -0.6, 0.2], [0.0, -1.0, 0.0]])
+    y = np.zeros(3)
+    r_ahead, r_behind = [0.2, 0.3], [0.1, 0.2, 0.05]
+    assert np.all((y - behind) @ v / np.linalg.norm(v) >= r_behind)  # moving away from them
+    both = PotentialField(np.vstack([ahead, behind]), r_ahead + r_behind)._fast(y, v, 1.0)
+    only = PotentialField(ahead, r_ahead)._fast(y, v, 1.0)
+    assert np.any(only != 0) and np.array_equal(both, only)
+
+
+@pytest.mark.parametrize("beta", [1.0, 0.5])
+def test_potential_field_many_obstacles_with_low_beta_ignore_spheres_moved_away_from(beta):
+    # the vectorized path (more than _FEW obstacles) set cos(psi)^(beta - 1) to 1 (beta = 1)
+    # or infinity (beta < 1) for obstacles behind the motion; the potential is zero there
+    rng = np.random.default_rng(1)
+    obs = rng.standard_normal((couplings._FEW + 8, 2))
+    y, v = np.zeros(2), np.array([1.0, 0.3])
+    many = PotentialField(obs, 0.1, beta=beta)
+    parts = [PotentialField(o, 0.1, beta=beta)._fast(y, v, 1.0) for o in obs]
+    with np.errstate(all="raise"):
+        got = many._fast(y, v, 1.0)
+    assert np.allclose(got, np.sum(parts, axis=0), rtol=1e-12, atol=0)
+
+
+@pytest.mark.parametrize("kind", ["steering", "potential field"])
+def test_runner_with_20_obstacles_is_unchanged_by_the_float_path(kind, monkeypatch):
+    # the same coupled rollout with the float loop (20 <= _FEW) and the vectorized path
+    demo = smooth_demo()
+    dmp = dk.DMP(30).fit(demo)
+    ext = dmp.extent
+    obs = demo.y[np.linspace(100, 900, 20).astype(int)] + 0.01 * ext
+
+    def make():
+        if kind == "steering":
+            return ObstacleAvoidance(obs, 0.02 * ext, gamma=3000.0, distance_scale=0.1 * ext)
+        return PotentialField(obs, 0.02 * ext, strength=ext**2)
+
+    assert couplings._FEW >= 20
+    fast = dmp.runner(couplings=[make()]).run(0.002)
+    monkeypatch.setattr(couplings, "_FEW", 0)
+    vectorized = dmp.runner(couplings=[make()]).run(0.002)
+    assert np.max(np.abs(fast.y - vectorized.y)) < 1e-9 * ext
+    assert np.max(np.abs(fast.y - dmp.rollout(dt=0.002).y)) > 1e-3 * ext  # it does act
