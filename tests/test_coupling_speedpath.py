@@ -131,3 +131,28 @@ def test_runner_with_20_obstacles_is_unchanged_by_the_float_path(kind, monkeypat
     vectorized = dmp.runner(couplings=[make()]).run(0.002)
     assert np.max(np.abs(fast.y - vectorized.y)) < 1e-9 * ext
     assert np.max(np.abs(fast.y - dmp.rollout(dt=0.002).y)) > 1e-3 * ext  # it does act
+
+
+@settings(max_examples=80, deadline=None)
+@given(
+    dims=st.sampled_from([2, 3]),
+    m=st.integers(1, 40),
+    seed=st.integers(0, 2**32 - 1),
+    tau=st.sampled_from([1.0, 0.7]),
+    edge=EDGES,
+)
+def test_moving_obstacles_fast_path_is_the_formula(dims, m, seed, tau, edge):
+    # the steering angle on the velocity relative to each obstacle, tau (dy/dt - do_j/dt)
+    obs, radius, y, yd = _state(seed, dims, m, edge)
+    vel = np.random.default_rng(seed + 1).standard_normal((m, dims))
+    if edge == "at rest":
+        vel[0] = yd  # no relative velocity for the first obstacle
+    c = ObstacleAvoidance(obs, radius, gamma=3000.0, distance_scale=0.5, velocities=vel)
+    rel = tau * (yd - vel)
+    ref = sum(
+        steering_term(y, rel[j], obs[j : j + 1], radius[j : j + 1], c.gamma, c.beta, 0.5)
+        for j in range(m)
+    )
+    got = c._fast(y, yd, tau)
+    tol = 1e-12 * c.gamma * max(np.linalg.norm(rel, axis=1).max(), 1e-300) * m
+    assert got.shape == (dims,) and np.allclose(got, ref, rtol=0, atol=tol)

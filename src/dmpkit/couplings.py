@@ -272,6 +272,15 @@ class ObstacleAvoidance(_Obstacles):
                     f"velocities have shape {self._velocities.shape}, the obstacles "
                     f"{self._obstacles.shape}: set both together"
                 )
+            if len(self._flat) <= _FEW:  # each obstacle in floats with its relative velocity
+                yl, ydl = y.tolist(), yd.tolist()
+                acc = None
+                for row, vel in zip(self._flat, self._velocities.tolist(), strict=True):
+                    term = self._few(
+                        yl, [a - b for a, b in zip(ydl, vel, strict=True)], tau, (row,)
+                    )
+                    acc = term if acc is None else acc + term
+                return np.zeros(len(yl)) if acc is None else acc
             rel = tau * (yd - self._velocities)  # (M, D): velocity relative to each obstacle
             return sum(
                 steering_term(
@@ -289,10 +298,11 @@ class ObstacleAvoidance(_Obstacles):
             return self._few(y.tolist(), yd.tolist(), tau)
         return self._many(y, tau * yd)
 
-    def _few(self, y, v, tau=1.0):
-        """The term in plain floats for the velocity ``tau * v`` (``y``, ``v`` lists): on this
-        scale a numpy call costs as much as 20-40 float operations, so up to ``_FEW``
-        obstacles one loop in floats is the cheapest evaluation. With ``R_j v = |v|
+    def _few(self, y, v, tau=1.0, rows=None):
+        """The term in plain floats for the velocity ``tau * v`` (``y``, ``v`` lists; ``rows``
+        the obstacles as ``(o_1, ..., o_D, r)``, default all): on this scale a numpy call
+        costs as much as 20-40 float operations, so up to ``_FEW`` obstacles one loop in
+        floats is the cheapest evaluation. With ``R_j v = |v|
         (-d_perp) / |d_perp|``, ``d_perp`` the part of ``d = o_j - y`` across ``v``
         (``|d_perp| = |d| sin phi_j``), the sum is ``v * sum_j w_j (d^T v) - |v|^2 sum_j w_j
         d`` with ``w_j = gain_j / (|d| |v| sin phi_j)``.
@@ -300,6 +310,8 @@ class ObstacleAvoidance(_Obstacles):
         beta, scale = self.beta, self.distance_scale
         inv_scale = 0.0 if scale is None else 1.0 / scale
         acos, asin, exp, sqrt = math.acos, math.asin, math.exp, math.sqrt
+        if rows is None:
+            rows = self._flat
         if len(y) == 2:
             y0, y1 = y
             v0, v1 = v
@@ -308,7 +320,7 @@ class ObstacleAvoidance(_Obstacles):
             speed2 = v0 * v0 + v1 * v1
             speed = sqrt(speed2)
             c0 = c1 = cv = 0.0
-            for o0, o1, radius in self._flat:
+            for o0, o1, radius in rows:
                 d0 = o0 - y0
                 d1 = o1 - y1
                 dist = sqrt(d0 * d0 + d1 * d1)
@@ -343,7 +355,7 @@ class ObstacleAvoidance(_Obstacles):
         speed2 = v0 * v0 + v1 * v1 + v2 * v2
         speed = sqrt(speed2)
         c0 = c1 = c2 = cv = 0.0
-        for o0, o1, o2, radius in self._flat:
+        for o0, o1, o2, radius in rows:
             d0 = o0 - y0
             d1 = o1 - y1
             d2 = o2 - y2
