@@ -372,7 +372,7 @@ class Runner:
             )
             hom = self._m3 @ self._hom
             if acc is not None:  # coupling held over the step: exact ZOH response (+ its ydd)
-                hom += self._hold_col * acc
+                hom += self._hold_out[:, None] * acc
             out = hom + (w @ self._comb[i]).reshape(self._shape3)
             self._hom = hom
             self._out = out
@@ -409,7 +409,7 @@ class Runner:
             self._hom = self._hom + self._forced(self._theta) - self._rest
         hom = self._m3 @ self._hom  # (3, D) homogeneous part of [y; yd; ydd]
         if acc is not None:  # a coupling term held over the step: exact ZOH response (+ ydd)
-            hom += self._hold_col * acc
+            hom += self._hold_out[:, None] * acc
         out = hom + (self._forced(theta) if theta <= self._theta_end else self._rest)
         self._hom = hom
         self._out = out
@@ -453,7 +453,6 @@ class Runner:
         # the same with the instantaneous coupling acceleration in the ydd row (output only:
         # propagation ignores that row)
         self._hold_out = self._hold + np.array([0.0, 0.0, self._inv_tau2])
-        self._hold_col = self._hold_out[:, None]  # (3, 1): one view, not one per step
         self._goal_decay = math.exp(-self._alpha_g * h)
         free = self._general_matrix(h, 0.0)
         pull = min(self.position_gain, 1.0 / h)  # explicit in the error: stable for pull h <= 1
