@@ -330,9 +330,9 @@ class ObstacleAvoidance(_Obstacles):
                 proj = d0 * v0 + d1 * v1
                 cos = proj / ds
                 sin2 = 1.0 - cos * cos
-                if sin2 < 1e-24 or cos < -1.0:
+                if sin2 < 1e-24:  # also |cos| >= 1 (rounding); below, |cos| < 1
                     continue
-                phi = acos(cos) if cos < 1.0 else 0.0
+                phi = acos(cos)
                 if radius < dist:
                     alpha = asin(radius / dist)
                     expo = (dist - radius) * inv_scale
@@ -366,9 +366,9 @@ class ObstacleAvoidance(_Obstacles):
             proj = d0 * v0 + d1 * v1 + d2 * v2
             cos = proj / ds
             sin2 = 1.0 - cos * cos
-            if sin2 < 1e-24 or cos < -1.0:
+            if sin2 < 1e-24:  # also |cos| >= 1 (rounding); below, |cos| < 1
                 continue
-            phi = acos(cos) if cos < 1.0 else 0.0
+            phi = acos(cos)
             if radius < dist:
                 alpha = asin(radius / dist)
                 expo = (dist - radius) * inv_scale
