@@ -57,6 +57,7 @@ from .spaces import (
     make_sign_continuous,
     mandel,
     quat_matrix,
+    spd_sample,
     unmandel,
 )
 from .trajectory import Trajectory
@@ -685,6 +686,8 @@ class ManifoldRunner:
         self._rot = isinstance(sp, UnitQuaternion | SO3 | Pose)  # plain-float paths
         self._pose = isinstance(sp, Pose)
         self._so3 = isinstance(sp, SO3)
+        self._spd = isinstance(sp, SPD)
+        self._spd_of = None  # the goal _spd_goal was computed for
         self._q_out = None  # the last commanded orientation (tuple), rotation spaces
         if self._rot:
             self._start_q = self._quat_of(self._start)
@@ -752,9 +755,28 @@ class ManifoldRunner:
                 self._q_out = tuple(q.tolist())
                 return State(s.t, s.phase, quat_matrix(q), w, a)
             return State(s.t, s.phase, self._same_hemisphere(q), w, a)
+        if self._spd:  # one sample: one eigh, divided differences in plain floats
+            _, half, goal_reach = self._spd_goal
+            reach = math.sqrt(sum(v * v for v in s.y.tolist())) + goal_reach
+            if reach > 700.0:  # as in ManifoldDMP._outputs
+                raise InvalidInputError(
+                    f"this runner reaches SPD matrices with log-eigenvalues up to {reach:.3g}, "
+                    "beyond what floating point represents (about 700)"
+                )
+            x, xd, xdd = spd_sample(half, s.y, s.yd, s.ydd)
+            return State(s.t, s.phase, x, xd, xdd)
         tan = Trajectory._trusted(np.array([s.t]), s.y[None], s.yd[None], s.ydd[None])
         y, yd, ydd = self.dmp._outputs(tan, self._g)
         return State(s.t, s.phase, y[0], yd[0], ydd[0])
+
+    @property
+    def _spd_goal(self):
+        """``(G^-1/2, G^1/2, max |log eig G|)`` of the current SPD goal (cached per goal)."""
+        if self._spd_of is not self._g:
+            inv_half, half, lam = self.space.whitening(self._g)
+            self._spd_cache = (inv_half, half, float(np.max(np.abs(np.log(lam)))))
+            self._spd_of = self._g
+        return self._spd_cache
 
     def _same_hemisphere(self, q):
         """``q`` or ``-q``, whichever is closer to the last commanded quaternion."""

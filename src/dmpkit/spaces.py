@@ -423,6 +423,149 @@ def expm_symmetric_derivative_inverse(u, xd):
     return vec @ ((vt @ xd @ vec) / first) @ vt
 
 
+try:  # the gufunc behind np.linalg.eigh, without its per-call checks (~50 us here on a 3 x 3)
+    from numpy.linalg._umath_linalg import eigh_lo as _eigh_gufunc
+except ImportError:  # pragma: no cover - other numpy layouts
+    _eigh_gufunc = None
+
+
+def _eigh(m):
+    """``np.linalg.eigh`` of one finite symmetric float matrix (lower triangle), through the
+    gufunc when numpy exposes it (same LAPACK routine, same results)."""
+    if _eigh_gufunc is None:  # pragma: no cover
+        return np.linalg.eigh(m)
+    return _eigh_gufunc(m)
+
+
+@lru_cache(maxsize=16)
+def _mandel_index(n: int):
+    """``(idx, div)`` with ``unmandel(v, n) = v[..., idx] / div``: the Mandel position of every
+    entry of an ``n x n`` symmetric matrix and ``1`` (diagonal) or ``sqrt 2`` (off-diagonal)."""
+    idx = np.empty((n, n), dtype=np.intp)
+    div = np.full((n, n), math.sqrt(2))
+    idx[np.arange(n), np.arange(n)] = np.arange(n)
+    div[np.arange(n), np.arange(n)] = 1.0
+    iu = np.triu_indices(n, 1)
+    idx[iu] = n + np.arange(len(iu[0]))
+    idx[iu[1], iu[0]] = idx[iu]
+    return idx, div
+
+
+#: ``1 / (j + 2)!`` for the series of the second divided difference of ``exp``
+_SERIES = tuple(1.0 / math.factorial(j + 2) for j in range(11))
+#: ``1 / (2 j!)``: ``|h_j(x - m)| / (j + 2)! <= spread^j / (2 j!)`` bounds the series' terms
+_SERIES_BOUND = tuple(0.5 / math.factorial(j) for j in range(11))
+
+
+def _second_divided_float(lo, mid, hi, f_hi_mid, f_mid_lo, e_lo):
+    """``exp[lo, mid, hi]`` (``lo <= mid <= hi``) as :func:`_exp_second_divided`, in floats.
+
+    Beyond a spread of 0.1 the recursion from the first divided differences ``f_hi_mid``,
+    ``f_mid_lo``; within it ``e^m sum_j h_j(x - m) / (j + 2)!`` with the complete homogeneous
+    polynomials of the three deviations from the mean built by the recurrence
+    ``h_j(x_1..x_k) = h_j(x_1..x_k-1) + x_k h_j-1(x_1..x_k)`` (instead of Newton's identities),
+    stopped once the bound ``spread^j / (2 j!)`` of the next terms is below ``1e-17`` of the
+    sum (at most the reference's 10 terms): equal to rounding.
+    """
+    spread = hi - lo
+    if spread > 0.1:
+        return (f_hi_mid - f_mid_lo) / spread
+    if spread == 0.0:
+        return 0.5 * e_lo
+    m = (lo + mid + hi) / 3.0
+    d1, d2, d3 = lo - m, mid - m, hi - m
+    a = b = c = 1.0  # h_j of (d1), (d1, d2), (d1, d2, d3)
+    total = 0.5
+    power = 1.0
+    for j in range(1, 11):
+        a *= d1
+        b = a + d2 * b
+        c = b + d3 * c
+        total += c * _SERIES[j]
+        power *= spread
+        if j >= 2 and power * _SERIES_BOUND[j] < 1e-17 * total:
+            break
+    return math.exp(m) * total
+
+
+def _eigen_products(lam, a, b):
+    """The eigenbasis matrices of :func:`spd_sample` in plain floats: ``diag(e^l)``,
+    ``F1 o A`` and ``F1 o B + 2 sum_k F2[:, k, :] A[:, k] A[k, :]`` (nested lists), with
+    ``F1[i][j] = exp[l_i, l_j]`` (through ``expm1``, as :func:`_exp_first_divided`) and the
+    second divided differences ``F2`` from :func:`_second_divided_float`, each computed once
+    per sorted index triple and added for its distinct permutations (Bhatia 1997, Eq. V.15)."""
+    n = len(lam)
+    e = [math.exp(v) for v in lam]
+    first = [[0.0] * n for _ in range(n)]
+    for i in range(n):
+        first[i][i] = e[i]
+        for j in range(i):  # lam[j] <= lam[i]
+            d = lam[i] - lam[j]
+            v = e[i] * (-math.expm1(-d) / d) if d != 0 else e[i]
+            first[i][j] = first[j][i] = v
+    curv = [[0.0] * n for _ in range(n)]
+    for i in range(n):
+        for k in range(i, n):
+            for j in range(k, n):
+                v = _second_divided_float(lam[i], lam[k], lam[j], first[j][k], first[k][i], e[i])
+                if i == j:
+                    perms = ((i, i, i),)
+                elif i == k:
+                    perms = ((i, i, j), (i, j, i), (j, i, i))
+                elif k == j:
+                    perms = ((i, k, k), (k, i, k), (k, k, i))
+                else:
+                    perms = ((i, k, j), (i, j, k), (k, i, j), (k, j, i), (j, i, k), (j, k, i))
+                for p, q, t in perms:  # F2[p, q, t] A[p, q] A[q, t] adds to entry (p, t)
+                    curv[p][t] += v * a[p][q] * a[q][t]
+    zero = [0.0] * n
+    diag = [zero[:i] + [e[i]] + zero[i + 1 :] for i in range(n)]
+    fa = [[f * x for f, x in zip(fr, ar, strict=True)] for fr, ar in zip(first, a, strict=True)]
+    fb = [
+        [f * x + 2.0 * c for f, x, c in zip(fr, br, cr, strict=True)]
+        for fr, br, cr in zip(first, b, curv, strict=True)
+    ]
+    return diag, fa, fb
+
+
+def spd_sample(half, r, rd, rdd):
+    """``X = G^1/2 expm(U) G^1/2`` and ``dX/dt``, ``d^2X/dt^2`` for one sample.
+
+    The formulas of :func:`expm_symmetric_derivatives` (Daleckii-Krein, Bhatia 1997) with one
+    ``eigh`` of the small symmetric ``U = V diag(l) V^T``: with ``A = V^T U' V``,
+    ``B = V^T U'' V`` and ``M = G^1/2 V``,
+
+        X = M diag(e^l) M^T,   X' = M (F1 o A) M^T,
+        X'' = M (F1 o B + 2 sum_k F2[:, k, :] A[:, k] A[k, :]) M^T,
+
+    the divided differences ``F1``, ``F2`` and the eigenbasis products in plain floats
+    (:func:`_eigen_products`), the three products with ``M`` in one batched ``matmul``;
+    ``X`` is symmetrized as :meth:`SPD.from_tangent` does. Equal to the vectorized path to
+    rounding (``tests/test_manifold_speedpath.py``).
+
+    Parameters
+    ----------
+    half : ndarray, shape (n, n)
+        ``G^1/2`` of the goal.
+    r, rd, rdd : ndarray, shape (n (n + 1) / 2,)
+        Mandel vectors of ``U``, ``U'``, ``U''``.
+
+    Returns
+    -------
+    x, xd, xdd : ndarray, shape (n, n)
+    """
+    n = half.shape[0]
+    idx, div = _mandel_index(n)
+    u = np.array((r, rd, rdd))[:, idx] / div  # (3, n, n)
+    lam, vec = _eigh(u[0])
+    a, b = (vec.T @ u[1:] @ vec).tolist()  # A = V^T U' V, B = V^T U'' V
+    diag, fa, fb = _eigen_products(lam.tolist(), a, b)
+    m = half @ vec
+    out = m @ np.array((diag, fa, fb)) @ m.T
+    x = out[0]
+    return 0.5 * (x + x.T), out[1], out[2]
+
+
 # -- validation ----------------------------------------------------------------------------
 #: largest accepted deviation of a quaternion's norm from 1
 UNIT_TOLERANCE = 1e-6
@@ -777,9 +920,15 @@ class SPD(_Space):
         return s
 
     def _whiten(self, goal):
-        inv_half = _sym_fn(goal, lambda lam: 1.0 / np.sqrt(lam))
-        half = _sym_fn(goal, np.sqrt)
-        return inv_half, half
+        """``(G^-1/2, G^1/2)`` from one ``eigh`` of ``G`` (batched over leading dims)."""
+        return self.whitening(goal)[:2]
+
+    def whitening(self, goal):
+        """``(G^-1/2, G^1/2, eigenvalues of G)`` from one ``eigh`` (batched over leading dims)."""
+        lam, vec = np.linalg.eigh(goal)
+        vt = np.swapaxes(vec, -1, -2)
+        root = np.sqrt(lam)[..., None, :]
+        return (vec * (1.0 / root)) @ vt, (vec * root) @ vt, lam
 
     def to_tangent(self, points, goal):
         inv_half, _ = self._whiten(goal)
