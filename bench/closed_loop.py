@@ -9,20 +9,20 @@ per-step change of the command after release against the largest nominal one, th
 per-step change of the commanded velocity after release (of the peak speed) and the final
 distance to the goal (of the extent, three durations after release).
 
-Run alone: ``python bench/closed_loop.py``.
+Run alone: ``python bench/closed_loop.py`` (``--ratios``: only the step-time table).
 """
 
 from __future__ import annotations
 
+import statistics
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "src"))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-
-from run import step_time  # noqa: E402
 
 import dmpkit as dk  # noqa: E402
 from dmpkit.spaces import SO3, SPD, Pose, UnitQuaternion, quat_exp, quat_multiply  # noqa: E402
@@ -140,25 +140,52 @@ def off_point(dmp, y):
     return y * 1.01
 
 
+def warm(run, dt, steps=2, **kwargs):
+    """``run`` after ``steps`` steps: the first steps of a runner (or of a new path: goal
+    filter, phase stopping) build tables, which the timed steps must not include."""
+    for _ in range(steps):
+        run.step(dt, **kwargs)
+    return run
+
+
 def manifold_ratios(dmp, dt=0.001, n=400):
     def nominal():
-        run = dmp.runner()
+        run = warm(dmp.runner(), dt)
         return lambda: run.step(dt)
 
     def filtering():
-        run = dmp.runner()
-        run.step(dt)
+        run = warm(dmp.runner(), dt)
         run.goal = other_goal(dmp)  # the filter moves the goal for about two durations
+        warm(run, dt)
         return lambda: run.step(dt)
 
     def stopping():
         run = dmp.runner()
-        s = run.step(dt)
-        y = off_point(dmp, s.y)
+        y = off_point(dmp, run.step(dt).y)
+        warm(run, dt, y=y)
         return lambda: run.step(dt, y=y)
 
-    base = step_time(nominal, n)
-    return base, step_time(filtering, n) / base, step_time(stopping, n) / base
+    return interleaved((nominal, filtering, stopping), n)
+
+
+def interleaved(prepares, n_steps, repeat=7):
+    """``(median seconds per step of the first, median ratio of the second to the first, ...)``
+    with the variants timed in turn within each round, so that a change of the machine's load
+    between variants does not enter the ratios (each runner prepared fresh, not timed)."""
+
+    def once(prepare):
+        step = prepare()
+        t0 = time.perf_counter()
+        for _ in range(n_steps):
+            step()
+        return (time.perf_counter() - t0) / n_steps
+
+    for p in prepares:  # warm-up round
+        once(p)
+    rounds = [[once(p) for p in prepares] for _ in range(repeat)]
+    base = statistics.median(r[0] for r in rounds)
+    ratios = [statistics.median(r[k] / r[0] for r in rounds) for k in range(1, len(prepares))]
+    return (base, *ratios)
 
 
 def run() -> list[str]:
@@ -196,11 +223,17 @@ def run() -> list[str]:
         lines.append(
             f"| {name} | {lagging_robot(dmp, 0.01):.3f} | {lagging_robot(dmp, 0.05):.3f} |"
         )
-    lines += [
+    return lines + ratio_table()
+
+
+def ratio_table() -> list[str]:
+    """The step-time ratios (goal filter, phase stopping) of every runner (markdown lines)."""
+    lines = [
         "",
         "Step time while the goal filter moves the goal (for about two durations after a goal "
         "change) and with phase stopping (a measured point off the command), as ratios to the "
-        "nominal step of the same runner (target: at most 2x).",
+        "nominal step of the same runner (target: at most 2x); every runner warmed up by two "
+        "steps first (steps 3.. timed), the three variants timed in turn, median of 7 rounds.",
         "",
         "| runner | nominal step | goal filter / nominal | phase stopping / nominal |",
         "|---|---|---|---|",
@@ -208,25 +241,23 @@ def run() -> list[str]:
     euclid = dk.DMP(50).fit(reach())
 
     def e_nominal():
-        r = euclid.runner()
+        r = warm(euclid.runner(), 0.001)
         return lambda: r.step(0.001)
 
     def e_stop():
         r = euclid.runner()
         y = r.state.y + 0.01
+        warm(r, 0.001, y=y)
         return lambda: r.step(0.001, y=y)
 
     def e_goal():
-        r = euclid.runner()
-        r.step(0.001)
+        r = warm(euclid.runner(), 0.001)
         r.goal = euclid.goal + 0.1
+        warm(r, 0.001)
         return lambda: r.step(0.001)
 
-    base = step_time(e_nominal, 1000)
-    lines.append(
-        f"| Euclidean 3-D | {base * 1e6:.1f} us | {step_time(e_goal, 1000) / base:.2f} | "
-        f"{step_time(e_stop, 1000) / base:.2f} |"
-    )
+    base, filt, stop = interleaved((e_nominal, e_goal, e_stop), 1000)
+    lines.append(f"| Euclidean 3-D | {base * 1e6:.1f} us | {filt:.2f} | {stop:.2f} |")
     spaces = [
         ("UnitQuaternion", lambda: dk.DMP(30, space=UnitQuaternion()).fit((T, quats()))),
         ("SO3", lambda: dk.DMP(30, space=SO3()).fit((T, quats_to_mats(quats())))),
@@ -246,4 +277,5 @@ def quats_to_mats(q):
 
 
 if __name__ == "__main__":
-    print("\n".join(run()))
+    # ``--ratios``: only the step-time table (seconds instead of minutes)
+    print("\n".join(ratio_table() if "--ratios" in sys.argv else run()))
