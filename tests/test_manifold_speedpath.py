@@ -2,14 +2,23 @@
 (issue 9 item 3: the runner steps avoid per-step work, not accuracy)."""
 
 import numpy as np
+import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
 import dmpkit as dk
+from dmpkit.errors import InvalidInputError
 from dmpkit.spaces import (
+    SO3,
     SPD,
+    Pose,
+    UnitQuaternion,
     _sym_fn,
     expm_symmetric_derivatives,
+    quat_exp,
+    quat_matrix,
+    quat_multiply,
+    quat_to_rotation,
     spd_sample,
     unmandel,
 )
@@ -77,3 +86,130 @@ def test_spd_runner_matches_rollout():
         (np.array([s.ydd for s in states]), roll.ydd),
     ):
         np.testing.assert_allclose(got, want, rtol=0, atol=1e-9 * np.abs(want).max())
+
+
+def _plain(run):
+    """Switch a ManifoldRunner's SPD shortcuts off (the general path of before)."""
+    run._move_spd_goal = lambda decay: False
+    run._spd_measured = lambda y: None
+    return run
+
+
+def _compare(lean, plain, steps, measured=None, dt=0.002):
+    for k in range(steps):
+        y = None if measured is None else measured(k, lean.state.y)
+        a, b = lean.step(dt, y=y), plain.step(dt, y=y)
+        for u, v in zip(a[2:], b[2:], strict=True):
+            np.testing.assert_allclose(u, v, rtol=0, atol=1e-9 * max(np.abs(v).max(), 1.0))
+        assert abs(a.phase - b.phase) <= 1e-12
+
+
+def test_spd_goal_filter_lean_equals_general():
+    """The SPD goal filter (decay product on one decomposition of the gap, batched eigh)
+    gives the states of the general path (to_tangent / from_tangent every step) to rounding,
+    through the filter's convergence and a second goal change mid-filter."""
+    dmp = _spd_dmp()
+    sp = SPD(3)
+    lean, plain = dmp.runner(), _plain(dmp.runner())
+    g1 = sp.exp(dmp.goal, 0.3 * sp.log(dmp.goal, np.eye(3)))
+    g2 = sp.exp(dmp.goal, -0.2 * sp.log(dmp.goal, np.diag([2.0, 1.0, 1.5])))
+    for run in (lean, plain):
+        run.step(0.01)
+        run.goal = g1
+    _compare(lean, plain, 30, dt=0.01)
+    assert lean._spd_filter is not None  # the lean path ran
+    for run in (lean, plain):
+        run.goal = g2
+    _compare(lean, plain, 500, dt=0.01)  # the filter converges and the nominal path resumes
+    assert lean._g is lean._g_target and plain._g is plain._g_target
+
+
+def test_spd_measured_lean_equals_general():
+    """Phase stopping with a measured SPD matrix: the lean tangent map (no validation
+    decompositions) gives the general path's states; a non-symmetric measurement within the
+    tolerance, and one that validation rejects, take the validating path."""
+    dmp = _spd_dmp()
+    lean, plain = dmp.runner(), _plain(dmp.runner())
+
+    def measured(k, y):
+        if k >= 200:  # released
+            return None
+        m = y * 1.01
+        if k % 7 == 0:
+            m[0, 1] += 1e-12 * abs(m[0, 1])  # not exactly symmetric: validated
+        return m
+
+    assert lean._spd_measured(lean.state.y * 1.01) is not None  # the lean path runs
+    _compare(lean, plain, 400, measured)
+    bad = lean.state.y.copy()
+    bad[0, 1] += 1.0
+    with pytest.raises(InvalidInputError, match="y"):
+        lean.step(0.002, y=bad)
+    with pytest.raises(InvalidInputError, match="y"):
+        lean.step(0.002, y=-np.eye(3))
+
+
+def _rotation_dmps():
+    t = np.linspace(0.0, 1.0, 300)
+    s = t / t[-1]
+    mj = 10 * s**3 - 15 * s**4 + 6 * s**5
+    axis = np.array([0.3, 0.5, 0.8]) / np.linalg.norm([0.3, 0.5, 0.8])
+    rv = np.outer(mj * 2.0, axis) + 0.2 * np.stack([np.sin(np.pi * s) ** 2, 0 * s, mj], 1)
+    q = quat_multiply(
+        quat_exp(rv), np.array([0.9, 0.1, 0.3, -0.3]) / np.linalg.norm([0.9, 0.1, 0.3, -0.3])
+    )
+    q /= np.linalg.norm(q, axis=1, keepdims=True)
+    pose = np.concatenate([np.outer(mj, [0.3, -0.2, 0.4]), q], 1)
+    return {
+        "quaternion": (dk.DMP(15, space=UnitQuaternion()).fit((t, q)), quat_exp([0.0, 0.5, 0.2])),
+        "so3": (
+            dk.DMP(15, space=SO3()).fit((t, quat_to_rotation(q).as_matrix())),
+            quat_matrix(quat_exp([0.0, 0.5, 0.2])),
+        ),
+        "pose": (
+            dk.DMP(15, space=Pose()).fit((t, pose)),
+            np.concatenate([[0.1, 0.2, 0.0], quat_exp([0.0, 0.5, 0.2])]),
+        ),
+    }
+
+
+def _rotation_plain(run):
+    """The goal filter of before: the gap Log(g conj(g*)) recomputed every step, and the inner
+    runner's forcing at the current phase looked up again after every re-anchoring."""
+    move, inner = run._move_rotation_goal, run._inner
+    reanchor = inner._reanchor_moving
+
+    def move_plain(decay):
+        run._rot_filter = None  # the filter state starts afresh: c = decay, gap from Log
+        move(decay)
+
+    def reanchor_plain(*args):
+        reanchor(*args)
+        inner._z = None
+
+    run._move_rotation_goal = move_plain
+    inner._reanchor_moving = reanchor_plain
+    return run
+
+
+@pytest.mark.parametrize("name", ["quaternion", "so3", "pose"])
+def test_rotation_goal_filter_lean_equals_general(name):
+    """Quaternion, SO3 and pose goal filter with the decaying gap kept (not recomputed) and the
+    inner forcing updated with the amplitude (not looked up) give the states of the general
+    formulas to rounding: a goal change, phase stopping while the goal moves, the filter's
+    convergence and the nominal path after it."""
+    dmp, other = _rotation_dmps()[name]
+    lean, plain = dmp.runner(), _rotation_plain(dmp.runner())
+    for run in (lean, plain):
+        run.step(0.005)
+        run.goal = other
+    _compare(lean, plain, 40, dt=0.005)
+    assert lean._rot_filter is not None and lean._inner._shift is not None
+
+    def measured(k, y):
+        if k >= 40:  # released: no measurement (sigma is forgotten, the nominal path resumes)
+            return None
+        return y * 1.001 if name != "so3" else quat_matrix(quat_exp([0.003, 0, 0])) @ y
+
+    _compare(lean, plain, 500, measured, dt=0.005)
+    assert lean._g is lean._g_target and plain._g is plain._g_target

@@ -42,12 +42,15 @@ from .dmp import file_hyperparameters, register_space_model
 from .errors import InvalidInputError
 from .runner import State
 from .spaces import (
+    MAX_CONDITION,
     SO3,
     SPD,
     Euclidean,
     ManifoldTrajectory,
     Pose,
     UnitQuaternion,
+    _eigh,
+    _mandel_gather,
     _sym_fn,
     angular_rates,
     as_quaternion,
@@ -57,6 +60,7 @@ from .spaces import (
     make_sign_continuous,
     mandel,
     quat_matrix,
+    spd_goal_filter_sample,
     spd_sample,
     unmandel,
 )
@@ -688,6 +692,9 @@ class ManifoldRunner:
         self._so3 = isinstance(sp, SO3)
         self._spd = isinstance(sp, SPD)
         self._spd_of = None  # the goal _spd_goal was computed for
+        self._spd_filter = None  # [target, T^1/2 P, log l, max |gap|, decay product]
+        self._rot_filter = None  # [target, rotation gap, position gap, position, size, c]
+        self._zero = np.zeros(sp.n_tangent)  # the tangent goal (never written to)
         self._q_out = None  # the last commanded orientation (tuple), rotation spaces
         if self._rot:
             self._start_q = self._quat_of(self._start)
@@ -778,6 +785,12 @@ class ManifoldRunner:
             self._spd_of = self._g
         return self._spd_cache
 
+    @property
+    def _spd_goal_condition(self):
+        """``exp(max log eig G - min log eig G)`` bounded above by ``exp(2 max |log eig G|)``
+        (cached with :attr:`_spd_goal`)."""
+        return math.exp(2.0 * self._spd_goal[2])
+
     def _same_hemisphere(self, q):
         """``q`` or ``-q``, whichever is closer to the last commanded quaternion."""
         qt = q.tolist()
@@ -825,7 +838,39 @@ class ManifoldRunner:
                 if self._pose:
                     return np.array(vals[:3] + list(r))
                 return np.array(r)
+        if self._spd and type(y) is np.ndarray and y.shape == self.space.point_shape:
+            r = self._spd_measured(y)
+            if r is not None:
+                return r
         return self.space.to_tangent(self.dmp._point(y, "y"), self._g)
+
+    def _spd_measured(self, y):
+        """Tangent coordinates of a measured SPD matrix without :meth:`SPD.validate`'s
+        decompositions, or None (then validated the usual way): taken when ``y`` is finite and
+        exactly symmetric (its symmetric part, which validation returns, is ``y`` itself) and
+        ``cond(G) cond(G^-1/2 Y G^-1/2)``, which bounds ``cond(Y)``, is within
+        :data:`~dmpkit.spaces.MAX_CONDITION` with positive whitened eigenvalues (so ``Y`` is
+        positive definite and would pass)."""
+        if y.dtype != np.float64:
+            return None
+        rows = y.tolist()
+        n = len(rows)
+        for i in range(n):
+            row = rows[i]
+            if not all(map(math.isfinite, row)):
+                return None
+            for j in range(i):
+                if row[j] != rows[j][i]:
+                    return None
+        inv_half, _, _ = self._spd_goal
+        lam, vec = _eigh(inv_half @ y @ inv_half)
+        vals = lam.tolist()
+        if vals[0] <= 0.0 or vals[-1] / vals[0] * self._spd_goal_condition > MAX_CONDITION:
+            return None
+        if vals[0] <= 1e-15 * vals[-1]:
+            return None
+        flat, mult = _mandel_gather(n)
+        return ((vec * np.log(lam)) @ vec.T).reshape(n * n)[flat] * mult
 
     def _move_goal(self, dt):
         sp = self.space
@@ -833,6 +878,8 @@ class ManifoldRunner:
         decay = math.exp(-self.dmp.alpha_goal * dt / self.duration)
         if self._rot:
             self._move_rotation_goal(decay)
+            return
+        if self._spd and self._move_spd_goal(decay):
             return
         gap = sp.to_tangent(self._g, target)
         new_g = sp.from_tangent(decay * gap, target)
@@ -847,6 +894,44 @@ class ManifoldRunner:
         )
         self._g = new_g
 
+    def _move_spd_goal(self, decay):
+        """The SPD goal filter step without per-step decompositions of the gap: with
+        ``T^-1/2 G_0 T^-1/2 = P diag(l) P^T`` at the filter's start (``T`` the target),
+        ``G_k = T^1/2 expm(c_k log(...)) T^1/2 = M diag(l^c_k) M^T``, ``M = T^1/2 P``,
+        ``c_k`` the product of the decays (the geodesic filter of :meth:`_move_goal`, whose gap
+        shrinks by exactly ``decay`` a step); then one ``eigh`` whitens ``G_k`` and one batched
+        ``eigh`` gives the point's and the start's tangent coordinates
+        (:func:`~dmpkit.spaces.spd_goal_filter_sample`). Returns False when a whitened matrix
+        is numerically singular (the general path then raises)."""
+        sp, target = self.space, self._g_target
+        f = self._spd_filter
+        if f is None or f[0] is not target:
+            t_inv, t_half, _ = sp.whitening(target)
+            lam, vec = np.linalg.eigh(t_inv @ self._g @ t_inv)
+            if lam[0] <= 1e-15 * lam[-1]:
+                return False
+            gap = float(np.max(np.abs(sp.to_tangent(self._g, target))))
+            f = self._spd_filter = [target, t_half @ vec, np.log(lam), gap, 1.0]
+        _, m, mu, gap, c = f
+        c *= decay
+        f[4] = c
+        state = self._state
+        if gap * c < 1e-12:  # converged: the nominal path resumes at the target
+            self._reanchor(target, state.y, state.yd)
+            return True
+        new_g = (m * np.exp(c * mu)) @ m.T
+        new_g = 0.5 * (new_g + new_g.T)
+        inv_half, half, glam = sp.whitening(new_g)
+        lean = spd_goal_filter_sample(inv_half, state.y, self._start, state.yd)
+        if lean is None:
+            return False
+        r, r0, rd = lean
+        self._inner._reanchor_moving(r, rd, r0, self._zero)
+        self._g = new_g
+        self._spd_cache = (inv_half, half, max(abs(math.log(v)) for v in glam.tolist()))
+        self._spd_of = new_g
+        return True
+
     def _reanchor(self, new_g, point, velocity):
         """Re-express the state at the goal ``new_g`` and rebuild the inner tables (once, when
         the goal filter has converged)."""
@@ -860,15 +945,25 @@ class ManifoldRunner:
         """The goal filter step of quaternions, rotation matrices and poses, in plain floats."""
         target = self._g_target
         tq = self._target_q
-        gx, gy, gz = _log_of_product(self._g_quat, tq)  # Log(g conj(g*))
-        size = max(abs(gx), abs(gy), abs(gz))
-        if self._pose:
-            pgap = (self._g[:3] - target[:3]).tolist()
-            size = max(size, max(map(abs, pgap)))
-        if size * decay < 1e-12:  # converged: the nominal path resumes at the target
+        f = self._rot_filter
+        if f is None or f[0] is not target:  # the filter starts (or has a new target)
+            gap = _log_of_product(self._g_quat, tq)  # Log(g conj(g*))
+            size = max(map(abs, gap))
+            pgap = ptarget = None
+            if self._pose:
+                pgap = (self._g[:3] - target[:3]).tolist()
+                ptarget = target[:3].tolist()
+                size = max(size, max(map(abs, pgap)))
+            f = self._rot_filter = [target, gap, pgap, ptarget, size, 1.0]
+        # the gap shrinks by exactly ``decay`` along the geodesic: it is c times the first one,
+        # c the product of the decays, instead of Log(g conj(g*)) recomputed every step
+        _, (gx, gy, gz), pgap, ptarget, size, c = f
+        c *= decay
+        f[5] = c
+        if size * c < 1e-12:  # converged: the nominal path resumes at the target
             self._reanchor(target, self._state.y, self._state.yd)
             return
-        nq = _exp_times(decay * gx, decay * gy, decay * gz, tq)
+        nq = _exp_times(c * gx, c * gy, c * gz, tq)
         n = math.sqrt(sum(v * v for v in nq))
         nq = [v / n for v in nq]
         state = self._state
@@ -883,7 +978,7 @@ class ManifoldRunner:
         rd = _jl_inverse_times(r, yd[3:] if self._pose else yd)
         r0 = _log_of_product(self._start_q, nq)
         if self._pose:
-            pos = [t + decay * gp for t, gp in zip(target[:3].tolist(), pgap, strict=True)]
+            pos = [t + c * gp for t, gp in zip(ptarget, pgap, strict=True)]
             p = state.y[:3].tolist()
             self._inner._reanchor_moving(
                 np.array(p + list(r)),
@@ -893,8 +988,8 @@ class ManifoldRunner:
             )
             new_g = np.array(pos + nq)
         else:
-            zero = np.zeros(3)
-            self._inner._reanchor_moving(np.array(r), np.array(rd), np.array(r0), zero)
+            # the same zero goal every step: the inner runner keeps its goal row
+            self._inner._reanchor_moving(np.array(r), np.array(rd), np.array(r0), self._zero)
             new_g = quat_matrix(nq) if self._so3 else np.array(nq)
         self._g = new_g
         self._gq = nq

@@ -681,14 +681,32 @@ class Runner:
         then).
         """
         self._y0 = start
+        old = self._shift
         self._g = self._g_target = goal
         self._goal_gap = 0.0
-        self._shift = (goal - start) - self._amp
-        # the caller steps right away: the general step evaluates the forcing at the current
-        # phase itself and does not read the acceleration, which keeps its last value here
+        shift = (goal - start) - self._amp
+        self._shift = shift
+        # the caller steps right away: the general step does not read the acceleration, which
+        # keeps its last value here
         self._out = np.array((y, yd, self._out[2]))
-        self._z = None
         self._hom = None
+        if (
+            self._z is not None  # the last step was general: its inputs are current
+            and self._pastor
+            and not self._gap_row  # ... and its forcing held no goal-filter gap
+            and self._theta < self._theta_end
+        ):
+            # the input rows take the new state, and the forcing at the current phase (the
+            # last step's final one) only changes with the amplitude: u = K f - K (g - y0) x,
+            # so u_new = u_old - K x (shift_new - shift_old), no table lookup
+            inp = self._inp
+            inp[0] = y
+            np.multiply(yd, self.duration, out=inp[3])
+            k_x = self._stiffness * math.exp(-self._alpha_x * self._theta)
+            inp[6 + self._slot] -= k_x * (shift if old is None else shift - old)
+            self._z = inp[3]
+        else:  # the general step evaluates the forcing at the current phase itself
+            self._z = None
 
     def _measured(self, y):
         """Validate a measured position; the common case (a float vector) costs ~0.5 us."""

@@ -488,12 +488,10 @@ def _second_divided_float(lo, mid, hi, f_hi_mid, f_mid_lo, e_lo):
     return math.exp(m) * total
 
 
-def _eigen_products(lam, a, b):
-    """The eigenbasis matrices of :func:`spd_sample` in plain floats: ``diag(e^l)``,
-    ``F1 o A`` and ``F1 o B + 2 sum_k F2[:, k, :] A[:, k] A[k, :]`` (nested lists), with
-    ``F1[i][j] = exp[l_i, l_j]`` (through ``expm1``, as :func:`_exp_first_divided`) and the
-    second divided differences ``F2`` from :func:`_second_divided_float`, each computed once
-    per sorted index triple and added for its distinct permutations (Bhatia 1997, Eq. V.15)."""
+def _first_divided_floats(lam):
+    """``(e^l, F1)`` for ascending eigenvalues ``lam`` (a list): ``F1[i][j] = exp[l_i, l_j]``
+    as :func:`_exp_first_divided` (``e^hi (1 - e^-(hi - lo)) / (hi - lo)`` through ``expm1``),
+    in plain floats (nested lists)."""
     n = len(lam)
     e = [math.exp(v) for v in lam]
     first = [[0.0] * n for _ in range(n)]
@@ -503,6 +501,74 @@ def _eigen_products(lam, a, b):
             d = lam[i] - lam[j]
             v = e[i] * (-math.expm1(-d) / d) if d != 0 else e[i]
             first[i][j] = first[j][i] = v
+    return e, first
+
+
+@lru_cache(maxsize=16)
+def _mandel_gather(n: int):
+    """``(flat, mult)`` with ``mandel(s) = s.reshape(..., n * n)[..., flat] * mult``."""
+    iu = np.triu_indices(n, 1)
+    flat = np.concatenate([np.arange(n) * (n + 1), iu[0] * n + iu[1]])
+    mult = np.concatenate([np.ones(n), np.full(len(iu[0]), math.sqrt(2))])
+    return flat, mult
+
+
+def spd_goal_filter_sample(inv_half, point, start, velocity):
+    """Tangent coordinates at a goal ``G`` of one point, of the start and of the point's
+    velocity, for the SPD goal filter (whitening ``G^-1/2`` given).
+
+    ``r = mandel(logm(G^-1/2 X G^-1/2))`` (:meth:`SPD.to_tangent`) for the point and the start
+    from one batched ``eigh``; the tangent velocity inverts the Daleckii-Krein derivative as
+    :func:`expm_symmetric_derivative_inverse`, ``U' = V ((V^T W' V) / F1) V^T`` with
+    ``W' = G^-1/2 X' G^-1/2``, reusing the point's eigenbasis (``U = V diag(log l) V^T``) and the
+    first divided differences in plain floats. Returns ``(r, r0, rd)`` or None when a whitened
+    matrix is numerically singular (the caller then takes the validating path, which raises).
+    """
+    n = inv_half.shape[0]
+    w = inv_half @ np.array((point, start, velocity)) @ inv_half
+    lam, vec = _eigh(w[:2])
+    (l0, l1) = lam.tolist()
+    if l0[0] <= 1e-15 * l0[-1] or l1[0] <= 1e-15 * l1[-1]:
+        return None
+    log0 = [math.log(v) for v in l0]
+    _, first = _first_divided_floats(log0)
+    v = vec[0]
+    x = (v.T @ w[2] @ v).tolist()
+    zero = [0.0] * n
+    inner = (
+        [zero[:i] + [log0[i]] + zero[i + 1 :] for i in range(n)],
+        [zero[:i] + [math.log(l1[i])] + zero[i + 1 :] for i in range(n)],
+        [[a / f for a, f in zip(xr, fr, strict=True)] for xr, fr in zip(x, first, strict=True)],
+    )
+    basis = vec[_POINT_START_POINT]
+    flat, mult = _mandel_gather(n)
+    out = (basis @ np.array(inner) @ np.swapaxes(basis, -1, -2)).reshape(3, n * n)[:, flat] * mult
+    return out[0], out[1], out[2]
+
+
+_POINT_START_POINT = np.array([0, 1, 0])
+
+
+def spd_log_sample(inv_half, point):
+    """``mandel(logm(G^-1/2 X G^-1/2))`` of one point (:meth:`SPD.to_tangent` with the
+    whitening given), or None when the whitened matrix is numerically singular."""
+    n = inv_half.shape[0]
+    lam, vec = _eigh(inv_half @ point @ inv_half)
+    vals = lam.tolist()
+    if vals[0] <= 1e-15 * vals[-1]:
+        return None
+    flat, mult = _mandel_gather(n)
+    return ((vec * np.log(lam)) @ vec.T).reshape(n * n)[flat] * mult
+
+
+def _eigen_products(lam, a, b):
+    """The eigenbasis matrices of :func:`spd_sample` in plain floats: ``diag(e^l)``,
+    ``F1 o A`` and ``F1 o B + 2 sum_k F2[:, k, :] A[:, k] A[k, :]`` (nested lists), with
+    ``F1[i][j] = exp[l_i, l_j]`` (through ``expm1``, as :func:`_exp_first_divided`) and the
+    second divided differences ``F2`` from :func:`_second_divided_float`, each computed once
+    per sorted index triple and added for its distinct permutations (Bhatia 1997, Eq. V.15)."""
+    n = len(lam)
+    e, first = _first_divided_floats(lam)
     curv = [[0.0] * n for _ in range(n)]
     for i in range(n):
         for k in range(i, n):
@@ -925,7 +991,7 @@ class SPD(_Space):
 
     def whitening(self, goal):
         """``(G^-1/2, G^1/2, eigenvalues of G)`` from one ``eigh`` (batched over leading dims)."""
-        lam, vec = np.linalg.eigh(goal)
+        lam, vec = _eigh(goal)  # a validated goal: finite and symmetric
         vt = np.swapaxes(vec, -1, -2)
         root = np.sqrt(lam)[..., None, :]
         return (vec * (1.0 / root)) @ vt, (vec * root) @ vt, lam
