@@ -183,12 +183,12 @@ def _rotation_plain(run):
         run._rot_filter = None  # the filter state starts afresh: c = decay, gap from Log
         move(decay)
 
-    def reanchor_plain(*args):
-        reanchor(*args)
+    def reanchor_plain(y, yd, start, goal):
+        reanchor(np.array(y, dtype=float), np.array(yd, dtype=float), np.array(start), goal)
         inner._z = None
 
     run._move_rotation_goal = move_plain
-    inner._reanchor_moving = reanchor_plain
+    inner._reanchor_moving = inner._reanchor_moving_floats = reanchor_plain
     return run
 
 

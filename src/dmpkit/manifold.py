@@ -656,6 +656,15 @@ class ManifoldRunner:
     the amplitude ``g - y0`` (``K (g - y0) x``): the inner runner keeps its tables and corrects
     the amplitude in its general step (``Runner._reanchor_moving``), and rebuilds them once when
     the filter has converged, so a filtering step costs about what a phase-stopping step does.
+    Per step nothing is decomposed that an update can give: the gap ``Log_{g*}(g_k)`` shrinks by
+    exactly the decay along the geodesic, so it is kept as the product of the decays times the
+    first gap (rotations: a rotation vector; SPD: one eigen-decomposition of the whitened first
+    goal, ``g_k = M diag(l^c_k) M^T``), and the inner runner updates its forcing with the
+    amplitude change instead of looking it up again. SPD steps use one ``eigh`` of the small
+    tangent matrix and plain-float divided differences (:func:`~dmpkit.spaces.spd_sample`);
+    a measured SPD matrix that is exactly symmetric and provably well conditioned skips the
+    validation's decompositions. All equal the general formulas to rounding
+    (``tests/test_manifold_speedpath.py``).
     A new quaternion goal is taken on the hemisphere of the current one (``g`` and ``-g`` are
     the same rotation), so the commanded quaternion stays on its hemisphere (no sign flip).
     Passing the measured point to :meth:`step` enables phase stopping as in the core (temporal
@@ -698,6 +707,7 @@ class ManifoldRunner:
         self._q_out = None  # the last commanded orientation (tuple), rotation spaces
         if self._rot:
             self._start_q = self._quat_of(self._start)
+            self._start_p = self._start[:3].tolist() if self._pose else None
         self._inner = dmp._inner.runner(
             start=r0,
             goal=sp.tangent_goal(self._g),
@@ -963,9 +973,9 @@ class ManifoldRunner:
         if size * c < 1e-12:  # converged: the nominal path resumes at the target
             self._reanchor(target, self._state.y, self._state.yd)
             return
-        nq = _exp_times(c * gx, c * gy, c * gz, tq)
-        n = math.sqrt(sum(v * v for v in nq))
-        nq = [v / n for v in nq]
+        qw, qx, qy, qz = _exp_times(c * gx, c * gy, c * gz, tq)
+        n = math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
+        nq = [qw / n, qx / n, qy / n, qz / n]
         state = self._state
         yd = state.yd.tolist()
         if self._so3:
@@ -980,16 +990,13 @@ class ManifoldRunner:
         if self._pose:
             pos = [t + c * gp for t, gp in zip(ptarget, pgap, strict=True)]
             p = state.y[:3].tolist()
-            self._inner._reanchor_moving(
-                np.array(p + list(r)),
-                np.array(yd[:3] + list(rd)),
-                np.array(self._start[:3].tolist() + list(r0)),
-                np.array(pos + [0.0, 0.0, 0.0]),
+            self._inner._reanchor_moving_floats(
+                p + list(r), yd[:3] + list(rd), self._start_p + list(r0), np.array(pos + [0.0] * 3)
             )
             new_g = np.array(pos + nq)
         else:
             # the same zero goal every step: the inner runner keeps its goal row
-            self._inner._reanchor_moving(np.array(r), np.array(rd), np.array(r0), self._zero)
+            self._inner._reanchor_moving_floats(r, rd, r0, self._zero)
             new_g = quat_matrix(nq) if self._so3 else np.array(nq)
         self._g = new_g
         self._gq = nq

@@ -255,6 +255,8 @@ class Runner:
         self._steps_list = table.steps.tolist()
         self._z = None  # scaled velocity after a general step (differs from tau yd when pulled)
         self._shift = None  # amplitude (g - y0) minus the one the tables hold (moving anchors)
+        # the arrays _shift_list, _amp_list and _goal_list mirror (_reanchor_moving_floats)
+        self._shift_of = self._amp_of = self._goal_of = None
         self._combine()
         x0 = np.stack([self._y0 - g, self.duration * v0])  # (2, D): e = y - g, z
         hom = np.vstack([x0, self._kd @ x0]) * self._scale
@@ -708,6 +710,53 @@ class Runner:
         else:  # the general step evaluates the forcing at the current phase itself
             self._z = None
 
+    def _reanchor_moving_floats(self, y, yd, start, goal):
+        """:meth:`_reanchor_moving` for ``y, yd, start`` given as lists of floats (the rotation
+        goal filters compute them in plain floats) and ``goal`` an array (D,) owned by the
+        runner; passing the same array every step keeps the goal row. The shift and the forcing
+        row are updated in plain floats with the same operations and the state goes straight
+        into the input rows (``state`` is stale until the step)."""
+        old = self._shift
+        if (
+            self._z is None
+            or not self._pastor
+            or self._gap_row
+            or self._theta >= self._theta_end
+            or old is None
+        ):
+            self._reanchor_moving(np.array(y), np.array(yd), np.array(start), goal)
+            return
+        if self._amp_of is not self._amp:
+            self._amp_list = self._amp.tolist()
+            self._amp_of = self._amp
+        self._y0 = np.array(start)
+        self._g = self._g_target = goal
+        self._goal_gap = 0.0
+        if self._goal_of is not goal:
+            self._goal_list = goal.tolist()
+            self._goal_of = goal
+        shift = [
+            (g - s) - a for g, s, a in zip(self._goal_list, start, self._amp_list, strict=True)
+        ]
+        old_list = self._shift_list if self._shift_of is old else old.tolist()
+        self._shift = new = np.array(shift)
+        self._shift_list, self._shift_of = shift, new
+        # the state lives in the input rows until the step (which reads y from row 0 when
+        # _z is set): _out keeps the last output, stale like state.ydd in _reanchor_moving
+        self._hom = None
+        k_x = self._stiffness * math.exp(-self._alpha_x * self._theta)
+        inp = self._inp
+        slot = self._slot
+        tau = self.duration
+        row = [
+            u - k_x * (a - b)
+            for u, a, b in zip(inp[6 + slot].tolist(), shift, old_list, strict=True)
+        ]
+        inp[0] = y  # three row writes cost less than one fancy-indexed write of lists
+        inp[3] = [v * tau for v in yd]
+        inp[6 + slot] = row
+        self._z = inp[3]
+
     def _measured(self, y):
         """Validate a measured position; the common case (a float vector) costs ~0.5 us."""
         if type(y) is np.ndarray and y.shape == self._shape and y.dtype == np.float64:
@@ -762,7 +811,8 @@ class Runner:
             inp[8] = g_t
             self._inp_goal = g_t
         slot = self._slot
-        y = self._out[0]
+        # after a general step or a re-anchoring input row 0 holds the position
+        y = self._out[0] if self._z is None else inp[0]
         if self._z is None:  # the previous step was not general: z = tau * yd, u not current
             inp[0] = y
             np.multiply(self._out[1], self.duration, out=inp[3])
