@@ -165,7 +165,24 @@ def manifold_ratios(dmp, dt=0.001, n=400):
         warm(run, dt, y=y)
         return lambda: run.step(dt, y=y)
 
-    return interleaved((nominal, filtering, stopping), n)
+    return interleaved((nominal, filtering, stopping), n) + per_step((nominal, filtering, stopping))
+
+
+def per_step(prepares, n_steps=1500):
+    """Ratios of the median single-step times (each step timed alone, ``n_steps`` per variant,
+    one fresh runner each) of the second, third... variant to the first: a second estimate,
+    less sensitive to load bursts than the round totals."""
+    medians = []
+    for prepare in prepares:
+        step = prepare()
+        clock = time.perf_counter
+        times = []
+        for _ in range(n_steps):
+            t0 = clock()
+            step()
+            times.append(clock() - t0)
+        medians.append(statistics.median(times))
+    return tuple(m / medians[0] for m in medians[1:])
 
 
 def interleaved(prepares, n_steps, repeat=7):
@@ -233,10 +250,12 @@ def ratio_table() -> list[str]:
         "Step time while the goal filter moves the goal (for about two durations after a goal "
         "change) and with phase stopping (a measured point off the command), as ratios to the "
         "nominal step of the same runner (target: at most 2x); every runner warmed up by two "
-        "steps first (steps 3.. timed), the three variants timed in turn, median of 7 rounds.",
+        "steps first (steps 3.. timed), the three variants timed in turn, median of 7 rounds; the "
+        "last two columns: ratios of the median single-step times (1500 steps each).",
         "",
-        "| runner | nominal step | goal filter / nominal | phase stopping / nominal |",
-        "|---|---|---|---|",
+        "| runner | nominal step | goal filter / nominal | phase stopping / nominal "
+        "| goal filter, per step | phase stopping, per step |",
+        "|---|---|---|---|---|---|",
     ]
     euclid = dk.DMP(50).fit(reach())
 
@@ -256,8 +275,13 @@ def ratio_table() -> list[str]:
         warm(r, 0.001)
         return lambda: r.step(0.001)
 
-    base, filt, stop = interleaved((e_nominal, e_goal, e_stop), 1000)
-    lines.append(f"| Euclidean 3-D | {base * 1e6:.1f} us | {filt:.2f} | {stop:.2f} |")
+    prepares = (e_nominal, e_goal, e_stop)
+    base, filt, stop = interleaved(prepares, 1000)
+    filt1, stop1 = per_step(prepares)
+    lines.append(
+        f"| Euclidean 3-D | {base * 1e6:.1f} us | {filt:.2f} | {stop:.2f} | {filt1:.2f} | "
+        f"{stop1:.2f} |"
+    )
     spaces = [
         ("UnitQuaternion", lambda: dk.DMP(30, space=UnitQuaternion()).fit((T, quats()))),
         ("SO3", lambda: dk.DMP(30, space=SO3()).fit((T, quats_to_mats(quats())))),
@@ -265,8 +289,11 @@ def ratio_table() -> list[str]:
         ("SPD(3)", lambda: dk.DMP(30, space=SPD(3)).fit((T, spds()))),
     ]
     for name, make in spaces:
-        base, filt, stop = manifold_ratios(make())
-        lines.append(f"| {name} | {base * 1e6:.1f} us | {filt:.2f} | {stop:.2f} |")
+        base, filt, stop, filt1, stop1 = manifold_ratios(make())
+        lines.append(
+            f"| {name} | {base * 1e6:.1f} us | {filt:.2f} | {stop:.2f} | {filt1:.2f} | "
+            f"{stop1:.2f} |"
+        )
     return lines
 
 
