@@ -41,3 +41,35 @@ def test_add_list_show_export_import(tmp_path, model_file, capsys):
     assert "imported 2 entries" in capsys.readouterr().out
     assert run(["library", "show", db2, "missing"]) == 2
     assert "no entry 'missing'" in capsys.readouterr().err
+
+
+def test_an_old_library_is_listed_after_migrate_and_its_backup_kept(tmp_path, capsys):
+    import shutil
+    from pathlib import Path
+
+    old = Path(__file__).parent / "data" / "library_schema2.db"
+    db = tmp_path / "old.db"
+    shutil.copyfile(old, db)
+    with pytest.raises(dk.ModelFormatError, match="dmpkit library migrate"):
+        run(["library", "list", str(db)])  # read-only commands never migrate
+    assert db.read_bytes() == old.read_bytes()
+    assert run(["library", "migrate", str(db)]) == 0
+    assert "old file is kept as" in capsys.readouterr().out
+    import sqlite3
+
+    def dump(path):  # the backup is written by VACUUM INTO: the same rows, not the same bytes
+        conn = sqlite3.connect(path)
+        try:
+            return list(conn.iterdump())
+        finally:
+            conn.close()
+
+    reference = tmp_path / "reference.db"  # never open the fixture itself
+    shutil.copyfile(old, reference)
+    assert dump(tmp_path / "old.db.schema2.bak") == dump(reference)
+    assert run(["library", "list", str(db)]) == 0
+    assert "15 entries" in capsys.readouterr().err
+    assert run(["library", "migrate", str(db)]) == 0
+    assert "already at the current schema" in capsys.readouterr().out
+    with pytest.raises(dk.InvalidInputError, match="does not exist"):
+        run(["library", "migrate", str(tmp_path / "absent.db")])

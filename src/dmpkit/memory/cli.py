@@ -1,4 +1,5 @@
-"""``dmpkit library add|list|show|export|import``: the motion library from the command line.
+"""``dmpkit library add|list|show|export|import|migrate``: the motion library from the command
+line.
 
 :func:`add_parser` adds the ``library`` command to the ``dmpkit`` parser's sub-parsers; each
 sub-command sets ``func`` to a function of the parsed arguments returning an exit code.
@@ -50,6 +51,12 @@ def add_parser(subparsers):
     im.add_argument("folder")
     im.add_argument("--replace", action="store_true", help="replace entries that exist")
     im.set_defaults(func=cmd_import)
+
+    mg = sub.add_parser(
+        "migrate", help="bring a library written by an older dmpkit to this schema (keeps a backup)"
+    )
+    mg.add_argument("library")
+    mg.set_defaults(func=cmd_migrate)
     return lib
 
 
@@ -133,6 +140,23 @@ def cmd_export(args) -> int:
     with _open(args.library, readonly=True) as lib:
         files = lib.export(args.folder, overwrite=args.overwrite)
     print(f"wrote {len(files)} files to {args.folder}")
+    return 0
+
+
+def cmd_migrate(args) -> int:
+    from pathlib import Path
+
+    from ..errors import InvalidInputError
+
+    if not Path(args.library).is_file():
+        raise InvalidInputError(f"library: {args.library!r} does not exist")
+    with _open(args.library) as lib:  # opening writable migrates, in one transaction
+        backup = lib.backup_path
+        n = len(lib.list())
+    if backup is None:
+        print(f"{args.library} is already at the current schema ({n} entries)")
+    else:
+        print(f"migrated {args.library} ({n} entries); the old file is kept as {backup}")
     return 0
 
 

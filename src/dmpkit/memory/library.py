@@ -989,7 +989,8 @@ class Library:
             )
         if self.readonly and version != SCHEMA_VERSION:
             raise ModelFormatError(
-                f"{name!r} has schema version {version}; open it writable once to migrate"
+                f"{name!r} has schema version {version}; open it writable once to migrate "
+                f"it (Library(path), or `dmpkit library migrate FILE`; a backup copy is kept)"
             )
 
     def _stored_version(self) -> int | None:
