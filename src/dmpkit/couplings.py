@@ -312,6 +312,8 @@ class ObstacleAvoidance(_Obstacles):
         acos, asin, exp, sqrt = math.acos, math.asin, math.exp, math.sqrt
         if rows is None:
             rows = self._flat
+        # the 2-D loop is the 3-D one without its third coordinate, kept apart on purpose: one
+        # loop with a zero third coordinate costs 16-25 % more per obstacle in 2-D
         if len(y) == 2:
             y0, y1 = y
             v0, v1 = v
@@ -490,6 +492,8 @@ class PotentialField(_Obstacles):
         beta = self.beta
         pw = beta - 1.0
         sqrt = math.sqrt
+        # the 2-D loop is the 3-D one without its third coordinate, kept apart on purpose: one
+        # loop with a zero third coordinate costs 16-25 % more per obstacle in 2-D
         if len(y) == 2:
             y0, y1 = y
             v0, v1 = v

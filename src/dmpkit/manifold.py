@@ -64,8 +64,9 @@ from .spaces import (
     spd_sample,
     unmandel,
 )
+from .spaces import quat_log_of_product as _log_of_product
 from .trajectory import Trajectory
-from .ude import UdeRunner, _exp_times, _log_of_product, fit_ude, integrate
+from .ude import UdeRunner, _exp_times, fit_ude, integrate
 
 __all__ = ["ManifoldDMP", "ManifoldTrajectory", "ManifoldRunner", "MANIFOLD_FORMULATIONS"]
 

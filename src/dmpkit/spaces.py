@@ -54,6 +54,7 @@ __all__ = [
     "quat_conjugate",
     "quat_exp",
     "quat_log",
+    "quat_log_of_product",
     "quat_to_rotation",
     "quat_matrix",
     "rotation_to_quat",
@@ -421,6 +422,27 @@ def expm_symmetric_derivative_inverse(u, xd):
     vt = np.swapaxes(vec, -1, -2)
     first, _ = _exp_divided_differences(lam)
     return vec @ ((vt @ xd @ vec) / first) @ vt
+
+
+def quat_log_of_product(a, b) -> tuple[float, float, float]:
+    """``Log(a conj(b))`` of two unit quaternions given as (w, x, y, z) float sequences: the
+    rotation vector (3 floats) of the shortest rotation from ``b`` to ``a``.
+
+    Plain float arithmetic for control loops (a step on a few numbers, where a numpy call
+    costs as much as dozens of float operations); :func:`quat_log` and
+    :func:`quat_multiply` are the vectorized forms.
+    """
+    aw, ax, ay, az = a
+    bw, bx, by, bz = b
+    pw = aw * bw + ax * bx + ay * by + az * bz
+    px = -aw * bx + ax * bw - ay * bz + az * by
+    py = -aw * by + ax * bz + ay * bw - az * bx
+    pz = -aw * bz - ax * by + ay * bx + az * bw
+    if pw < 0:
+        pw, px, py, pz = -pw, -px, -py, -pz
+    s = math.sqrt(px * px + py * py + pz * pz)
+    k = 2.0 * math.atan2(s, pw) / s if s > 1e-12 else 2.0 / max(pw, 1e-300)
+    return k * px, k * py, k * pz
 
 
 try:  # the gufunc behind np.linalg.eigh, without its per-call checks (~50 us here on a 3 x 3)

@@ -42,6 +42,7 @@ from .spaces import (
     quat_matrix,
     quat_multiply,
 )
+from .spaces import quat_log_of_product as _log_of_product
 
 __all__ = ["MAX_STEP", "UdeRunner", "fit_ude", "integrate"]
 
@@ -122,21 +123,6 @@ def _advance(system, q, eta, x, g, h, half, full):
     q = quat_multiply(quat_exp(h * e_half), q)
     q = q / np.linalg.norm(q, axis=-1, keepdims=True)
     return q, eta + h * k2, x * full
-
-
-def _log_of_product(g, q):
-    """``Log(g conj(q))`` (rotation vector, shortest rotation) of quaternion tuples: 3 floats."""
-    gw, gx, gy, gz = g
-    qw, qx, qy, qz = q
-    pw = gw * qw + gx * qx + gy * qy + gz * qz
-    px = -gw * qx + gx * qw - gy * qz + gz * qy
-    py = -gw * qy + gx * qz + gy * qw - gz * qx
-    pz = -gw * qz - gx * qy + gy * qx + gz * qw
-    if pw < 0:
-        pw, px, py, pz = -pw, -px, -py, -pz
-    s = math.sqrt(px * px + py * py + pz * pz)
-    k = 2.0 * math.atan2(s, pw) / s if s > 1e-12 else 2.0 / max(pw, 1e-300)
-    return k * px, k * py, k * pz
 
 
 def _exp_times(rx, ry, rz, q):

@@ -46,8 +46,8 @@ import numpy as np
 
 from .._checks import choice, positive, seconds
 from ..errors import InvalidInputError
-from ..spaces import Pose
-from .ik import WDLS, _quaternion_error
+from ..spaces import Pose, quat_log_of_product
+from .ik import WDLS
 
 __all__ = ["KinematicRobot", "ExecutionLog", "execute"]
 
@@ -373,7 +373,7 @@ def execute(
             if pose_mode:
                 x = np.array(xl)
                 cx, cy, cz, *cq = yd_prev.tolist()
-                ex, ey, ez = _quaternion_error(cq, xl[3:])
+                ex, ey, ez = quat_log_of_product(cq, xl[3:])
                 el = [cx - xl[0], cy - xl[1], cz - xl[2], ex, ey, ez]
             else:
                 x = np.array(xl[:3])

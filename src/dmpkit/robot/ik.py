@@ -76,7 +76,7 @@ from scipy.linalg.lapack import dposv, dsyevd, dtrtri
 
 from .._checks import as_array, choice, count, positive
 from ..errors import InvalidInputError
-from ..spaces import quat_conjugate, quat_log, quat_multiply
+from ..spaces import quat_conjugate, quat_log, quat_log_of_product, quat_multiply
 
 __all__ = ["WDLS", "IKResult", "solve_pose", "pose_error"]
 
@@ -117,26 +117,7 @@ def _rotation_error(qd, r) -> tuple[float, float, float]:
     else:
         s = 2.0 * math.sqrt(1.0 + r22 - r00 - r11)
         w, x, y, z = (r10 - r01) / s, (r02 + r20) / s, (r12 + r21) / s, 0.25 * s
-    return _quaternion_error(qd, (w, x, y, z))
-
-
-def _quaternion_error(qd, q) -> tuple[float, float, float]:
-    """``Log(q_d q^*)`` of two (w, x, y, z) float sequences: the rotation vector (3 floats)."""
-    w, x, y, z = q
-    aw, ax, ay, az = qd
-    # a * conj(b), b = (w, x, y, z)
-    ew = aw * w + ax * x + ay * y + az * z
-    ex = -aw * x + ax * w - ay * z + az * y
-    ey = -aw * y + ax * z + ay * w - az * x
-    ez = -aw * z - ax * y + ay * x + az * w
-    if ew < 0.0:
-        ew, ex, ey, ez = -ew, -ex, -ey, -ez
-    s = math.sqrt(ex * ex + ey * ey + ez * ez)
-    if s > 1e-12:
-        k = 2.0 * math.atan2(s, ew) / s
-    else:
-        k = 2.0 / max(ew, 1e-300)
-    return k * ex, k * ey, k * ez
+    return quat_log_of_product(qd, (w, x, y, z))
 
 
 class IKResult(NamedTuple):

@@ -28,6 +28,7 @@ import pinocchio as pin
 
 from .._checks import as_array
 from ..errors import InvalidInputError
+from ._joints import JointSpace
 
 __all__ = ["Kinematics", "pose_from_matrix", "matrix_from_pose"]
 
@@ -106,7 +107,7 @@ def _load_model(urdf, name: str) -> tuple[pin.Model, str]:
         raise InvalidInputError(f"{name}: {path} is not a valid URDF model ({exc})") from None
 
 
-class Kinematics:
+class Kinematics(JointSpace):
     """Forward kinematics and Jacobians of the chain that moves one tip frame.
 
     Build it with :meth:`from_urdf`. The *active* joints (the ones dmpkit commands) are, by
@@ -295,25 +296,8 @@ class Kinematics:
         )
 
     # -- checks --------------------------------------------------------------------------
-    def check_q(self, q, name: str = "q") -> np.ndarray:
-        """``q`` as a finite float vector of the chain's size (else InvalidInputError)."""
-        arr = as_array(q, name)
-        if arr.shape[-1:] != (self.n_joints,):
-            raise InvalidInputError(
-                f"{name} must have shape (..., {self.n_joints}) (joints {self.joint_names}), "
-                f"got {arr.shape}"
-            )
-        return arr
-
-    def within_limits(self, q, tol: float = 1e-9) -> bool:
-        q = self.check_q(q)
-        return bool(np.all(q >= self.lower - tol) and np.all(q <= self.upper + tol))
-
-    def random_configuration(self, rng=None, size=None) -> np.ndarray:
-        """Uniform samples within the joint limits, shape ``(n,)`` or ``(size, n)``."""
-        rng = np.random.default_rng(rng)
-        shape = (self.n_joints,) if size is None else (size, self.n_joints)
-        return rng.uniform(self.lower, self.upper, shape)
+    def _joint_hint(self) -> str:
+        return f" (joints {self.joint_names})"
 
     def _frame(self, frame) -> int:
         if frame is None:

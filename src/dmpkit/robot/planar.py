@@ -23,11 +23,12 @@ import numpy as np
 
 from .._checks import as_array, choice
 from ..errors import InvalidInputError
+from ._joints import JointSpace
 
 __all__ = ["PlanarArm"]
 
 
-class PlanarArm:
+class PlanarArm(JointSpace):
     """Planar serial arm with ``len(lengths)`` revolute joints.
 
     Parameters
@@ -88,23 +89,6 @@ class PlanarArm:
 
     def __repr__(self) -> str:
         return f"PlanarArm(lengths={self.lengths.tolist()})"
-
-    def check_q(self, q, name: str = "q") -> np.ndarray:
-        arr = as_array(q, name)
-        if arr.shape[-1:] != (self.n_joints,):
-            raise InvalidInputError(
-                f"{name} must have shape (..., {self.n_joints}), got {arr.shape}"
-            )
-        return arr
-
-    def within_limits(self, q, tol: float = 1e-9) -> bool:
-        q = self.check_q(q)
-        return bool(np.all(q >= self.lower - tol) and np.all(q <= self.upper + tol))
-
-    def random_configuration(self, rng=None, size=None) -> np.ndarray:
-        rng = np.random.default_rng(rng)
-        shape = (self.n_joints,) if size is None else (size, self.n_joints)
-        return rng.uniform(self.lower, self.upper, shape)
 
     # -- kinematics ----------------------------------------------------------------------
     def points(self, q) -> np.ndarray:
