@@ -37,7 +37,7 @@ class _Zero(dk.Coupling):
     def __init__(self, n_dims):
         self._zero = np.zeros(n_dims)
 
-    def _fast(self, y, yd, tau):
+    def _fast_lists(self, y, yd, tau):
         return self._zero
 
 

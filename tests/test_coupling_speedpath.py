@@ -49,7 +49,7 @@ def test_steering_fast_path_is_the_formula(dims, m, seed, scale, tau, edge):
     obs, radius, y, yd = _state(seed, dims, m, edge)
     c = ObstacleAvoidance(obs, radius, gamma=3000.0, distance_scale=scale)
     ref = steering_term(y, tau * yd, obs, radius, c.gamma, c.beta, scale)
-    got = c._fast(y, yd, tau)
+    got = np.asarray(c._fast(y, yd, tau))
     # each obstacle's term is at most gamma pi |v|: agreement to rounding on that scale
     tol = 1e-12 * c.gamma * max(np.linalg.norm(tau * yd), 1e-300) * m
     assert got.shape == (dims,) and np.all(np.isfinite(got))
@@ -75,7 +75,7 @@ def test_potential_field_fast_path_is_the_formula(dims, m, seed, beta, tau, edge
     c = PotentialField(obs, radius, strength=1.0, beta=beta)
     parts = _pf_parts(obs, radius, y, tau * yd, strength=1.0, beta=beta)
     ref = np.sum(parts, axis=0)
-    got = c._fast(y, yd, tau)
+    got = np.asarray(c._fast(y, yd, tau))
     # p = |y - o| - r cancels near a surface: rounding grows by |y - o| / p there
     dist = np.linalg.norm(y - obs, axis=1)
     cond = np.max(dist / np.maximum(dist - radius, couplings._MIN_GAP))
@@ -93,8 +93,10 @@ def test_potential_field_skips_exactly_the_spheres_moved_away_from():
     y = np.zeros(3)
     r_ahead, r_behind = [0.2, 0.3], [0.1, 0.2, 0.05]
     assert np.all((y - behind) @ v / np.linalg.norm(v) >= r_behind)  # moving away from them
-    both = PotentialField(np.vstack([ahead, behind]), r_ahead + r_behind)._fast(y, v, 1.0)
-    only = PotentialField(ahead, r_ahead)._fast(y, v, 1.0)
+    both = np.asarray(
+        PotentialField(np.vstack([ahead, behind]), r_ahead + r_behind)._fast(y, v, 1.0)
+    )
+    only = np.asarray(PotentialField(ahead, r_ahead)._fast(y, v, 1.0))
     assert np.any(only != 0) and np.array_equal(both, only)
 
 
@@ -108,7 +110,7 @@ def test_potential_field_many_obstacles_with_low_beta_ignore_spheres_moved_away_
     many = PotentialField(obs, 0.1, beta=beta)
     parts = [PotentialField(o, 0.1, beta=beta)._fast(y, v, 1.0) for o in obs]
     with np.errstate(all="raise"):
-        got = many._fast(y, v, 1.0)
+        got = np.asarray(many._fast(y, v, 1.0))
     assert np.allclose(got, np.sum(parts, axis=0), rtol=1e-12, atol=0)
 
 
@@ -153,6 +155,55 @@ def test_moving_obstacles_fast_path_is_the_formula(dims, m, seed, tau, edge):
         steering_term(y, rel[j], obs[j : j + 1], radius[j : j + 1], c.gamma, c.beta, 0.5)
         for j in range(m)
     )
-    got = c._fast(y, yd, tau)
+    got = np.asarray(c._fast(y, yd, tau))
     tol = 1e-12 * c.gamma * max(np.linalg.norm(rel, axis=1).max(), 1e-300) * m
     assert got.shape == (dims,) and np.allclose(got, ref, rtol=0, atol=tol)
+
+
+class _ViaContext(dk.Coupling):
+    """Wraps a coupling so the runner has no shortcut: it builds a Context and calls
+    ``acceleration`` every step (the path of user-written couplings)."""
+
+    def __init__(self, inner):
+        self.inner = inner
+
+    def acceleration(self, ctx):
+        return self.inner.acceleration(ctx)
+
+
+@pytest.mark.parametrize("dims", [2, 3])
+def test_runner_shortcut_for_obstacle_couplings_is_the_context_path(dims):
+    # the nominal coupled step takes the state as lists once, sums the couplings' float terms
+    # into one row and propagates [state; term] with one product; the Context path adds the
+    # held term's response separately: both are the same exact step
+    demo = dk.Trajectory(smooth_demo().t, smooth_demo(dims=dims).y)
+    dmp = dk.DMP(30, formulation="ijspeert").fit(demo)
+    # no forcing: both paths are then the exact solution of the same linear system with the
+    # term held over each step (with forcing, the general path's first-order hold on u
+    # differs from the nominal table's exact forced response by its interpolation error)
+    dmp.weights = np.zeros_like(dmp.weights)
+    ext = dmp.extent
+    one = demo.y[450] + 0.01 * ext
+    many = demo.y[np.linspace(100, 900, 20).astype(int)] + 0.01 * ext
+
+    def terms():
+        return [
+            ObstacleAvoidance(one, 0.05 * ext, gamma=3000.0, distance_scale=0.1 * ext),
+            PotentialField(many, 0.02 * ext, strength=ext**2),
+            ObstacleAvoidance(many, 0.02 * ext, velocities=np.full(dims, 0.01 * ext)),
+        ]
+
+    fast = dmp.runner(couplings=terms())
+    slow = dmp.runner(couplings=[_ViaContext(c) for c in terms()])
+    assert fast._fast_couplings is not None and slow._fast_couplings is None
+    a = fast.run(0.001)
+    # the slow runner is fed its own command as the measured position: the general step
+    # (other matrices, the term as an input row), zero tracking error, the same movement
+    b = [slow.state]
+    for _ in range(len(a.t) - 1):
+        b.append(slow.step(0.001, y=b[-1].y.copy()))
+    b_y = np.array([s.y for s in b])
+    b_ydd = np.array([s.ydd for s in b])
+    assert np.max(np.abs(a.y - b_y)) < 1e-10 * ext
+    assert np.max(np.abs(a.ydd[1:] - b_ydd[1:])) < 1e-8 * np.max(np.abs(b_ydd))
+    assert np.max(np.abs(a.y - dmp.rollout(dt=0.001).y)) > 1e-3 * ext  # the terms do act

@@ -197,12 +197,14 @@ def test_steering_float_path_many_path_and_formula_agree(dims, seed, scale):
     y, v = rng.standard_normal(dims), rng.standard_normal(dims)
     ref = steering_term(y, v, obs, radius, many.gamma, many.beta, scale)
     few = sum(
-        ObstacleAvoidance(obs[j], radius[j], distance_scale=scale)._few(y.tolist(), v.tolist())
+        np.asarray(
+            ObstacleAvoidance(obs[j], radius[j], distance_scale=scale)._few(y.tolist(), v.tolist())
+        )
         for j in range(6)
     )
     tol = 1e-9 * (np.abs(ref).max() + 1e-12)
     assert np.allclose(few, ref, rtol=0, atol=tol)
-    assert np.allclose(many._fast(y, v, 1.0), ref, rtol=0, atol=tol)
+    assert np.allclose(np.asarray(many._fast(y, v, 1.0)), ref, rtol=0, atol=tol)
     assert abs(ref @ v) <= tol * np.linalg.norm(v)  # turns the velocity, no speed-up
 
 

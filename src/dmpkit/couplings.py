@@ -262,10 +262,18 @@ class ObstacleAvoidance(_Obstacles):
         self._velocities = np.array(vel, dtype=float)
 
     def acceleration(self, ctx: Context):
-        return self._fast(ctx.y, ctx.yd, ctx.duration)
+        return np.array(self._fast(ctx.y, ctx.yd, ctx.duration), dtype=float)
+
+    def _fast_lists(self, y, yd, tau):
+        """:meth:`_fast` for ``y`` and ``yd`` given as lists of floats (the runner's nominal
+        step converts its state once for all its couplings)."""
+        if self._velocities is None and len(self._flat) <= _FEW:
+            return self._few(y, yd, tau)
+        return self._fast(np.array(y), np.array(yd), tau)
 
     def _fast(self, y, yd, tau):
-        """The term from position and velocity arrays (the runner's shortcut, no Context)."""
+        """The term from position and velocity arrays (the runner's shortcut, no Context):
+        a sequence of D floats (few obstacles, no array built) or an array, shape (D,)."""
         if self._velocities is not None:
             if self._velocities.shape != self._obstacles.shape:
                 raise InvalidInputError(
@@ -279,7 +287,7 @@ class ObstacleAvoidance(_Obstacles):
                     term = self._few(
                         yl, [a - b for a, b in zip(ydl, vel, strict=True)], tau, (row,)
                     )
-                    acc = term if acc is None else acc + term
+                    acc = term if acc is None else [a + b for a, b in zip(acc, term, strict=True)]
                 return np.zeros(len(yl)) if acc is None else acc
             rel = tau * (yd - self._velocities)  # (M, D): velocity relative to each obstacle
             return sum(
@@ -348,7 +356,7 @@ class ObstacleAvoidance(_Obstacles):
                 c0 += w * d0
                 c1 += w * d1
             g = self.gamma
-            return np.array((g * (cv * v0 - speed2 * c0), g * (cv * v1 - speed2 * c1)))
+            return (g * (cv * v0 - speed2 * c0), g * (cv * v1 - speed2 * c1))
         y0, y1, y2 = y
         v0, v1, v2 = v
         v0 *= tau
@@ -385,8 +393,10 @@ class ObstacleAvoidance(_Obstacles):
             c1 += w * d1
             c2 += w * d2
         g = self.gamma
-        return np.array(
-            (g * (cv * v0 - speed2 * c0), g * (cv * v1 - speed2 * c1), g * (cv * v2 - speed2 * c2))
+        return (
+            g * (cv * v0 - speed2 * c0),
+            g * (cv * v1 - speed2 * c1),
+            g * (cv * v2 - speed2 * c2),
         )
 
     def _many(self, y, v):
@@ -474,10 +484,17 @@ class PotentialField(_Obstacles):
         self.beta = positive(beta, "beta")
 
     def acceleration(self, ctx: Context):
-        return self._fast(ctx.y, ctx.yd, ctx.duration)
+        return np.array(self._fast(ctx.y, ctx.yd, ctx.duration), dtype=float)
+
+    def _fast_lists(self, y, yd, tau):
+        """:meth:`_fast` for ``y`` and ``yd`` given as lists of floats."""
+        if len(self._flat) <= _FEW:
+            return self._few(y, yd, tau)
+        return self._fast(np.array(y), np.array(yd), tau)
 
     def _fast(self, y, yd, tau):
-        """The term from position and velocity arrays (the runner's shortcut, no Context)."""
+        """The term from position and velocity arrays (the runner's shortcut, no Context):
+        a sequence of D floats (few obstacles, no array built) or an array, shape (D,)."""
         if len(self._flat) <= _FEW:
             return self._few(y.tolist(), yd.tolist(), tau)
         return self._many(y, tau * yd)
@@ -501,7 +518,7 @@ class PotentialField(_Obstacles):
             v1 *= tau
             speed = sqrt(v0 * v0 + v1 * v1)
             if speed < 1e-12:
-                return np.zeros(2)
+                return (0.0, 0.0)
             inv = 1.0 / speed
             u0, u1 = v0 * inv, v1 * inv
             cu = e0 = e1 = 0.0  # coefficient of v / |v|; sum of (coefficient of e) * e
@@ -541,7 +558,7 @@ class PotentialField(_Obstacles):
                 e0 += a_e * d0
                 e1 += a_e * d1
             k = self.strength * speed
-            return np.array((k * (cu * u0 + e0), k * (cu * u1 + e1)))
+            return (k * (cu * u0 + e0), k * (cu * u1 + e1))
         y0, y1, y2 = y
         v0, v1, v2 = v
         v0 *= tau
@@ -549,7 +566,7 @@ class PotentialField(_Obstacles):
         v2 *= tau
         speed = sqrt(v0 * v0 + v1 * v1 + v2 * v2)
         if speed < 1e-12:
-            return np.zeros(3)
+            return (0.0, 0.0, 0.0)
         inv = 1.0 / speed
         u0, u1, u2 = v0 * inv, v1 * inv, v2 * inv
         cu = e0 = e1 = e2 = 0.0
@@ -590,7 +607,7 @@ class PotentialField(_Obstacles):
             e1 += a_e * d1
             e2 += a_e * d2
         k = self.strength * speed
-        return np.array((k * (cu * u0 + e0), k * (cu * u1 + e1), k * (cu * u2 + e2)))
+        return (k * (cu * u0 + e0), k * (cu * u1 + e1), k * (cu * u2 + e2))
 
     def _many(self, y, v):
         """The same term vectorized over many obstacles for one state (masks as arithmetic)."""

@@ -298,8 +298,9 @@ class Runner:
         self._couplings = items
         # dmpkit's own couplings return valid arrays; only user code is checked every step
         self._trusted = all(getattr(type(c), "_trusted", False) for c in items)
-        # couplings with a position/velocity shortcut and no phase rate skip the Context
-        fast = [getattr(c, "_fast", None) for c in items]
+        # couplings with a position/velocity shortcut (lists of floats in, D floats out) and
+        # no phase rate skip the Context
+        fast = [getattr(c, "_fast_lists", None) for c in items]
         plain_rate = all(type(c).phase_rate is Coupling.phase_rate for c in items)
         self._fast_couplings = fast if items and plain_rate and all(fast) else None
 
@@ -348,18 +349,20 @@ class Runner:
             and self._hom is not None
             and self._g is self._g_target
         ):
-            acc = None
+            held = None
             if self._couplings:
                 fast = self._fast_couplings
+                held = self._held  # (4, D): [homogeneous state; coupling term]
                 if fast is not None and not measurements:
-                    out0 = self._out
-                    acc = fast[0](out0[0], out0[1], self.duration)
+                    y0, yd0, _ = self._out.tolist()
+                    held[3] = fast[0](y0, yd0, self.duration)
                     for f in fast[1:]:
-                        acc = acc + f(out0[0], out0[1], self.duration)
+                        held[3] += f(y0, yd0, self.duration)
                 else:
                     acc, rate = self._couple(None, measurements)
                     if rate != 1.0:
                         return self._step_general(None, measurements, (acc, rate))
+                    held[3] = 0.0 if acc is None else acc
             # the nominal step, inlined: Hermite weights of the combined table at theta
             nodes = self._nodes
             i = bisect_right(nodes, theta) - 1
@@ -372,9 +375,11 @@ class Runner:
             w = np.array(
                 (1 - 3 * s2 + 2 * s3, (s - 2 * s2 + s3) * h, 3 * s2 - 2 * s3, (s3 - s2) * h)
             )
-            hom = self._m3 @ self._hom
-            if acc is not None:  # coupling held over the step: exact ZOH response (+ its ydd)
-                hom += self._hold_out[:, None] * acc
+            if held is None:
+                hom = self._m3 @ self._hom
+            else:  # coupling held over the step: exact ZOH response (+ its ydd), one product
+                held[:3] = self._hom
+                hom = self._m3_held @ held
             out = hom + (w @ self._comb[i]).reshape(self._shape3)
             self._hom = hom
             self._out = out
@@ -455,6 +460,9 @@ class Runner:
         # the same with the instantaneous coupling acceleration in the ydd row (output only:
         # propagation ignores that row)
         self._hold_out = self._hold + np.array([0.0, 0.0, self._inv_tau2])
+        # [m3 | hold_out] (3, 4) on [hom; acc] (4, D): the coupled nominal step in one product
+        self._m3_held = np.hstack([self._m3, self._hold_out[:, None]])
+        self._held = np.zeros((4, self._n))
         self._goal_decay = math.exp(-self._alpha_g * h)
         free = self._general_matrix(h, 0.0)
         pull = min(self.position_gain, 1.0 / h)  # explicit in the error: stable for pull h <= 1
