@@ -24,8 +24,9 @@ Velocities follow the literature's convention ``v = z = tau * dy/dt`` (scaled ve
 Couplings are held constant over one control step.
 
 Evaluation of the obstacle couplings (:class:`ObstacleAvoidance`, :class:`PotentialField`):
-the runner calls them on its own position and velocity arrays, without a :class:`Context`.
-Up to 32 obstacles the term is computed in one loop of plain Python floats (``math.acos``,
+the runner's nominal step passes its position and velocity once as lists of floats, without
+a :class:`Context`, takes back D floats and holds their sum over the step in the same matrix
+product that propagates its state (``[m3 | h] [state; c]``). Up to 32 obstacles the term is computed in one loop of plain Python floats (``math.acos``,
 ``math.sqrt``, ...): on 2-3 coordinates a numpy call costs as much as 20-40 float operations,
 so the loop is the cheaper evaluation up to about 40 obstacles on the machine it was measured
 on (``bench/obstacles.py``). Above that a vectorized pass over the obstacles is used. Both
