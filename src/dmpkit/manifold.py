@@ -556,11 +556,33 @@ def _space_from_dict(data):
     raise mf.ModelFormatError(f"space {name!r} is not supported")
 
 
-def _rotation_sample(r, rd, rdd, g):
-    """Quaternion ``Exp(r) g``, angular velocity ``J_l(r) rd`` and acceleration
-    ``J_l rdd + (d/dt J_l) rd`` for one sample, in plain floats (lists of 3 / 4)."""
+def _rotation_floats(r, rd, rdd, g):
+    """Quaternion ``Exp(r) g``, angular velocity ``omega = J_l(r) r'`` and acceleration
+    ``omega' = J_l(r) r'' + (d/dt J_l(r)) r'`` of one sample, in plain floats.
+
+    The formulas of :func:`~dmpkit.spaces.angular_rates` (left Jacobian of SO(3) written
+    with cross products, ``a = (1 - cos t) / t^2``, ``b = (t - sin t) / t^3``, ``t = |r|``;
+    Sola, Deray, Atchuthan 2018) and of :meth:`~dmpkit.spaces.UnitQuaternion.from_tangent`
+    (``Exp(r) = (cos(t/2), sin(t/2) r / t)``, the product normalized) for one rotation
+    vector: a numpy call costs as much as dozens of float operations, and a control step
+    converts one sample.
+
+    Parameters
+    ----------
+    r, rd, rdd : sequence of 3 floats
+        Rotation vector ``r`` (at the goal) and its first two time derivatives.
+    g : sequence of 4 floats
+        The goal quaternion ``(w, x, y, z)``.
+
+    Returns
+    -------
+    q : list of 4 floats
+        The unit quaternion ``Exp(r) g``.
+    omega, omega_dot : list of 3 floats
+    """
     rx, ry, rz = r
     vx, vy, vz = rd
+    ux, uy, uz = rdd
     t2 = rx * rx + ry * ry + rz * rz
     t = math.sqrt(t2)
     if t < 1e-3:
@@ -568,36 +590,34 @@ def _rotation_sample(r, rd, rdd, g):
         da, db = -t / 12, -t / 60
     else:
         c, sn = math.cos(t), math.sin(t)
-        a, b = (1 - c) / t2, (t - sn) / (t2 * t)
-        da = (t * sn - 2 * (1 - c)) / (t2 * t)
-        db = (t * (1 - c) - 3 * (t - sn)) / (t2 * t2)
-    # cross products r x rd and r x (r x rd)
+        omc, tms, t3 = 1 - c, t - sn, t2 * t
+        a, b = omc / t2, tms / t3
+        da = (t * sn - 2 * omc) / t3
+        db = (t * omc - 3 * tms) / (t2 * t2)
+    # r x rd, r x (r x rd), r x rdd, r x (r x rdd), rd x (r x rd)
     cx, cy, cz = ry * vz - rz * vy, rz * vx - rx * vz, rx * vy - ry * vx
     ccx, ccy, ccz = ry * cz - rz * cy, rz * cx - rx * cz, rx * cy - ry * cx
-    w = (vx + a * cx + b * ccx, vy + a * cy + b * ccy, vz + a * cz + b * ccz)
-    ax_, ay_, az_ = rdd
-    dx, dy, dz = ry * az_ - rz * ay_, rz * ax_ - rx * az_, rx * ay_ - ry * ax_
+    dx, dy, dz = ry * uz - rz * uy, rz * ux - rx * uz, rx * uy - ry * ux
     ddx, ddy, ddz = ry * dz - rz * dy, rz * dx - rx * dz, rx * dy - ry * dx
-    rate = (rx * vx + ry * vy + rz * vz) / t if t > 0 else 0.0
-    # rd x (r x rd)
     ex, ey, ez = vy * cz - vz * cy, vz * cx - vx * cz, vx * cy - vy * cx
-    acc = (
-        ax_ + a * dx + b * ddx + da * rate * cx + db * rate * ccx + b * ex,
-        ay_ + a * dy + b * ddy + da * rate * cy + db * rate * ccy + b * ey,
-        az_ + a * dz + b * ddz + da * rate * cz + db * rate * ccz + b * ez,
-    )
+    rate = (rx * vx + ry * vy + rz * vz) / t if t > 0 else 0.0  # d|r|/dt
+    ra, rb = da * rate, db * rate
+    omega = [vx + a * cx + b * ccx, vy + a * cy + b * ccy, vz + a * cz + b * ccz]
+    omega_dot = [
+        ux + a * dx + b * ddx + ra * cx + rb * ccx + b * ex,
+        uy + a * dy + b * ddy + ra * cy + rb * ccy + b * ey,
+        uz + a * dz + b * ddz + ra * cz + rb * ccz + b * ez,
+    ]
     half = 0.5 * t
     k = math.sin(half) / t if t > 1e-8 else 0.5 - t2 / 48
     pw, px, py, pz = math.cos(half), k * rx, k * ry, k * rz
     gw, gx, gy, gz = g
-    q = (
-        pw * gw - px * gx - py * gy - pz * gz,
-        pw * gx + px * gw + py * gz - pz * gy,
-        pw * gy - px * gz + py * gw + pz * gx,
-        pw * gz + px * gy - py * gx + pz * gw,
-    )
-    n = math.sqrt(sum(v * v for v in q))
-    return np.array(q) / n, np.array(w), np.array(acc)
+    qw = pw * gw - px * gx - py * gy - pz * gz
+    qx = pw * gx + px * gw + py * gz - pz * gy
+    qy = pw * gy - px * gz + py * gw + pz * gx
+    qz = pw * gz + px * gy - py * gx + pz * gw
+    n = math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
+    return [qw / n, qx / n, qy / n, qz / n], omega, omega_dot
 
 
 def _jl_inverse_times(r, v):
@@ -705,7 +725,9 @@ class ManifoldRunner:
         self._spd_filter = None  # [target, T^1/2 P, log l, max |gap|, decay product]
         self._rot_filter = None  # [target, rotation gap, position gap, position, size, c]
         self._zero = np.zeros(sp.n_tangent)  # the tangent goal (never written to)
-        self._q_out = None  # the last commanded orientation (tuple), rotation spaces
+        self._decay_dt = self._decay = None  # the goal filter's decay per step, for this dt
+        # the last output of rotation spaces as floats (_convert): orientation, velocity, position
+        self._q_out = self._yd_out = self._p_out = None
         if self._rot:
             self._start_q = self._quat_of(self._start)
             self._start_p = self._start[:3].tolist() if self._pose else None
@@ -755,24 +777,30 @@ class ManifoldRunner:
         return tuple(point.tolist())
 
     def _convert(self, s):
-        if self._rot:  # one sample: plain floats are faster
+        if self._rot:  # one sample: plain floats (_rotation_floats), three arrays made
+            y, yd, ydd = s.y.tolist(), s.yd.tolist(), s.ydd.tolist()
             if self._pose:
-                q, w, a = _rotation_sample(
-                    s.y[3:].tolist(), s.yd[3:].tolist(), s.ydd[3:].tolist(), self._g_quat
-                )
-                q = self._same_hemisphere(q)
-                return State(
-                    s.t,
-                    s.phase,
-                    np.concatenate([s.y[:3], q]),
-                    np.concatenate([s.yd[:3], w]),
-                    np.concatenate([s.ydd[:3], a]),
-                )
-            q, w, a = _rotation_sample(s.y.tolist(), s.yd.tolist(), s.ydd.tolist(), self._g_quat)
+                p, v, dv = y[:3], yd[:3], ydd[:3]
+                y, yd, ydd = y[3:], yd[3:], ydd[3:]
+            q, w, a = _rotation_floats(y, yd, ydd, self._g_quat)
             if self._so3:
-                self._q_out = tuple(q.tolist())
-                return State(s.t, s.phase, quat_matrix(q), w, a)
-            return State(s.t, s.phase, self._same_hemisphere(q), w, a)
+                self._q_out = q
+                self._yd_out = w
+                return State(s.t, s.phase, quat_matrix(q), np.array(w), np.array(a))
+            # q or -q, whichever is closer to the last commanded quaternion (same rotation)
+            prev = self._q_out
+            if (
+                prev is not None
+                and q[0] * prev[0] + q[1] * prev[1] + q[2] * prev[2] + q[3] * prev[3] < 0
+            ):
+                q = [-q[0], -q[1], -q[2], -q[3]]
+            self._q_out = q
+            if self._pose:
+                self._p_out = p
+                self._yd_out = v = v + w
+                return State(s.t, s.phase, np.array(p + q), np.array(v), np.array(dv + a))
+            self._yd_out = w
+            return State(s.t, s.phase, np.array(q), np.array(w), np.array(a))
         if self._spd:  # one sample: one eigh, divided differences in plain floats
             _, half, goal_reach = self._spd_goal
             reach = math.sqrt(sum(v * v for v in s.y.tolist())) + goal_reach
@@ -802,16 +830,6 @@ class ManifoldRunner:
         (cached with :attr:`_spd_goal`)."""
         return math.exp(2.0 * self._spd_goal[2])
 
-    def _same_hemisphere(self, q):
-        """``q`` or ``-q``, whichever is closer to the last commanded quaternion."""
-        qt = q.tolist()
-        prev = self._q_out
-        if prev is not None and sum(a * b for a, b in zip(qt, prev, strict=True)) < 0:
-            q = -q
-            qt = [-v for v in qt]
-        self._q_out = tuple(qt)
-        return q
-
     @property
     def _g_quat(self):
         """The current goal's orientation as a quaternion list (cached per goal)."""
@@ -824,31 +842,42 @@ class ManifoldRunner:
         """Advance by ``dt``; ``y`` (a measured point) enables phase stopping."""
         if self._g is not self._g_target:
             self._move_goal(dt)
-        meas = None
-        if y is not None:
-            meas = self._tangent_of_measured(y)
-        s = self._inner.step(dt, y=meas)
-        self._state = self._convert(s)
-        return self._state
+        if y is None:
+            s = self._inner.step(dt)
+        else:
+            s = self._inner.step(dt, y=self._tangent_of_measured(y))
+        self._state = state = self._convert(s)
+        return state
 
     def _tangent_of_measured(self, y):
-        """Tangent coordinates at the current goal of a measured point (validated)."""
+        """Tangent coordinates at the current goal of a measured point (validated).
+
+        A float64 point of a rotation space is checked and mapped in plain floats: a finite
+        quaternion of norm above 0.5 divided by its norm, a rotation matrix orthonormal within
+        1e-9 (:func:`_matrix_quaternion`); then ``Log(q conj(g))``
+        (:func:`~dmpkit.spaces.quat_log_of_product`). Anything else is validated by the space
+        (which raises for what it rejects).
+        """
         if self._rot and type(y) is np.ndarray and y.dtype == np.float64:
-            q = None
-            if self._so3 and y.shape == (3, 3):
-                q = _matrix_quaternion(y.tolist())
-            elif not self._so3 and y.shape == self.space.point_shape:
-                vals = y.tolist()
-                if all(map(math.isfinite, vals)):
-                    quat = vals[3:] if self._pose else vals
-                    n = math.sqrt(sum(v * v for v in quat))
-                    if n > 0.5:
-                        q = [v / n for v in quat]
-            if q is not None:
-                r = _log_of_product(q, self._g_quat)  # Log(q conj(g))
-                if self._pose:
-                    return np.array(vals[:3] + list(r))
-                return np.array(r)
+            shape = y.shape
+            if self._pose:
+                if shape == (7,):
+                    px, py, pz, qw, qx, qy, qz = y.tolist()
+                    n = math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
+                    # NaN fails both tests; an inf position makes the sum inf or NaN
+                    if 0.5 < n < math.inf and math.isfinite(px + py + pz):
+                        rx, ry, rz = _log_of_product((qw / n, qx / n, qy / n, qz / n), self._g_quat)
+                        return np.array((px, py, pz, rx, ry, rz))
+            elif self._so3:
+                if shape == (3, 3):
+                    q = _matrix_quaternion(y.tolist())
+                    if q is not None:
+                        return np.array(_log_of_product(q, self._g_quat))
+            elif shape == (4,):
+                qw, qx, qy, qz = y.tolist()
+                n = math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
+                if 0.5 < n < math.inf:
+                    return np.array(_log_of_product((qw / n, qx / n, qy / n, qz / n), self._g_quat))
         if self._spd and type(y) is np.ndarray and y.shape == self.space.point_shape:
             r = self._spd_measured(y)
             if r is not None:
@@ -884,12 +913,15 @@ class ManifoldRunner:
         return ((vec * np.log(lam)) @ vec.T).reshape(n * n)[flat] * mult
 
     def _move_goal(self, dt):
-        sp = self.space
-        target = self._g_target
-        decay = math.exp(-self.dmp.alpha_goal * dt / self.duration)
+        if dt != self._decay_dt:  # exp(-alpha_g h), h = dt / tau: once per control period
+            self._decay = math.exp(-self.dmp.alpha_goal * dt / self.duration)
+            self._decay_dt = dt
+        decay = self._decay
         if self._rot:
             self._move_rotation_goal(decay)
             return
+        sp = self.space
+        target = self._g_target
         if self._spd and self._move_spd_goal(decay):
             return
         gap = sp.to_tangent(self._g, target)
@@ -977,22 +1009,18 @@ class ManifoldRunner:
         qw, qx, qy, qz = _exp_times(c * gx, c * gy, c * gz, tq)
         n = math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
         nq = [qw / n, qx / n, qy / n, qz / n]
-        state = self._state
-        yd = state.yd.tolist()
-        if self._so3:
-            q = self._q_out
-        elif self._pose:
-            q = state.y[3:].tolist()
-        else:
-            q = state.y.tolist()
-        r = _log_of_product(q, nq)  # Log(q conj(g)): the point's tangent coordinates
+        # the last output as floats (_convert keeps them): its orientation and velocity
+        yd = self._yd_out
+        r = _log_of_product(self._q_out, nq)  # Log(q conj(g)): the point's tangent coordinates
         rd = _jl_inverse_times(r, yd[3:] if self._pose else yd)
         r0 = _log_of_product(self._start_q, nq)
         if self._pose:
             pos = [t + c * gp for t, gp in zip(ptarget, pgap, strict=True)]
-            p = state.y[:3].tolist()
             self._inner._reanchor_moving_floats(
-                p + list(r), yd[:3] + list(rd), self._start_p + list(r0), np.array(pos + [0.0] * 3)
+                self._p_out + list(r),
+                yd[:3] + list(rd),
+                self._start_p + list(r0),
+                np.array(pos + [0.0] * 3),
             )
             new_g = np.array(pos + nq)
         else:
