@@ -213,3 +213,107 @@ def test_rotation_goal_filter_lean_equals_general(name):
 
     _compare(lean, plain, 500, measured, dt=0.005)
     assert lean._g is lean._g_target and plain._g is plain._g_target
+
+
+# -- the one-sample rotation maps in plain floats (issue 9 item 3, issue 10's control tick) --
+_unit4 = st.lists(st.floats(-1.0, 1.0), min_size=4, max_size=4).filter(
+    lambda v: sum(x * x for x in v) > 1e-2
+)
+_vec3 = st.lists(st.floats(-5.0, 5.0), min_size=3, max_size=3)
+
+
+@settings(max_examples=300, deadline=None)
+@given(
+    r=_vec3,
+    scale=st.sampled_from([1.0, 0.3, 1e-3, 9e-4, 1e-6, 1e-9, 0.0]),
+    rd=_vec3,
+    rdd=_vec3,
+    g=_unit4,
+)
+def test_rotation_floats_equal_vectorized_maps(r, scale, rd, rdd, g):
+    """The runner's one-sample output (quaternion Exp(r) g, angular velocity and acceleration)
+    in plain floats equals UnitQuaternion.from_tangent and angular_rates (the rollout's
+    vectorized formulas) to 1e-12, on both branches of the small-angle series (|r| around
+    1e-3 and 1e-8, and 0) and up to angles beyond pi."""
+    from dmpkit.manifold import _rotation_floats
+    from dmpkit.spaces import angular_rates
+
+    g = np.array(g) / np.linalg.norm(g)
+    r = np.array(r) * scale
+    q, w, a = _rotation_floats(r.tolist(), rd, rdd, g.tolist())
+    w_ref, a_ref = angular_rates(r, np.array(rd), np.array(rdd))
+    size = 1.0 + np.abs(rd).max() ** 2 + np.abs(rdd).max()
+    np.testing.assert_allclose(q, UnitQuaternion().from_tangent(r, g), rtol=0, atol=1e-14)
+    np.testing.assert_allclose(w, w_ref, rtol=0, atol=1e-12 * size)
+    np.testing.assert_allclose(a, a_ref, rtol=0, atol=1e-12 * size)
+
+
+@settings(max_examples=200, deadline=None)
+@given(q=_unit4)
+def test_quat_matrix_floats_equals_quat_matrix(q):
+    """The flat-list rotation matrix of the SO3 runner is quat_matrix exactly."""
+    from dmpkit.spaces import _quat_matrix_floats
+
+    q = (np.array(q) / np.linalg.norm(q)).tolist()
+    np.testing.assert_array_equal(_quat_matrix_floats(q), quat_matrix(q))
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    name=st.sampled_from(["quaternion", "so3", "pose"]),
+    rv=_vec3,
+    p=_vec3,
+    filtering=st.booleans(),
+)
+def test_measured_rotation_fast_path_equals_to_tangent(name, rv, p, filtering):
+    """The tangent coordinates of a measured point, mapped in plain floats, equal the space's
+    to_tangent at the current goal to 1e-12, also while the goal filter moves the goal (then
+    kept as floats, made a point only where one is read)."""
+    dmp, other = _ROT[name]
+    run = dmp.runner()
+    run.step(0.01)
+    if filtering:
+        run.goal = other
+        run.step(0.01)
+        run.step(0.01)
+        assert run._g is not run._g_target
+    base = {"quaternion": dmp.goal, "so3": _G_Q, "pose": dmp.goal[3:]}[name]
+    q = quat_multiply(quat_exp(np.array(rv) * 0.6), base)
+    y = {"quaternion": q, "so3": quat_matrix(q), "pose": np.concatenate([p, q])}[name]
+    fast = run._tangent_of_measured(y)
+    ref = run.space.to_tangent(y, run._goal_point())
+    np.testing.assert_allclose(fast, ref, rtol=0, atol=1e-12 * max(1.0, np.abs(ref).max()))
+
+
+_ROT = _rotation_dmps()
+_G_Q = dk.spaces.as_quaternion(_ROT["so3"][0].goal, True)
+
+
+@pytest.mark.parametrize("name", ["quaternion", "so3", "pose"])
+def test_goal_filter_goal_kept_as_floats(name):
+    """While the rotation goal filter moves the goal, reading it as a point (a measured point
+    that takes the validating path, a new goal mid-filter) gives what the floats hold, and
+    the runner steps on exactly as one that never made it a point."""
+    dmp, other = _ROT[name]
+    a, b = dmp.runner(), dmp.runner()
+    for run in (a, b):
+        run.step(0.01)
+        run.goal = other
+        run.step(0.01)
+    assert type(a._g) is list
+    point = a._goal_point()
+    gq = a._gq
+    want = quat_matrix(gq) if name == "so3" else np.array(gq)
+    np.testing.assert_array_equal(point[3:] if name == "pose" else point, want)
+    for k in range(30):
+        y = a.state.y
+        sa = a.step(0.01, y=y.tolist() if k % 3 == 0 else y)  # lists: validated, goal as point
+        sb = b.step(0.01, y=y.copy())
+        for u, v in zip(sa[2:], sb[2:], strict=True):
+            np.testing.assert_allclose(u, v, rtol=0, atol=1e-12)
+    for run in (a, b):
+        run.goal = dmp.goal  # a new goal mid-filter: the hemisphere test reads the goal
+    for _ in range(400):
+        sa, sb = a.step(0.01), b.step(0.01)
+    np.testing.assert_allclose(sa.y, sb.y, rtol=0, atol=1e-12)
+    assert a._g is a._g_target

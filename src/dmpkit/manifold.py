@@ -51,6 +51,7 @@ from .spaces import (
     UnitQuaternion,
     _eigh,
     _mandel_gather,
+    _quat_matrix_floats,
     _sym_fn,
     angular_rates,
     as_quaternion,
@@ -59,7 +60,6 @@ from .spaces import (
     left_jacobian,
     make_sign_continuous,
     mandel,
-    quat_matrix,
     spd_goal_filter_sample,
     spd_sample,
     unmandel,
@@ -748,9 +748,9 @@ class ManifoldRunner:
     def goal(self, value):
         g = self.dmp._point(value, "goal")
         self._goal_user = g
-        if isinstance(self.space, UnitQuaternion) and float(g @ self._g) < 0:
+        if isinstance(self.space, UnitQuaternion) and float(g @ self._goal_point()) < 0:
             g = -g  # the same rotation on the current goal's hemisphere
-        elif self._pose and float(g[3:] @ self._g[3:]) < 0:
+        elif self._pose and float(g[3:] @ self._goal_point()[3:]) < 0:
             g = np.concatenate([g[:3], -g[3:]])
         self._g_target = g
         if self._rot:
@@ -786,7 +786,7 @@ class ManifoldRunner:
             if self._so3:
                 self._q_out = q
                 self._yd_out = w
-                return State(s.t, s.phase, quat_matrix(q), np.array(w), np.array(a))
+                return State(s.t, s.phase, _quat_matrix_floats(q), np.array(w), np.array(a))
             # q or -q, whichever is closer to the last commanded quaternion (same rotation)
             prev = self._q_out
             if (
@@ -829,6 +829,16 @@ class ManifoldRunner:
         """``exp(max log eig G - min log eig G)`` bounded above by ``exp(2 max |log eig G|)``
         (cached with :attr:`_spd_goal`)."""
         return math.exp(2.0 * self._spd_goal[2])
+
+    def _goal_point(self):
+        """The current goal as a point of the space. While the rotation goal filter moves it,
+        it is kept as a list of floats (position and quaternion) and made a point here, only
+        where one is read."""
+        g = self._g
+        if type(g) is list:
+            g = _quat_matrix_floats(g) if self._so3 else np.array(g)
+            self._g = self._gq_of = g
+        return g
 
     @property
     def _g_quat(self):
@@ -882,7 +892,7 @@ class ManifoldRunner:
             r = self._spd_measured(y)
             if r is not None:
                 return r
-        return self.space.to_tangent(self.dmp._point(y, "y"), self._g)
+        return self.space.to_tangent(self.dmp._point(y, "y"), self._goal_point())
 
     def _spd_measured(self, y):
         """Tangent coordinates of a measured SPD matrix without :meth:`SPD.validate`'s
@@ -994,7 +1004,7 @@ class ManifoldRunner:
             size = max(map(abs, gap))
             pgap = ptarget = None
             if self._pose:
-                pgap = (self._g[:3] - target[:3]).tolist()
+                pgap = (self._goal_point()[:3] - target[:3]).tolist()
                 ptarget = target[:3].tolist()
                 size = max(size, max(map(abs, pgap)))
             f = self._rot_filter = [target, gap, pgap, ptarget, size, 1.0]
@@ -1015,18 +1025,21 @@ class ManifoldRunner:
         rd = _jl_inverse_times(r, yd[3:] if self._pose else yd)
         r0 = _log_of_product(self._start_q, nq)
         if self._pose:
-            pos = [t + c * gp for t, gp in zip(ptarget, pgap, strict=True)]
+            (tx, ty, tz), (px, py, pz) = ptarget, pgap
+            pos = [tx + c * px, ty + c * py, tz + c * pz]
             self._inner._reanchor_moving_floats(
-                self._p_out + list(r),
-                yd[:3] + list(rd),
-                self._start_p + list(r0),
-                np.array(pos + [0.0] * 3),
+                self._p_out + [*r],
+                yd[:3] + [*rd],
+                self._start_p + [*r0],
+                np.array(pos + [0.0, 0.0, 0.0]),
             )
-            new_g = np.array(pos + nq)
+            new_g = pos + nq
         else:
             # the same zero goal every step: the inner runner keeps its goal row
             self._inner._reanchor_moving_floats(r, rd, r0, self._zero)
-            new_g = quat_matrix(nq) if self._so3 else np.array(nq)
+            new_g = nq
+        # the moving goal stays a list of floats: the steps read only its quaternion (_gq),
+        # and _goal_point makes it a point of the space where one is needed
         self._g = new_g
         self._gq = nq
         self._gq_of = new_g

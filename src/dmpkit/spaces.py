@@ -133,6 +133,25 @@ def quat_matrix(q):
     )
 
 
+def _quat_matrix_floats(q):
+    """:func:`quat_matrix` of one quaternion given as 4 floats, from a flat list (the same
+    entries; a numpy array from nested lists costs about twice as much)."""
+    w, x, y, z = q
+    return np.array(
+        [
+            1 - 2 * (y * y + z * z),
+            2 * (x * y - w * z),
+            2 * (x * z + w * y),
+            2 * (x * y + w * z),
+            1 - 2 * (x * x + z * z),
+            2 * (y * z - w * x),
+            2 * (x * z - w * y),
+            2 * (y * z + w * x),
+            1 - 2 * (x * x + y * y),
+        ]
+    ).reshape(3, 3)
+
+
 def _rotation_class():
     from scipy.spatial.transform import Rotation  # imported on first use
 
