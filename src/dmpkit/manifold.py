@@ -638,32 +638,39 @@ def _jl_inverse_times(r, v):
 
 def _matrix_quaternion(m):
     """Unit quaternion of a rotation matrix given as nested lists (Shepperd's method), or
-    None when the matrix is not orthonormal within 1e-9 (the caller then validates it)."""
+    None when the matrix is not orthonormal within 1e-9 or is a reflection (the caller then
+    validates it). NaN entries pass through to a NaN quaternion, which the inner runner's
+    check of the measured point rejects."""
     (a, b, c), (d, e, f), (g, h, k) = m
-    for u, v in (((a, b, c), (a, b, c)), ((d, e, f), (d, e, f)), ((g, h, k), (g, h, k))):
-        if abs(u[0] * v[0] + u[1] * v[1] + u[2] * v[2] - 1.0) > 1e-9:
-            return None
-    if abs(a * d + b * e + c * f) > 1e-9 or abs(a * g + b * h + c * k) > 1e-9:
-        return None
-    if abs(d * g + e * h + f * k) > 1e-9:
-        return None
-    if a * (e * k - f * h) - b * (d * k - f * g) + c * (d * h - e * g) < 0:
+    if (
+        abs(a * a + b * b + c * c - 1.0) > 1e-9
+        or abs(d * d + e * e + f * f - 1.0) > 1e-9
+        or abs(g * g + h * h + k * k - 1.0) > 1e-9
+        or abs(a * d + b * e + c * f) > 1e-9
+        or abs(a * g + b * h + c * k) > 1e-9
+        or abs(d * g + e * h + f * k) > 1e-9
+        or a * (e * k - f * h) - b * (d * k - f * g) + c * (d * h - e * g) < 0
+    ):
         return None
     tr = a + e + k
     if tr > 0:
         w = 0.5 * math.sqrt(1.0 + tr)
-        q = (w, (h - f) / (4 * w), (c - g) / (4 * w), (d - b) / (4 * w))
+        s = 4 * w
+        qw, qx, qy, qz = w, (h - f) / s, (c - g) / s, (d - b) / s
     elif a >= e and a >= k:
         x = 0.5 * math.sqrt(max(1.0 + a - e - k, 0.0))
-        q = ((h - f) / (4 * x), x, (b + d) / (4 * x), (c + g) / (4 * x))
+        s = 4 * x
+        qw, qx, qy, qz = (h - f) / s, x, (b + d) / s, (c + g) / s
     elif e >= k:
         y = 0.5 * math.sqrt(max(1.0 - a + e - k, 0.0))
-        q = ((c - g) / (4 * y), (b + d) / (4 * y), y, (f + h) / (4 * y))
+        s = 4 * y
+        qw, qx, qy, qz = (c - g) / s, (b + d) / s, y, (f + h) / s
     else:
         z = 0.5 * math.sqrt(max(1.0 - a - e + k, 0.0))
-        q = ((d - b) / (4 * z), (c + g) / (4 * z), (f + h) / (4 * z), z)
-    n = math.sqrt(sum(v * v for v in q))
-    return tuple(v / n for v in q)
+        s = 4 * z
+        qw, qx, qy, qz = (d - b) / s, (c + g) / s, (f + h) / s, z
+    n = math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
+    return (qw / n, qx / n, qy / n, qz / n)
 
 
 class ManifoldRunner:
