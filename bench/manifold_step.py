@@ -1,0 +1,148 @@
+"""Step time of the manifold runners (issue 9 item 3, issue 10's control tick), as ratios to a
+plain 3-D Euclidean runner's nominal step in the same process.
+
+Every runner is warmed up by two steps (the first steps build tables; steps 3.. are timed);
+the variants step in turn, one single step each, 400 steps on fresh runners per round, 6
+rounds, and the table gives the medians of the single-step times, so that a change of the
+machine's load enters every variant alike. Rows: the nominal step, a step with a measured
+point (phase stopping: the robot tracks the command, ``y`` = the last commanded point, as
+in the robot's control tick; and a point held off the command), and a step while the goal
+filter moves the goal. The second table splits the steps into their parts: moving the goal
+(the inner runner's re-anchoring in brackets), mapping the measured point to tangent
+coordinates, the inner Euclidean step on the tangent coordinates (6-D for poses, 3-D for
+rotations) and the map of its output to the manifold (point, velocity, acceleration).
+
+Run alone: ``python bench/manifold_step.py``.
+"""
+
+from __future__ import annotations
+
+import statistics
+import sys
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "src"))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+import closed_loop as cl  # noqa: E402
+
+import dmpkit as dk  # noqa: E402
+from dmpkit.runner import Runner  # noqa: E402
+from dmpkit.spaces import SO3, Pose, UnitQuaternion  # noqa: E402
+
+DT = 0.001
+N_STEPS = 400
+ROUNDS = 6
+
+
+def _models():
+    return {
+        "Pose": dk.DMP(30, space=Pose()).fit((cl.T, cl.poses())),
+        "UnitQuaternion": dk.DMP(30, space=UnitQuaternion()).fit((cl.T, cl.quats())),
+        "SO3": dk.DMP(30, space=SO3()).fit((cl.T, cl.quats_to_mats(cl.quats()))),
+    }
+
+
+def _variants(dmp, euclid):
+    """Fresh runners, warmed up: name -> (runner, measured point or None, follow)."""
+    e = cl.warm(euclid.runner(), DT)
+    out = {"euclidean": (e, None, False)}
+    out["nominal"] = (cl.warm(dmp.runner(), DT), None, False)
+    out["measured, tracking"] = (cl.warm(dmp.runner(), DT), True, True)
+    r = dmp.runner()
+    y = cl.off_point(dmp, r.step(DT).y)
+    out["measured, held off"] = (cl.warm(r, DT, y=y), y, False)
+    r = cl.warm(dmp.runner(), DT)
+    r.goal = cl.other_goal(dmp)
+    out["goal filter"] = (cl.warm(r, DT), None, False)
+    return out
+
+
+def measure(dmp, euclid):
+    """Median single-step times (s) of every variant and of the parts of each."""
+    clock = time.perf_counter
+    reanchor = []
+    original = Runner._reanchor_moving_floats
+
+    def timed(self, *args):
+        t0 = clock()
+        original(self, *args)
+        reanchor.append(clock() - t0)
+
+    totals, parts = {}, {}
+    Runner._reanchor_moving_floats = timed
+    try:
+        for _ in range(ROUNDS):
+            runs = _variants(dmp, euclid)
+            for _ in range(N_STEPS):
+                for name, (r, y, follow) in runs.items():
+                    if name == "euclidean":
+                        t0 = clock()
+                        r.step(DT)
+                        totals.setdefault(name, []).append(clock() - t0)
+                        continue
+                    if follow:
+                        y = r.state.y
+                    t0 = clock()
+                    if r._g is not r._g_target:
+                        r._move_goal(DT)
+                    t1 = clock()
+                    meas = None if y is None else r._tangent_of_measured(y)
+                    t2 = clock()
+                    s = r._inner.step(DT) if meas is None else r._inner.step(DT, y=meas)
+                    t3 = clock()
+                    r._state = r._convert(s)
+                    t4 = clock()
+                    totals.setdefault(name, []).append(t4 - t0)
+                    acc = parts.setdefault(name, ([], [], [], []))
+                    for k, v in enumerate((t1 - t0, t2 - t1, t3 - t2, t4 - t3)):
+                        acc[k].append(v)
+    finally:
+        Runner._reanchor_moving_floats = original
+    med = statistics.median
+    return (
+        {k: med(v) for k, v in totals.items()},
+        {k: [med(p) for p in v] for k, v in parts.items()},
+        med(reanchor) if reanchor else 0.0,
+    )
+
+
+def run() -> list[str]:
+    euclid = dk.DMP(50).fit(cl.reach())
+    lines = ["## Manifold runner steps against a plain Euclidean step", ""]
+    lines += [__doc__.split("\n\n")[1].replace("\n", " "), ""]
+    lines += [
+        "| runner | Euclidean 3-D nominal | nominal | measured, tracking | measured, held off "
+        "| goal filter | goal filter / nominal | measured (tracking) / nominal |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    split = []
+    for name, dmp in _models().items():
+        tot, parts, re = measure(dmp, euclid)
+        b = tot["euclidean"]
+        x = {k: v / b for k, v in tot.items()}
+        lines.append(
+            f"| {name} | {b * 1e6:.1f} us | {x['nominal']:.2f}x | {x['measured, tracking']:.2f}x "
+            f"| {x['measured, held off']:.2f}x | {x['goal filter']:.2f}x "
+            f"| {tot['goal filter'] / tot['nominal']:.2f} "
+            f"| {tot['measured, tracking'] / tot['nominal']:.2f} |"
+        )
+        for variant, (mv, tm, inner, conv) in parts.items():
+            move = f"{mv / b:.2f}x" + (f" ({re / b:.2f}x)" if variant == "goal filter" else "")
+            split.append(
+                f"| {name}, {variant} | {move} | {tm / b:.2f}x | {inner / b:.2f}x | {conv / b:.2f}x |"
+            )
+    lines += [
+        "",
+        "Parts of the steps (medians, of the Euclidean 3-D nominal step):",
+        "",
+        "| runner, step | move goal (inner re-anchoring) | measured point to tangent "
+        "| inner Euclidean step | output map |",
+        "|---|---|---|---|---|",
+    ]
+    return lines + split
+
+
+if __name__ == "__main__":
+    print("\n".join(run()))
