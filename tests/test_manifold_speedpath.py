@@ -317,3 +317,57 @@ def test_goal_filter_goal_kept_as_floats(name):
         sa, sb = a.step(0.01), b.step(0.01)
     np.testing.assert_allclose(sa.y, sb.y, rtol=0, atol=1e-12)
     assert a._g is a._g_target
+
+
+def _ude_dmps():
+    dmps = {}
+    for name in ("quaternion", "so3"):
+        dmp, other = _ROT[name]
+        data = dmp.rollout(dt=1.0 / 299)
+        space = UnitQuaternion() if name == "quaternion" else SO3()
+        dmps[name] = (dk.DMP(15, "ude", space=space).fit((data.t, data.y)), other)
+    return dmps
+
+
+_UDE = _ude_dmps()
+
+
+@pytest.mark.parametrize("name", ["quaternion", "so3"])
+def test_ude_goal_filter_floats_equal_vectorized(name):
+    """The Ude runner's geodesic goal filter in plain floats gives the goal of the vectorized
+    formula Exp(d Log(g conj(g*))) g* every step, through its convergence to g*."""
+    from dmpkit.spaces import as_quaternion, quat_conjugate, quat_log
+
+    dmp, other = _UDE[name]
+    run = dmp.runner()
+    run.step(0.01)
+    run.goal = other
+    target = as_quaternion(other, name == "so3")
+    g = np.array(run._g_tuple)
+    for _ in range(600):
+        run.step(0.01)
+        decay = np.exp(-dmp.alpha_goal * 0.01 / run.duration)
+        gap = quat_log(quat_multiply(g, quat_conjugate(target)))
+        g = (
+            target
+            if np.abs(gap).max() * decay < 1e-12
+            else quat_multiply(quat_exp(decay * gap), target)
+        )
+        np.testing.assert_allclose(run._g_tuple, g, rtol=0, atol=1e-14)
+    assert run._g is run._g_target
+
+
+@settings(max_examples=80, deadline=None)
+@given(rv=_vec3, noise=st.sampled_from([0.0, 1e-14, 1e-13, 1e-9, 1e-7]), seed=st.integers(0, 99))
+def test_ude_measured_matrix_fast_path_equals_validation(rv, noise, seed):
+    """A measured rotation matrix orthonormal within 1e-12 is mapped in plain floats
+    (Shepperd); it gives the validating path's quaternion (SO3.validate, then scipy) as the
+    same rotation to 1e-12; matrices further off take the validating path."""
+    from dmpkit.spaces import as_quaternion
+
+    run = _UDE["so3"][0].runner()
+    m = quat_matrix(quat_exp(np.array(rv) * 0.6))
+    m = m + noise * np.random.default_rng(seed).uniform(-1, 1, (3, 3))
+    fast = np.array(run._measured(m))
+    ref = as_quaternion(SO3().validate(m, "y"), True)
+    np.testing.assert_allclose(fast * np.sign(fast @ ref), ref, rtol=0, atol=1e-12)

@@ -51,6 +51,7 @@ from .spaces import (
     UnitQuaternion,
     _eigh,
     _mandel_gather,
+    _matrix_quaternion,
     _quat_matrix_floats,
     _sym_fn,
     angular_rates,
@@ -636,43 +637,6 @@ def _jl_inverse_times(r, v):
     return (vx - 0.5 * cx + c * ccx, vy - 0.5 * cy + c * ccy, vz - 0.5 * cz + c * ccz)
 
 
-def _matrix_quaternion(m):
-    """Unit quaternion of a rotation matrix given as nested lists (Shepperd's method), or
-    None when the matrix is not orthonormal within 1e-9 or is a reflection (the caller then
-    validates it). NaN entries pass through to a NaN quaternion, which the inner runner's
-    check of the measured point rejects."""
-    (a, b, c), (d, e, f), (g, h, k) = m
-    if (
-        abs(a * a + b * b + c * c - 1.0) > 1e-9
-        or abs(d * d + e * e + f * f - 1.0) > 1e-9
-        or abs(g * g + h * h + k * k - 1.0) > 1e-9
-        or abs(a * d + b * e + c * f) > 1e-9
-        or abs(a * g + b * h + c * k) > 1e-9
-        or abs(d * g + e * h + f * k) > 1e-9
-        or a * (e * k - f * h) - b * (d * k - f * g) + c * (d * h - e * g) < 0
-    ):
-        return None
-    tr = a + e + k
-    if tr > 0:
-        w = 0.5 * math.sqrt(1.0 + tr)
-        s = 4 * w
-        qw, qx, qy, qz = w, (h - f) / s, (c - g) / s, (d - b) / s
-    elif a >= e and a >= k:
-        x = 0.5 * math.sqrt(max(1.0 + a - e - k, 0.0))
-        s = 4 * x
-        qw, qx, qy, qz = (h - f) / s, x, (b + d) / s, (c + g) / s
-    elif e >= k:
-        y = 0.5 * math.sqrt(max(1.0 - a + e - k, 0.0))
-        s = 4 * y
-        qw, qx, qy, qz = (c - g) / s, (b + d) / s, y, (f + h) / s
-    else:
-        z = 0.5 * math.sqrt(max(1.0 - a - e + k, 0.0))
-        s = 4 * z
-        qw, qx, qy, qz = (d - b) / s, (c + g) / s, (f + h) / s, z
-    n = math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
-    return (qw / n, qx / n, qy / n, qz / n)
-
-
 class ManifoldRunner:
     """Closed-loop stepping of a goal-tangent :class:`ManifoldDMP`.
 
@@ -871,7 +835,7 @@ class ManifoldRunner:
 
         A float64 point of a rotation space is checked and mapped in plain floats: a finite
         quaternion of norm above 0.5 divided by its norm, a rotation matrix orthonormal within
-        1e-9 (:func:`_matrix_quaternion`); then ``Log(q conj(g))``
+        1e-9 (:func:`~dmpkit.spaces._matrix_quaternion`); then ``Log(q conj(g))``
         (:func:`~dmpkit.spaces.quat_log_of_product`). Anything else is validated by the space
         (which raises for what it rejects).
         """

@@ -152,6 +152,43 @@ def _quat_matrix_floats(q):
     ).reshape(3, 3)
 
 
+def _matrix_quaternion(m, tol=1e-9):
+    """Unit quaternion of a rotation matrix given as nested lists (Shepperd's method), or
+    None when the matrix is not orthonormal within ``tol`` (its rows' norms and dot
+    products) or is a reflection: the caller then validates it. NaN entries pass through
+    to a NaN quaternion, which the caller's finite check rejects."""
+    (a, b, c), (d, e, f), (g, h, k) = m
+    if (
+        abs(a * a + b * b + c * c - 1.0) > tol
+        or abs(d * d + e * e + f * f - 1.0) > tol
+        or abs(g * g + h * h + k * k - 1.0) > tol
+        or abs(a * d + b * e + c * f) > tol
+        or abs(a * g + b * h + c * k) > tol
+        or abs(d * g + e * h + f * k) > tol
+        or a * (e * k - f * h) - b * (d * k - f * g) + c * (d * h - e * g) < 0
+    ):
+        return None
+    tr = a + e + k
+    if tr > 0:
+        w = 0.5 * math.sqrt(1.0 + tr)
+        s = 4 * w
+        qw, qx, qy, qz = w, (h - f) / s, (c - g) / s, (d - b) / s
+    elif a >= e and a >= k:
+        x = 0.5 * math.sqrt(max(1.0 + a - e - k, 0.0))
+        s = 4 * x
+        qw, qx, qy, qz = (h - f) / s, x, (b + d) / s, (c + g) / s
+    elif e >= k:
+        y = 0.5 * math.sqrt(max(1.0 - a + e - k, 0.0))
+        s = 4 * y
+        qw, qx, qy, qz = (c - g) / s, (b + d) / s, y, (f + h) / s
+    else:
+        z = 0.5 * math.sqrt(max(1.0 - a - e + k, 0.0))
+        s = 4 * z
+        qw, qx, qy, qz = (d - b) / s, (c + g) / s, (f + h) / s, z
+    n = math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
+    return (qw / n, qx / n, qy / n, qz / n)
+
+
 def _rotation_class():
     from scipy.spatial.transform import Rotation  # imported on first use
 

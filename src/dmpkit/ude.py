@@ -31,7 +31,10 @@ from .errors import InvalidInputError
 from .runner import State, feedback_gains, recovery, steps_until
 from .spaces import (
     SO3,
+    UNIT_TOLERANCE,
     ManifoldTrajectory,
+    _matrix_quaternion,
+    _quat_matrix_floats,
     as_quaternion,
     left_jacobian,
     left_jacobian_rate,
@@ -39,7 +42,6 @@ from .spaces import (
     quat_conjugate,
     quat_exp,
     quat_log,
-    quat_matrix,
     quat_multiply,
 )
 from .spaces import quat_log_of_product as _log_of_product
@@ -317,6 +319,7 @@ class UdeRunner:
         self._g = as_quaternion(goal, self._so3)
         self._g_tuple = tuple(self._g.tolist())
         self._g_target = self._g
+        self._target_of = self._target_tuple = None  # the target as floats (cached)
         self._eta = tuple((self.duration * np.asarray(v0, dtype=float)).tolist())
         self._x = 1.0
         self._phase_free = True  # never slowed: the phase is exp(-alpha_x theta), as in rollouts
@@ -369,8 +372,7 @@ class UdeRunner:
             if y is None:  # no measurement: no error, but sigma still slows it down
                 e0 = e1 = e2 = 0.0
             else:
-                meas = as_quaternion(self.dmp._point(y, "y"), self._so3)
-                e0, e1, e2 = _log_of_product(meas.tolist(), self._q)  # Log(q_meas conj(q))
+                e0, e1, e2 = _log_of_product(self._measured(y), self._q)  # Log(q_meas conj(q))
             l0, l1, l2 = self._lag or (0.0, 0.0, 0.0)
             d0, d1, d2 = e0 - l0, e1 - l1, e2 - l2
             # temporal coupling: the system runs s h of its own time; at least 1e-9 so that
@@ -424,7 +426,26 @@ class UdeRunner:
 
     # -- internals ----------------------------------------------------------------------
     def _point(self, q):
-        return quat_matrix(q) if self._so3 else np.array(q)
+        return _quat_matrix_floats(q) if self._so3 else np.array(q)
+
+    def _measured(self, y):
+        """The measured orientation as a quaternion (4 floats), validated. A float64 point is
+        checked in plain floats: a unit quaternion within :data:`~dmpkit.spaces.UNIT_TOLERANCE`
+        (taken as it is, as validation returns it), a rotation matrix orthonormal within
+        1e-12 (its quaternion by Shepperd's method, equal to the validating path's to
+        rounding); anything else goes through the space's validation."""
+        if type(y) is np.ndarray and y.dtype == np.float64:
+            if self._so3:
+                if y.shape == (3, 3):
+                    q = _matrix_quaternion(y.tolist(), 1e-12)
+                    if q is not None and all(map(math.isfinite, q)):
+                        return q
+            elif y.shape == (4,):
+                q = y.tolist()
+                w, x, v, z = q
+                if abs(math.sqrt(w * w + x * x + v * v + z * z) - 1.0) <= UNIT_TOLERANCE:
+                    return q
+        return as_quaternion(self.dmp._point(y, "y"), self._so3).tolist()
 
     def _make_state(self, forcing=None):
         """The state; ``forcing`` (3 floats) is ``f`` at the current phase when known."""
@@ -434,20 +455,32 @@ class UdeRunner:
         lg = _log_of_product(self._g_tuple, self._q)
         k, d, tau = system.k, system.d, self.duration
         eta, s, p = self._eta, self._slow, self._pull
-        deta = [k * lg[i] - d * eta[i] + forcing[i] for i in range(3)]
+        acc = s * s / tau**2
         return State(
             self._t,
             self._x,
             self._point(self._q),
-            np.array([s * eta[i] + p[i] for i in range(3)]) / tau,
-            np.array(deta) * (s * s / tau**2),
+            np.array([(s * eta[i] + p[i]) / tau for i in range(3)]),
+            np.array([(k * lg[i] - d * eta[i] + forcing[i]) * acc for i in range(3)]),
         )
 
     def _move_goal(self, h):
+        """One step of the geodesic goal filter, ``g_{k+1} = Exp(d Log(g_k conj(g*))) g*``,
+        ``d = exp(-alpha_g h)``, in plain floats (:func:`~dmpkit.spaces.quat_log_of_product`
+        and :func:`_exp_times`, the formulas of ``quat_log`` and ``quat_exp``)."""
         decay = math.exp(-self.dmp.alpha_goal * h)
-        gap = quat_log(quat_multiply(self._g, quat_conjugate(self._g_target)))
-        if float(np.max(np.abs(gap))) * decay < 1e-12:
-            self._g = self._g_target
-        else:
-            self._g = quat_multiply(quat_exp(decay * gap), self._g_target)
-        self._g_tuple = tuple(self._g.tolist())
+        target = self._g_target
+        tq = self._target_tuple if self._target_of is target else self._target_floats()
+        gx, gy, gz = _log_of_product(self._g_tuple, tq)
+        if max(abs(gx), abs(gy), abs(gz)) * decay < 1e-12:
+            self._g = target
+            self._g_tuple = tq
+            return
+        q = _exp_times(decay * gx, decay * gy, decay * gz, tq)
+        self._g = q  # a new object every step: the goal is moving while it is not g*
+        self._g_tuple = q
+
+    def _target_floats(self):
+        self._target_tuple = tuple(self._g_target.tolist())
+        self._target_of = self._g_target
+        return self._target_tuple
