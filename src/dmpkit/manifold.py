@@ -655,7 +655,11 @@ class ManifoldRunner:
     amplitude change instead of looking it up again. SPD steps use one ``eigh`` of the small
     tangent matrix and plain-float divided differences (:func:`~dmpkit.spaces.spd_sample`);
     a measured SPD matrix that is exactly symmetric and provably well conditioned skips the
-    validation's decompositions. All equal the general formulas to rounding
+    validation's decompositions. Rotation steps (quaternions, rotation matrices, poses) work
+    on one sample in plain floats: the output map ``Exp(r) g`` with the angular velocity and
+    acceleration (:func:`_rotation_floats`), the measured point's ``Log(q conj(g))``, the goal
+    filter's ``Exp``/``Log``/``J_l^-1``, the moving goal kept as floats; a numpy call costs
+    as much as dozens of float operations here. All equal the general formulas to rounding
     (``tests/test_manifold_speedpath.py``).
     A new quaternion goal is taken on the hemisphere of the current one (``g`` and ``-g`` are
     the same rotation), so the commanded quaternion stays on its hemisphere (no sign flip).
