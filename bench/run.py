@@ -407,6 +407,7 @@ def report(ours, mp, pd, obst, pose):
 # lines), appended to the report in this order when present
 SECTIONS = (
     "closed_loop",
+    "manifold_step",
     "obstacles",
     "pose_fresh",
     "rhythmic_runner",
