@@ -1,6 +1,7 @@
 import subprocess
 import sys
 import types
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -180,3 +181,56 @@ def test_demo_writes_figure_models_and_table(tmp_path, monkeypatch, capsys):
     table = (out / "errors.md").read_text()
     assert "Sshape" in table
     assert main(["demo", "-o", str(out), "--shapes", "Angle"]) == 2  # refuses to overwrite
+
+
+MODELS = Path(__file__).resolve().parent / "data" / "models"
+
+
+def _csv(path):
+    return np.loadtxt(path, delimiter=",", skiprows=1)
+
+
+def test_rhythmic_rollout_takes_start_length_baseline_and_amplitude(tmp_path, capsys):
+    model = str(MODELS / "rhythmic.json")
+    plain, moved = tmp_path / "a.csv", tmp_path / "b.csv"
+    assert main(["rollout", model, "-o", str(plain)]) == 0
+    args = ["--start", "5", "5", "--end-time", "1", "--baseline", "1", "2", "--amplitude", "2"]
+    assert main(["rollout", model, "-o", str(moved), *args]) == 0
+    a, b = _csv(plain), _csv(moved)
+    assert np.allclose(b[0, 1:3], [5.0, 5.0])  # the given start, then the transient
+    assert abs(b[-1, 0] - 1.0) < 0.02 and a[-1, 0] > 2.0  # --end-time is the rollout's length
+    # the oscillation settles about the new baseline with twice the amplitude
+    tail_a, tail_b = a[a[:, 0] > a[-1, 0] - 1.0, 1:3], b[-30:, 1:3]
+    assert np.ptp(tail_b, axis=0).max() > 1.3 * np.ptp(tail_a[-30:], axis=0).max()
+    capsys.readouterr()
+    # a rhythmic model has no goal; discrete models have no baseline: errors, not silence
+    assert main(["rollout", model, "-o", str(tmp_path / "c.csv"), "--goal", "1", "2"]) == 2
+    assert "--baseline" in capsys.readouterr().err
+    discrete = str(MODELS / "dmp_pastor.json")
+    assert main(["rollout", discrete, "-o", str(tmp_path / "d.csv"), "--amplitude", "2"]) == 2
+    assert "rhythmic" in capsys.readouterr().err
+    assert main(["rollout", discrete, "-o", str(tmp_path / "d.csv"), "--goal", "1", "x"]) == 2
+    assert "--goal: 'x' is not a number" in capsys.readouterr().err
+    assert not (tmp_path / "c.csv").exists() and not (tmp_path / "d.csv").exists()
+
+
+@pytest.mark.parametrize(
+    "name", ["learning_gmr", "learning_hsmm", "learning_stiffness", "learning_weights"]
+)
+def test_info_describes_learning_models_in_a_fresh_process(name):
+    # dmpkit.learning is not imported by `import dmpkit`: the loader imports it by the kind
+    out = subprocess.run(
+        [sys.executable, "-m", "dmpkit.cli", "info", str(MODELS / f"{name}.json")],
+        capture_output=True,
+        text=True,
+    )
+    assert out.returncode == 0, out.stderr
+    assert "dmpkit.learning." in out.stdout and "array of shape" in out.stdout
+
+
+def test_fit_with_nan_names_the_file(tmp_path, capsys):
+    csv = tmp_path / "bad.csv"
+    csv.write_text("t,x\n0,0\n0.5,nan\n1,1\n")
+    assert main(["fit", str(csv), "-o", str(tmp_path / "m.json")]) == 2
+    err = capsys.readouterr().err
+    assert "bad.csv" in err and "NaN" in err

@@ -396,3 +396,40 @@ def test_coupling_bad_input():
 
     with pytest.raises(dk.InvalidInputError, match="coupling acceleration"):
         dmp.runner(couplings=[Broken()]).step(0.001)
+
+
+def test_a_misspelled_measurement_is_an_error_not_silence(demo):
+    dmp = dk.DMP(20).fit(demo)
+    run = dmp.runner(couplings=[dk.ForceFeedback()])
+    with pytest.raises(dk.InvalidInputError, match="'forces' is read by no coupling.*force"):
+        run.step(0.01, forces=np.ones(3))
+    moved = run.step(0.01, force=np.full(3, 5.0)).y  # the right name acts
+    assert np.max(np.abs(moved - dmp.runner().step(0.01).y)) > 1e-6
+    with pytest.raises(dk.InvalidInputError, match="'forcee'"):  # with phase stopping too
+        run.step(0.01, y=moved, forcee=np.ones(3))
+
+    class Custom(dk.Coupling):  # says nothing of what it reads: anything is accepted
+        def acceleration(self, ctx):
+            return None
+
+    dmp.runner(couplings=[dk.ForceFeedback(), Custom()]).step(0.01, stiffness=1.0)
+    rhythmic = dk.RhythmicDMP(10).fit(
+        dk.Trajectory(np.linspace(0, 2, 200), np.c_[np.sin(np.linspace(0, 4 * np.pi, 200))])
+    )
+    with pytest.raises(dk.InvalidInputError, match="'forces'"):
+        rhythmic.runner(couplings=[dk.ForceSlowdown()]).step(0.01, forces=[1.0])
+
+
+def test_force_feedback_shapes_are_checked_where_they_are_given(demo):
+    dmp = dk.DMP(20).fit(demo)  # 3-D
+    with pytest.raises(dk.InvalidInputError, match=r"k1 .* \(3, 3\)"):
+        dmp.runner(couplings=[dk.ForceFeedback(np.eye(2))])
+    with pytest.raises(dk.InvalidInputError, match="k2"):
+        dmp.runner(couplings=[dk.ForceFeedback(1.0, np.eye(6))])
+    with pytest.raises(dk.InvalidInputError, match="jacobian must have 3 columns"):
+        dmp.runner(couplings=[dk.ForceFeedback(jacobian=np.ones((6, 2)))])
+    with pytest.raises(dk.InvalidInputError, match="expected has 2 components"):
+        dmp.runner(couplings=[dk.ForceFeedback(expected=[1.0, 2.0])]).step(0.01, force=np.ones(3))
+    # a wrench (6 components) mapped by a jacobian with a (6, 6) k2 is fine
+    ok = dk.ForceFeedback(1.0, np.eye(6), jacobian=np.ones((6, 3)))
+    assert np.all(np.isfinite(dmp.runner(couplings=[ok]).step(0.01, force=np.ones(6)).y))

@@ -303,3 +303,13 @@ def test_absurd_times_are_rejected(model, tmp_path):
         model.rollout(duration=1e12)
     with pytest.raises(dk.InvalidInputError, match="dt"):
         model.rollout(dt=1e-12)
+
+
+def test_save_of_something_that_is_not_a_model_names_it(tmp_path):
+    with pytest.raises(dk.InvalidInputError, match="model must be a dmpkit model.*ndarray"):
+        dk.save(np.zeros(3), tmp_path / "x.json")
+    assert not (tmp_path / "x.json").exists()
+
+
+def test_datasets_is_an_attribute_of_the_package():
+    assert dk.datasets.lasa_names()[0] == "Angle"

@@ -120,3 +120,17 @@ def test_sequence_bad_input():
         Sequence([])
     with pytest.raises(dk.InvalidInputError, match="demonstrated"):
         pick_and_place(PICK, PLACE, demonstrated=PICK)
+
+
+def test_a_sequence_leaves_the_callers_segments_as_given():
+    # building a sequence used to write the DMP's goal and duration into the caller's
+    # Segment: reused after the DMP was refitted, it kept the stale goal
+    t = np.linspace(0.0, 1.0, 200)
+    dmp = dk.DMP(20).fit(dk.Trajectory(t, np.c_[t, t**2]))
+    seg = dk.Segment(dmp)
+    first = dk.Sequence([seg])
+    assert seg.goal is None and seg.duration is None
+    assert np.allclose(first.segments[0].goal, [1.0, 1.0])
+    dmp.fit(dk.Trajectory(2 * t, np.c_[3 * t, -t]))
+    end = dk.Sequence([seg]).rollout(0.01).y[-1]
+    assert np.allclose(end, [3.0, -1.0], atol=1e-2)

@@ -23,8 +23,28 @@ from .spaces import Pose, UnitQuaternion
 PLUGIN_COMMANDS = ("dmpkit.robot.cli", "dmpkit.memory.cli", "dmpkit.study_cli", "dmpkit.studio.cli")
 
 
-def _floats(text):
-    return [float(v) for v in text]
+def _floats(text, option):
+    try:
+        return [float(v) for v in text]
+    except ValueError:
+        bad = next(v for v in text if not _is_float(v))
+        raise InvalidInputError(f"{option}: {bad!r} is not a number") from None
+
+
+def _amplitude(text):
+    """``--amplitude``: one number for every dimension, or one per dimension."""
+    if text is None:
+        return 1.0
+    values = _floats(text, "--amplitude")
+    return values[0] if len(values) == 1 else values
+
+
+def _is_float(text) -> bool:
+    try:
+        float(text)
+    except ValueError:
+        return False
+    return True
 
 
 def cmd_demo(args) -> int:
@@ -82,16 +102,32 @@ def cmd_fit(args) -> int:
 def cmd_rollout(args) -> int:
     _refuse_existing(args.output, args)
     dmp = load(args.model)
+    start = None if args.start is None else _floats(args.start, "--start")
     if isinstance(dmp, RhythmicDMP):
+        if args.goal is not None:
+            raise InvalidInputError(
+                "--goal: a rhythmic model has no goal; --baseline sets the centre of its "
+                "oscillation"
+            )
+        if args.duration is not None and args.end_time is not None:
+            raise InvalidInputError(
+                "--duration and --end-time: a rhythmic rollout's duration is its length; "
+                "give one of them"
+            )
         out = dmp.rollout(
-            duration=args.duration,
+            duration=args.end_time if args.duration is None else args.duration,
             dt=args.dt,
-            baseline=None if args.goal is None else _floats(args.goal),
+            baseline=None if args.baseline is None else _floats(args.baseline, "--baseline"),
+            amplitude=_amplitude(args.amplitude),
+            start=start,
         )
     else:
+        if args.baseline is not None or args.amplitude is not None:
+            option = "--baseline" if args.baseline is not None else "--amplitude"
+            raise InvalidInputError(f"{option} applies to rhythmic models; this one is discrete")
         out = dmp.rollout(
-            start=None if args.start is None else _floats(args.start),
-            goal=None if args.goal is None else _floats(args.goal),
+            start=start,
+            goal=None if args.goal is None else _floats(args.goal, "--goal"),
             duration=args.duration,
             dt=args.dt,
             end_time=args.end_time,
@@ -101,8 +137,40 @@ def cmd_rollout(args) -> int:
     return 0
 
 
+def _info_other(model, path) -> int:
+    """``dmpkit info`` of a model that is not a movement primitive (the dmpkit.learning kinds):
+    its kind and each field of its file, numbers as they are, arrays by their shape."""
+    data = model.to_dict()
+    rows = [("model", path), ("kind", type(model).__name__), ("format", data["format"])]
+    for key, value in data.items():
+        if key in ("format", "version"):
+            continue
+        if isinstance(value, dict):
+            rows += [(f"{key}.{k}", _describe(v)) for k, v in value.items()]
+        else:
+            rows.append((key, _describe(value)))
+    width = max(len(k) for k, _ in rows) + 2
+    for key, value in rows:
+        print(f"{key + ':':<{width}}{value}")
+    return 0
+
+
+def _describe(value) -> str:
+    if isinstance(value, list):
+        try:
+            return f"array of shape {np.shape(np.asarray(value, dtype=float))}"
+        except (ValueError, TypeError):
+            return f"list of {len(value)}"
+    return str(value)
+
+
+_PRIMITIVE_FORMATS = ("dmpkit.dmp", "dmpkit.manifold_dmp", "dmpkit.rhythmic_dmp")
+
+
 def cmd_info(args) -> int:
     dmp = load(args.model)
+    if getattr(dmp, "model_format", None) not in _PRIMITIVE_FORMATS:
+        return _info_other(dmp, args.model)
     h = (
         dmp.hyperparameters()
         if hasattr(dmp, "hyperparameters")
@@ -166,11 +234,26 @@ def build_parser() -> argparse.ArgumentParser:
 
     r = sub.add_parser("rollout", help="roll a model out to a CSV file (t, y, yd, ydd)")
     r.add_argument("model")
-    r.add_argument("--start", nargs="+", help="start position (one number per dimension)")
+    r.add_argument(
+        "--start",
+        nargs="+",
+        help="start position (one number per dimension; rhythmic models: the initial point, "
+        "with the transient onto the orbit)",
+    )
     r.add_argument("--goal", nargs="+", help="goal position (one number per dimension)")
     r.add_argument("--duration", type=float, help="movement time in seconds")
     r.add_argument("--dt", type=float, help="sample time in seconds")
-    r.add_argument("--end-time", type=float, help="roll out until this time (default: duration)")
+    r.add_argument(
+        "--end-time",
+        type=float,
+        help="roll out until this time (default: duration; rhythmic models: the rollout's length)",
+    )
+    r.add_argument(
+        "--baseline", nargs="+", help="rhythmic models: centre of the oscillation (per dimension)"
+    )
+    r.add_argument(
+        "--amplitude", nargs="+", help="rhythmic models: relative amplitude (one, or per dimension)"
+    )
     r.add_argument("-o", "--output", required=True, help="CSV file to write")
     r.add_argument("--overwrite", action="store_true", help="replace an existing output file")
     r.set_defaults(func=cmd_rollout)

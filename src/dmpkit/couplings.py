@@ -94,7 +94,16 @@ class Context:
 
 
 class Coupling:
-    """Base class of coupling terms; override :meth:`acceleration` and/or :meth:`phase_rate`."""
+    """Base class of coupling terms; override :meth:`acceleration` and/or :meth:`phase_rate`.
+
+    A coupling may name the measurements it reads in ``reads`` (e.g. ``("force",)``; the
+    obstacle terms read none). When every coupling of a runner names them, a measurement
+    no coupling reads (``runner.step(dt, forces=F)`` for ``force=``) is an error instead of
+    being ignored; ``reads = None`` (the default, for couplings written before this) accepts
+    any.
+    """
+
+    reads: tuple[str, ...] | None = None
 
     def acceleration(self, ctx: Context):
         """Term added to ``tau z'``, shape (D,), or None for none."""
@@ -106,6 +115,23 @@ class Coupling:
 
     def check(self, n_dims: int) -> None:
         """Raise InvalidInputError if the coupling cannot act on ``n_dims`` dimensions."""
+
+
+def check_measurements(couplings, measurements) -> None:
+    """Raise InvalidInputError for a measurement that none of ``couplings`` reads, when all of
+    them say what they read (:attr:`Coupling.reads`)."""
+    known = set()
+    for c in couplings:
+        reads = getattr(c, "reads", None)
+        if reads is None:
+            return
+        known.update(reads)
+    unknown = sorted(set(measurements) - known)
+    if unknown:
+        names = ", ".join(sorted(known)) if known else "none"
+        raise InvalidInputError(
+            f"measurement {unknown[0]!r} is read by no coupling of this runner (they read: {names})"
+        )
 
 
 def _points(value, name, n_dims=None):
@@ -138,6 +164,8 @@ _TINY = 1e-300  # keeps a denominator non-zero where its term is masked to zero
 
 class _Obstacles(Coupling):
     """Shared handling of obstacle positions (movable) and radii."""
+
+    reads = ()
 
     _trusted = True  # returns finite (D,) arrays by construction
 
@@ -708,6 +736,8 @@ class ForceFeedback(Coupling):
     expected : ExpectedSignal or array_like, shape (S,), optional
     """
 
+    reads = ("force",)
+
     def __init__(self, k1=1.0, k2=1.0, *, jacobian=None, expected=None):
         self.k1 = as_array(k1, "k1")
         self.k2 = as_array(k2, "k2")
@@ -721,9 +751,36 @@ class ForceFeedback(Coupling):
     def _expected(self, ctx, shape):
         if self.expected is None:
             return np.zeros(shape)
-        if isinstance(self.expected, ExpectedSignal):
-            return self.expected.mean(ctx.phase)
-        return as_array(self.expected, "expected")
+        if callable(getattr(self.expected, "mean", None)):  # ExpectedSignal, SkillMemory
+            value = np.asarray(self.expected.mean(ctx.phase), dtype=float)
+        else:
+            value = as_array(self.expected, "expected")
+        if value.shape != shape:
+            raise InvalidInputError(
+                f"expected has {value.shape[0] if value.ndim == 1 else value.shape} "
+                f"components, the measured force {shape[0]}"
+            )
+        return value
+
+    def check(self, n_dims: int) -> None:
+        """The gains' shapes must fit the DMP's ``n_dims`` (and, without a jacobian, the
+        sensor's components must be the DMP's dimensions)."""
+        if self.k1.ndim == 2 and self.k1.shape != (n_dims, n_dims):
+            raise InvalidInputError(
+                f"k1 must be a scalar or have shape ({n_dims}, {n_dims}) for this "
+                f"{n_dims}-D DMP, got {self.k1.shape}"
+            )
+        if self.jacobian is None and self.k2.ndim == 2 and self.k2.shape != (n_dims, n_dims):
+            raise InvalidInputError(
+                f"k2 must be a scalar or have shape ({n_dims}, {n_dims}) without a jacobian "
+                f"(the force has the DMP's {n_dims} components), got {self.k2.shape}"
+            )
+        if self.jacobian is not None and not callable(self.jacobian):
+            if self.jacobian.shape[1] != n_dims:
+                raise InvalidInputError(
+                    f"jacobian must have {n_dims} columns (the DMP's dimensions), got "
+                    f"shape {self.jacobian.shape}"
+                )
 
     def acceleration(self, ctx: Context):
         force = ctx.measurements.get("force")
@@ -731,6 +788,10 @@ class ForceFeedback(Coupling):
             return None
         force = as_array(force, "force", ndim=1)
         err = force - self._expected(ctx, force.shape)
+        if self.k2.ndim == 2 and self.k2.shape != (err.shape[0],) * 2:
+            raise InvalidInputError(
+                f"k2 has shape {self.k2.shape}, the force {err.shape[0]} components"
+            )
         err = self.k2 @ err if self.k2.ndim == 2 else self.k2 * err
         jac = self.jacobian(ctx.y) if callable(self.jacobian) else self.jacobian
         if jac is not None:
@@ -763,6 +824,8 @@ class ForceSlowdown(Coupling):
     expected : ExpectedSignal or array_like, optional
     torque_indices : sequence of int, default () (all components are forces)
     """
+
+    reads = ("force",)
 
     def __init__(
         self, gain=1.0, *, max_force=0.0, max_torque=0.0, expected=None, torque_indices=()

@@ -45,6 +45,11 @@ def save(model, path, *, overwrite: bool = False) -> None:
     temporary name first and moved into place, so a crash leaves no half-written model.
     """
     path = Path(path)
+    if not callable(getattr(model, "to_dict", None)):
+        raise InvalidInputError(
+            f"model must be a dmpkit model (DMP, RhythmicDMP, a dmpkit.learning model, ...), "
+            f"got a {type(model).__name__}"
+        )
     if path.exists() and not overwrite:
         raise InvalidInputError(f"path {str(path)!r} exists; pass overwrite=True to replace it")
     text = dumps(model)
@@ -148,10 +153,13 @@ def read_demonstration(path, *, columns: int | None = None) -> Trajectory:
                 f"{str(path)!r} needs a time column and at least one position column"
             )
         t, y = arr[:, 0], arr[:, 1:]
-    y = np.asarray(y, dtype=float)
-    if columns is not None:
-        y = y[:, :columns] if y.ndim == 2 else y
-    return Trajectory(t, y)
+    try:
+        y = np.asarray(y, dtype=float)
+        if columns is not None:
+            y = y[:, :columns] if y.ndim == 2 else y
+        return Trajectory(t, y)
+    except (InvalidInputError, ValueError, TypeError) as exc:  # name the file, not only t/y
+        raise InvalidInputError(f"demonstration file {str(path)!r}: {exc}") from None
 
 
 def write_trajectory_csv(traj: Trajectory, path, *, overwrite: bool = False) -> None:

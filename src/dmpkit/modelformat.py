@@ -18,6 +18,7 @@ produces NaN later.
 
 from __future__ import annotations
 
+import importlib
 import json
 import math
 import numbers
@@ -89,9 +90,19 @@ def check_envelope(data, kind: str) -> None:
         )
 
 
+# kinds of subpackages register when their package is imported: a file of such a kind imports
+# it by name on first need (a registry lookup, not a dependency of this module)
+_PLUGIN_PACKAGES = ("dmpkit.learning",)
+
+
 def from_dict(data):
-    """Rebuild a model of any registered kind from its ``to_dict`` output."""
+    """Rebuild a model of any registered kind from its ``to_dict`` output (the kinds of
+    ``dmpkit.learning`` are registered on first need)."""
     kind = field(data, "format", "model")
+    if isinstance(kind, str) and kind not in _KINDS:
+        for package in _PLUGIN_PACKAGES:
+            if kind.startswith(package + "."):
+                importlib.import_module(package)
     cls = _KINDS.get(kind) if isinstance(kind, str) else None
     if cls is None:
         known = ", ".join(repr(k) for k in kinds())

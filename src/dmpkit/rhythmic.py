@@ -24,7 +24,7 @@ import numpy as np
 from . import modelformat as mf
 from . import regression
 from ._checks import as_array, as_vector, count, gain, positive, seconds, weights_like
-from .couplings import Context, Coupling
+from .couplings import Context, Coupling, check_measurements
 from .dynamics import (
     Gains,
     ResponseTable,
@@ -847,6 +847,8 @@ class RhythmicRunner:
                 y = as_vector(y, "y", self._n)
             e = y - y_k
         if self.couplings:
+            if measurements:
+                check_measurements(self.couplings, measurements)
             if y is not None:
                 measurements = dict(measurements, y=y)
             ctx = Context(

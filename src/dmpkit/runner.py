@@ -68,7 +68,7 @@ from typing import NamedTuple
 import numpy as np
 
 from ._checks import as_array, as_vector, positive, seconds
-from .couplings import Context, Coupling
+from .couplings import Context, Coupling, check_measurements
 from .dynamics import polynomial_input_matrices, transition
 from .errors import InvalidInputError
 
@@ -776,6 +776,8 @@ class Runner:
     def _couple(self, y_meas, measurements):
         """Sum of the couplings' acceleration terms and product of their phase rates."""
         out = self._out
+        if measurements:
+            check_measurements(self._couplings, measurements)
         if y_meas is not None:
             measurements = dict(measurements, y=y_meas)
         ctx = Context(

@@ -42,7 +42,9 @@ SCHEMES = ("carry", "rest")
 
 @dataclass
 class Segment:
-    """One primitive of a sequence: a fitted DMP, its goal and duration (defaults: the DMP's)."""
+    """One primitive of a sequence: a fitted DMP, its goal and duration (defaults: the DMP's,
+    read when a :class:`Sequence` is built; the sequence keeps its own copy in
+    :attr:`Sequence.segments` and leaves this one as it was)."""
 
     dmp: object
     goal: object = None
@@ -87,22 +89,26 @@ class Sequence:
         if not items:
             raise InvalidInputError("segments is empty")
         n = items[0].dmp.n_dims
+        resolved = []
         for k, seg in enumerate(items):
             if seg.dmp.n_dims != n:
                 raise InvalidInputError(
                     f"segments[{k}] has {seg.dmp.n_dims} dimensions, segments[0] has {n}"
                 )
-            seg.goal = (
+            goal = (
                 seg.dmp.goal.copy()
                 if seg.goal is None
                 else as_vector(seg.goal, f"segments[{k}].goal", n)
             )
-            seg.duration = (
+            duration = (
                 seg.dmp.duration
                 if seg.duration is None
                 else seconds(seg.duration, f"segments[{k}].duration")
             )
-        self.segments = items
+            # the sequence keeps its own resolved copy: the caller's Segment stays as given,
+            # so a Segment reused after its DMP is refitted takes the new defaults
+            resolved.append(Segment(seg.dmp, goal, duration, seg.name))
+        self.segments = resolved
         self.scheme = choice(scheme, "scheme", SCHEMES)
         self.blend = positive(blend, "blend")
         self.n_dims = n
