@@ -347,3 +347,10 @@ def test_phase_stopping_does_nothing_for_a_robot_that_tracks(model):
     assert np.max(np.abs(np.array(ys) - free.y)) < 1e-9
     with pytest.raises(dk.InvalidInputError, match="y"):
         run.step(0.002, y=[1.0])
+
+
+def test_a_demonstration_that_does_not_repeat_is_named():
+    t = np.linspace(0.0, 1.0, 100)
+    ok = dk.Trajectory(t, np.c_[np.sin(6 * np.pi * t)])
+    with pytest.raises(dk.InvalidInputError, match=r"demonstrations\[1\] does not repeat"):
+        dk.RhythmicDMP(10).fit([ok, dk.Trajectory(t, np.c_[t])])

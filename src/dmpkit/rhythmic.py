@@ -270,7 +270,15 @@ class RhythmicDMP(Gains):
                 raise InvalidInputError(
                     f"demonstrations[{j}] has {d.n_dims} dimensions, not {n_dims}"
                 )
-            p = estimate_period(d) if period is None else seconds(period, "period")
+            if period is None:
+                try:
+                    p = estimate_period(d)
+                except InvalidInputError as exc:  # name the demonstration, not estimate's arg
+                    raise InvalidInputError(
+                        str(exc).replace("traj", f"demonstrations[{j}]", 1) + "; or pass period="
+                    ) from None
+            else:
+                p = seconds(period, "period")
             if d.duration < p * (1 - 1e-9):
                 raise InvalidInputError(
                     f"demonstrations[{j}] lasts {d.duration:.4g} s, shorter than one period ({p:.4g} s)"
