@@ -154,3 +154,40 @@ def test_zscore_is_affine_invariant(offsets, scale):
     np.testing.assert_allclose(
         b.zscore(x, scale * probe + offsets), a.zscore(x, probe), rtol=1e-3, atol=1e-3
     )
+
+
+@pytest.mark.parametrize("bad", [np.nan, np.inf, -np.inf])
+def test_a_non_finite_phase_time_or_reading_is_refused_not_ignored(memory, bad):
+    """A NaN phase gives NaN z-scores, which never exceed the threshold: detection would be
+    switched off silently. Every entry point refuses it, naming the argument."""
+    mon = memory.monitor(threshold=5.0, consecutive=3)
+    for i in range(3):  # a valid far-out sample alarms (the check below is not vacuous)
+        event = mon.update(0.001 * i, 0.5, [100.0, 2.0, 3.0])
+    assert event is not None
+    mon.reset()
+    with pytest.raises(InvalidInputError, match="phase"):
+        mon.update(0.0, bad, [100.0, 2.0, 3.0])
+    with pytest.raises(InvalidInputError, match=r"\bt\b"):
+        mon.update(bad, 0.5, [100.0, 2.0, 3.0])
+    with pytest.raises(InvalidInputError, match="readings"):
+        mon.update(0.0, 0.5, [bad, 2.0, 3.0])
+    for method in (memory.mean, memory.std):
+        with pytest.raises(InvalidInputError, match="phase"):
+            method(bad)
+        with pytest.raises(InvalidInputError, match="phase"):
+            method(np.array([0.5, bad]))
+    with pytest.raises(InvalidInputError, match="phase"):
+        memory.zscore(bad, [1.0, 2.0, 3.0])
+    with pytest.raises(InvalidInputError, match="readings"):
+        memory.zscore(0.5, [1.0, bad, 3.0])
+
+
+def test_detect_names_the_argument_whose_length_is_wrong(memory):
+    t, phase = np.arange(5.0), np.full(5, 0.5)
+    with pytest.raises(InvalidInputError, match="readings"):
+        memory.detect(t, phase, np.zeros((4, 3)))
+    with pytest.raises(InvalidInputError, match="readings"):
+        memory.detect(t, phase, np.zeros((5, 2)))
+    with pytest.raises(InvalidInputError, match="phase"):
+        memory.detect(t, np.full(4, 0.5), np.zeros((5, 3)))
+    assert memory.detect(t, phase, memory.mean(phase)) is None

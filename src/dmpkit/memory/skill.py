@@ -21,6 +21,7 @@ grow, which is what keeps nominal executions inside it.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -167,19 +168,26 @@ class SkillMemory(ExpectedSignal):
 
     # -- expectation -----------------------------------------------------------------------
     def mean(self, phase) -> np.ndarray:
-        """Expected readings ``mu(x)``: shape (..., S) for phases of shape (...)."""
+        """Expected readings ``mu(x)``: shape (..., S) for phases of shape (...).
+
+        A phase that is NaN or infinite raises InvalidInputError (it would give NaN, which
+        compares False with every threshold)."""
         self._require_fitted()
-        return self._design(phase) @ self.mean_weights
+        return self._design(as_array(phase, "phase")) @ self.mean_weights
 
     def std(self, phase) -> np.ndarray:
         """Standard deviation ``sigma(x)`` (at least ``min_std``): shape (..., S)."""
         self._require_fitted()
-        var = self._design(phase) @ self.var_weights
+        var = self._design(as_array(phase, "phase")) @ self.var_weights
         return np.maximum(np.sqrt(np.maximum(var, 0.0)), self.min_std)
 
     def zscore(self, phase, readings) -> np.ndarray:
-        """``z = (F - mu(x)) / sigma(x)`` for readings (..., S) at phases (...)."""
+        """``z = (F - mu(x)) / sigma(x)`` for readings (..., S) at phases (...).
+
+        Phase and readings must be finite (InvalidInputError naming the argument): a NaN
+        z-score never exceeds a threshold, so it would silently switch detection off."""
         self._require_fitted()
+        phase = as_array(phase, "phase")
         f = as_array(readings, "readings")
         if f.shape[-1:] != (self.n_signals,):
             raise InvalidInputError(
@@ -228,10 +236,18 @@ class SkillMemory(ExpectedSignal):
         """
         t = as_array(t, "t", ndim=1)
         phase = as_array(phase, "phase", ndim=1)
+        f = as_array(readings, "readings", ndim=2)
         threshold, consecutive = _detector_args(threshold, consecutive)
-        z = self.zscore(phase, readings)  # (T, S)
-        if z.shape[0] != t.size or phase.size != t.size:
-            raise InvalidInputError("t, phase and readings must have the same number of samples")
+        if phase.size != t.size:
+            raise InvalidInputError(
+                f"phase must have as many samples as t ({t.size}), got {phase.size}"
+            )
+        if f.shape != (t.size, self.n_signals):
+            raise InvalidInputError(
+                f"readings must have shape ({t.size}, {self.n_signals}) (one row per sample "
+                f"of t, one column per signal), got {f.shape}"
+            )
+        z = self.zscore(phase, f)  # (T, S)
         out = np.abs(z) > threshold  # (T, S)
         # run length of out-of-band samples ending at each sample, per signal
         idx = np.arange(t.size)[:, None]
@@ -316,6 +332,17 @@ def _detector_args(threshold, consecutive):
     return threshold, consecutive
 
 
+def _finite_number(value) -> bool:
+    """True for a finite real scalar (a 0-d or one-element array too)."""
+    if type(value) is float or type(value) is int:
+        return math.isfinite(value)
+    try:
+        arr = np.asarray(value, dtype=float)
+    except (TypeError, ValueError):
+        return False
+    return arr.size == 1 and bool(np.isfinite(arr).all())
+
+
 class Monitor:
     """Online failure detection against a :class:`SkillMemory`.
 
@@ -355,7 +382,14 @@ class Monitor:
         phase : float
             The DMP's phase at that time.
         readings : array_like, shape (S,)
+
+        ``t``, ``phase`` and ``readings`` must be finite: InvalidInputError names the one that
+        is not (a NaN would give NaN z-scores, which never exceed the threshold).
         """
+        if not _finite_number(t):
+            raise InvalidInputError(f"t must be a finite number, got {t!r}")
+        if not _finite_number(phase):
+            raise InvalidInputError(f"phase must be a finite number, got {phase!r}")
         z = self.memory.zscore(phase, readings)
         if z.shape != (self.memory.n_signals,):
             raise InvalidInputError(f"readings must have shape ({self.memory.n_signals},)")
