@@ -93,7 +93,8 @@ def test_query_by_tag_object_and_nearest_goal(tmp_path):
     assert [e.name for e in near] == ["m1", "m3"]
     both = lib.query(start=[0, 0], goal=[0.85, 0.25], tag="even")
     assert [e.name for e in both] == ["m2", "m0"]
-    assert lib.query(goal=[0.1, 0.2, 0.3]) == []  # other dimension: left out
+    with pytest.raises(InvalidInputError, match="goal has 3 values"):  # no model of that size
+        lib.query(goal=[0.1, 0.2, 0.3])
 
 
 def test_delete(tmp_path):
@@ -705,3 +706,171 @@ def test_model_text_is_exactly_json_dumps_indent_1(doc):
     """The library's fast encoder writes what dmpkit.save writes, for any JSON document."""
     assert libmod._dumps(doc) == json.dumps(doc, indent=1)
     assert libmod._dumps(doc) == json.dumps(doc, indent=1)  # again, from the cached template
+
+
+# -- export file names, names, versions, folders (defects of the user trial) ----------------
+def _exported_files(folder):
+    manifest = json.loads((folder / "library.json").read_text())
+    return manifest, [e["file"] for e in manifest["entries"]] + [
+        f for e in manifest["entries"] for f in e["skills"].values()
+    ]
+
+
+def test_export_never_writes_two_entries_to_one_file(tmp_path):
+    """'..' was written as '_..@1.json', which is also the file of '_..': one model was lost
+    and the import failed on its SHA-256. Percent-encoding (of '%' and '@' too, and of
+    multi-byte characters byte by byte) is injective; names equal but for case get a hash."""
+    names = ["..", "_..", ".a", "%2Ea", "a@1", "a%401", "\x7e", "A", "a", "é", "%C3%A9"]
+    names += ["\u0123" + "4", "\u1234", "x/y", "x%2Fy", "." * 300, "." * 301]
+    lib = Library(tmp_path / "lib.db")
+    models = {n: reach([j, 1.0], n_basis=5 + j % 4) for j, n in enumerate(names)}
+    for n, m in models.items():
+        lib.add(n, m, skills={"a@1": skill(), "A@1": skill()})
+    lib.export(tmp_path / "out")
+    manifest, files = _exported_files(tmp_path / "out")
+    assert len({f.casefold() for f in files}) == len(files) == 3 * len(names)
+    assert all(len(f.encode()) < 255 and not f.startswith(".") for f in files)
+    assert sorted(os.listdir(tmp_path / "out")) == sorted([*files, "library.json"])
+    back = Library(tmp_path / "back.db")
+    report = back.import_folder(tmp_path / "out")
+    for n, m in models.items():
+        assert report.models[(n, 1)].to_dict() == m.to_dict()
+        assert back.skill(n, "A@1").to_dict() == skill().to_dict()
+
+
+#: names of characters that the old escaping confused ('.' at the start, '_', '%', case,
+#: multi-byte) or any text (control characters, refused, and lone surrogates aside)
+NAMES = st.text(st.sampled_from("._%@aA2E\u1234\u0123"), min_size=1, max_size=6) | st.text(
+    st.characters(blacklist_categories=("Cc", "Cs", "Zl", "Zp")), min_size=1, max_size=12
+)
+
+
+@settings(max_examples=25, deadline=None)
+@given(st.sets(NAMES, min_size=2, max_size=6))
+def test_exported_names_round_trip_whatever_they_are(tmp_path_factory, names):
+    # with the variants the old escaping mapped to one file ('.x' and '_.x') or that a
+    # case-insensitive file system would (swapped case)
+    names = set(names) | {v for n in list(names)[:2] for v in ("." + n, "_." + n, n.swapcase())}
+    root = tmp_path_factory.mktemp("names")
+    lib = Library(root / "lib.db")
+    lib.add_many([(n, reach([j, 0.5])) for j, n in enumerate(sorted(names))])
+    lib.export(root / "out")
+    _, files = _exported_files(root / "out")
+    assert len({f.casefold() for f in files}) == len(names)
+    report = Library(root / "back.db").import_folder(root / "out")
+    assert sorted(n for n, _ in report.models) == sorted(names)
+
+
+def test_export_refuses_rather_than_overwrite_on_a_clash(tmp_path, monkeypatch):
+    lib = Library(tmp_path / "lib.db")
+    lib.add("a", reach([1, 1]))
+    lib.add("b", reach([2, 2]))
+    lib.add("c", reach([3, 3]))
+    monkeypatch.setattr(libmod, "_file_stem", lambda name, version: "same")
+    monkeypatch.setattr(libmod, "_suffix", lambda identity: "~0")  # as if SHA-256 collided
+    with pytest.raises(InvalidInputError, match="would both be written"):
+        lib.export(tmp_path / "out")
+    assert not (tmp_path / "out").exists()
+
+
+@pytest.mark.parametrize(
+    "name", ["a\nb", "tab\there", "nul\x00", "cr\r", "del\x7f", "ls\u2028", "\ud800"]
+)
+def test_names_with_control_characters_are_refused(tmp_path, name):
+    lib = Library(tmp_path / "lib.db")
+    with pytest.raises(InvalidInputError, match="name must not contain control"):
+        lib.add(name, reach([1, 1]))
+    with pytest.raises(InvalidInputError, match="items\\[0\\]: name"):
+        lib.add_many([(name, reach([1, 1]))])
+    with pytest.raises(InvalidInputError, match="tags"):
+        lib.add("ok", reach([1, 1]), tags=[name])
+    with pytest.raises(InvalidInputError, match="object"):
+        lib.add("ok", reach([1, 1]), object=name)
+    assert len(lib) == 0
+
+
+def test_version_must_fit_sqlite_integer(tmp_path):
+    lib = Library(tmp_path / "lib.db")
+    for bad in (10**30, 2**63, -1, 0, 1.0, True):
+        with pytest.raises(InvalidInputError, match="version"):
+            lib.add("v", reach([1, 1]), version=bad)
+    assert lib.add("v", reach([1, 1]), version=2**63 - 1).version == 2**63 - 1
+    with pytest.raises(InvalidInputError, match="give a version"):
+        lib.add("v", reach([1, 1]))
+    assert lib.add("v", reach([1, 1]), version=3).version == 3
+    with pytest.raises(InvalidInputError, match="version"):
+        lib.get("v", version=10**30)
+
+
+def test_export_to_a_file_or_over_files_is_refused(tmp_path):
+    lib = Library(tmp_path / "lib.db")
+    lib.add("a", reach([1, 1]))
+    (tmp_path / "file").write_text("mine")
+    with pytest.raises(InvalidInputError, match="is a file"):
+        lib.export(tmp_path / "file")
+    assert (tmp_path / "file").read_text() == "mine"
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "a@1.json").write_text("mine")  # a user's file where the export would write
+    with pytest.raises(InvalidInputError, match="overwrite=True"):
+        lib.export(out)
+    assert (out / "a@1.json").read_text() == "mine" and not (out / "library.json").exists()
+    (out / "library.json").write_text("{}")  # not an export: never replaced
+    with pytest.raises(InvalidInputError, match="not a dmpkit library export"):
+        lib.export(out, overwrite=True)
+    assert (out / "library.json").read_text() == "{}"
+
+
+def test_export_overwrite_removes_only_files_of_the_previous_export(tmp_path):
+    lib = Library(tmp_path / "lib.db")
+    lib.add("k", reach([1, 1]), skills={"s": skill()})
+    lib.add("keep", reach([2, 2]))
+    out = tmp_path / "out"
+    lib.export(out)
+    (out / "notes.json").write_text("mine")
+    (out / "k@2.json").write_text("mine too")  # not listed by the previous manifest
+    lib.delete("k")
+    with pytest.raises(InvalidInputError, match="overwrite=True"):
+        lib.export(out)
+    lib.export(out, overwrite=True)
+    assert sorted(os.listdir(out)) == ["k@2.json", "keep@1.json", "library.json", "notes.json"]
+    assert Library(tmp_path / "back.db").import_folder(out).models.keys() == {("keep", 1)}
+
+
+def test_an_empty_file_is_not_a_library_and_is_left_untouched(tmp_path):
+    path = tmp_path / "empty.db"
+    path.write_bytes(b"")
+    for kwargs in ({}, {"readonly": True}):
+        with pytest.raises(ModelFormatError, match="empty file"):
+            Library(path, **kwargs)
+    assert path.read_bytes() == b"" and os.listdir(tmp_path) == ["empty.db"]
+    # a new library is created complete (never seen empty by another process)
+    lib = Library(tmp_path / "sub" / "new.db")
+    assert lib.schema_version == libmod.SCHEMA_VERSION
+    assert sorted(os.listdir(tmp_path / "sub"))[0] == "new.db"
+    assert not [f for f in os.listdir(tmp_path / "sub") if f.endswith(".new")]
+
+
+def test_a_goal_of_a_dimension_no_model_has_is_an_error(tmp_path):
+    lib = Library(tmp_path / "lib.db")
+    lib.add("a", reach([1, 1, 1]))
+    lib.add("b", reach([2, 2, 2]), tags=["t"])
+    with pytest.raises(InvalidInputError, match="goal has 2 values.*3 values"):
+        lib.query(goal=[0.4, 0.1], k=3)
+    with pytest.raises(InvalidInputError, match="start has 1 values"):
+        lib.query(start=[0.4], tag="t")
+    assert [e.name for e in lib.query(goal=[2, 2, 2], k=1)] == ["b"]
+    assert lib.query(goal=[0.4, 0.1], tag="absent") == []  # nothing to rank: empty
+    assert Library(tmp_path / "empty.db").query(goal=[0.4, 0.1]) == []
+
+
+def test_importing_a_missing_or_bad_folder_says_what_is_wrong(tmp_path):
+    lib = Library(tmp_path / "lib.db")
+    with pytest.raises(InvalidInputError, match="does not exist"):
+        lib.import_folder(tmp_path / "missing")
+    (tmp_path / "file").write_text("x")
+    with pytest.raises(InvalidInputError, match="is a file"):
+        lib.import_folder(tmp_path / "file")
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(InvalidInputError, match="no library.json"):
+        lib.import_folder(tmp_path / "empty")

@@ -74,9 +74,7 @@ def _missing(exc) -> int:
 def cmd_add(args) -> int:
     from pathlib import Path
 
-    from ..io import load
-
-    model = load(args.model)
+    model = _load_model(args.model)
     name = args.name or Path(args.model).stem
     with _open(args.library) as lib:
         e = lib.add(
@@ -90,6 +88,23 @@ def cmd_add(args) -> int:
         )
     print(f"added {e.label} ({e.kind}) to {args.library}")
     return 0
+
+
+def _load_model(path):
+    """A model file of any kind the library stores, the ``dmpkit.learning`` ones included
+    (that subpackage is imported only when the file's format names it)."""
+    from pathlib import Path
+
+    from ..errors import ModelFormatError
+    from .library import _decode_text, _from_dict
+
+    path = Path(path)
+    where = repr(str(path))
+    try:
+        text = path.read_text(encoding="utf-8")
+    except UnicodeDecodeError:
+        raise ModelFormatError(f"{where} is not a text (JSON) file") from None
+    return _from_dict(_decode_text(text, where), where)
 
 
 def cmd_list(args) -> int:
@@ -138,7 +153,7 @@ def _vec(values) -> str:
 
 def cmd_export(args) -> int:
     with _open(args.library, readonly=True) as lib:
-        files = lib.export(args.folder, overwrite=args.overwrite)
+        files = lib._export(args.folder, args.overwrite, "pass --overwrite")
     print(f"wrote {len(files)} files to {args.folder}")
     return 0
 
@@ -161,7 +176,10 @@ def cmd_migrate(args) -> int:
 
 
 def cmd_import(args) -> int:
+    from .library import _read_export
+
+    staged, report = _read_export(args.folder)  # first: a failure creates no library file
     with _open(args.library) as lib:
-        report = lib.import_folder(args.folder, replace=args.replace)
+        lib._import_staged(staged, args.replace)
     print(f"imported {len(report.models)} entries into {args.library}")
     return 0

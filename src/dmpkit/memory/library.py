@@ -41,6 +41,7 @@ import json
 import math
 import os
 import random
+import re
 import sqlite3
 import struct
 import time
@@ -805,14 +806,24 @@ class LoadReport:
     errors: dict = field(default_factory=dict)  # {(name, version): ModelFormatError}
 
 
+#: control characters (C0, DEL, C1) and the Unicode line and paragraph separators, refused
+#: in names and metadata, where they would break the line-per-entry ``dmpkit library list``;
+#: and lone surrogates, which are not text (UTF-8 cannot encode them)
+_CONTROL = re.compile("[\x00-\x1f\x7f-\x9f\u2028\u2029\ud800-\udfff]").search
+
+
 def _text(value, name, *, optional=True) -> str | None:
     if type(value) is str and 0 < len(value) <= 1000:
+        if _CONTROL(value):
+            raise InvalidInputError(
+                f"{name} must not contain control characters (newline, tab, ...), got {value!r}"
+            )
         return value
     if value is None and optional:
         return None
     if not isinstance(value, str) or not value or len(value) > 1000:
         raise InvalidInputError(f"{name} must be a non-empty string of at most 1000 characters")
-    return value
+    return _text(str(value), name)
 
 
 def _tags(tags) -> tuple[str, ...]:
@@ -822,18 +833,23 @@ def _tags(tags) -> tuple[str, ...]:
         tags = [tags]
     out = []
     for tag in tags:
-        if "\x1f" in _text(tag, "tags", optional=False):
-            raise InvalidInputError("tags must not contain the unit separator '\\x1f'")
-        out.append(tag)
+        out.append(_text(tag, "tags", optional=False))
     return tuple(dict.fromkeys(out))
+
+
+#: largest version SQLite stores (a signed 64-bit INTEGER)
+MAX_VERSION = 2**63 - 1
 
 
 def _version(version) -> int | None:
     if version is None:
         return None
-    if isinstance(version, bool) or not isinstance(version, int) or version < 1:
-        raise InvalidInputError(f"version must be a positive integer, got {version!r}")
-    return version
+    if isinstance(version, bool) or not isinstance(version, int) or not 1 <= version <= MAX_VERSION:
+        raise InvalidInputError(
+            f"version must be a positive integer of at most 2**63 - 1 (SQLite's INTEGER), "
+            f"got {version!r}"
+        )
+    return int(version)
 
 
 _ADD_KEYS = frozenset(
@@ -924,13 +940,12 @@ class Library:
         self.backup_path: Path | None = None
         self._depth = 0
         self._check_file()
-        exists = self.path.exists() and self.path.stat().st_size > 0
+        exists = self.path.exists()
         if readonly and not exists:
             raise InvalidInputError(f"library {str(self.path)!r} does not exist")
-        if exists:
-            self._check_library()  # read-only inspection before anything may write
-        else:
-            self.path.parent.mkdir(parents=True, exist_ok=True)
+        if not exists:
+            self._create()
+        self._check_library()  # read-only inspection before anything may write
         uri = f"file:{self.path.resolve()}" + ("?mode=ro" if readonly else "")
         self._conn = sqlite3.connect(
             uri, uri=True, timeout=self.timeout, isolation_level=None, check_same_thread=False
@@ -953,11 +968,52 @@ class Library:
         if self.path.is_dir():
             raise InvalidInputError(f"library path {str(self.path)!r} is a folder")
 
+    def _create(self):
+        """Create the library file complete, or not at all.
+
+        The schema is written to a temporary file beside it, which is then hard-linked to
+        ``path`` (atomic, and refused if the path exists meanwhile: another process created
+        the library first, and that one is used). So no process ever sees a half-created
+        library, and an empty (0-byte) file is never one dmpkit made: such a file is refused
+        by :meth:`_check_library`. On a file system without hard links the temporary file
+        is renamed to ``path`` if ``path`` is still absent.
+        """
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = self.path.with_name(f".{self.path.name}.{os.getpid()}.{random.getrandbits(48):x}.new")
+        try:
+            conn = sqlite3.connect(tmp, isolation_level=None)
+            try:
+                conn.execute("PRAGMA journal_mode = WAL")  # kept in the file's header
+                conn.execute("BEGIN IMMEDIATE")
+                for statement in _SCHEMA_V3:
+                    conn.execute(statement)
+                conn.execute("INSERT INTO dmpkit_library VALUES ('application', ?)", (APPLICATION,))
+                conn.execute("INSERT INTO schema_version VALUES (?, ?)", (SCHEMA_VERSION, _now()))
+                conn.execute(f"PRAGMA application_id = {APPLICATION_ID}")
+                conn.execute("COMMIT")
+            finally:
+                conn.close()  # the last connection: checkpoints and removes tmp-wal
+            try:
+                os.link(tmp, self.path)
+            except FileExistsError:
+                pass  # created by another process meanwhile
+            except OSError:  # no hard links here
+                if not self.path.exists():
+                    os.replace(tmp, self.path)
+        finally:
+            for leftover in (tmp, Path(f"{tmp}-wal"), Path(f"{tmp}-shm")):
+                leftover.unlink(missing_ok=True)
+
     def _check_library(self):
         """Refuse a file that is not a dmpkit library, without writing to it."""
         name = str(self.path)
         with open(self.path, "rb") as f:
             head = f.read(16)
+        if not head:
+            raise ModelFormatError(
+                f"{name!r} is an empty file, not a dmpkit library; delete it (or pass "
+                "another path) to create a library there"
+            )
         if head != _SQLITE_MAGIC:
             raise ModelFormatError(f"{name!r} is not a dmpkit library (not an SQLite database)")
         conn = sqlite3.connect(f"file:{self.path.resolve()}?mode=ro", uri=True, timeout=5)
@@ -1237,6 +1293,11 @@ class Library:
             v = p.version
             if v is None:
                 v = newest.get(p.name, 0) + 1
+                if v > MAX_VERSION:
+                    raise InvalidInputError(
+                        f"library entry {p.name!r} is at version {v - 1}, the largest SQLite "
+                        "stores: give a version explicitly"
+                    )
             elif (p.name, v) in seen or conn.execute(
                 "SELECT 1 FROM primitives WHERE name = ? AND version = ?", (p.name, v)
             ).fetchone():
@@ -1454,7 +1515,9 @@ class Library:
             Rank by the distance ``sqrt(|s - start|^2 + |g - goal|^2)`` between the entry's
             (flattened) start and goal and the given ones, nearest first (ties by name and
             version); entries whose start/goal have another length, or that have none, are
-            left out.
+            left out. If entries match the other criteria but none has the given start's or
+            goal's dimension, InvalidInputError says so (a silent empty answer would hide a
+            wrong target); if no entry matches them, the answer is empty.
         k : int, optional
             At most ``k`` entries.
         """
@@ -1492,7 +1555,21 @@ class Library:
         ).fetchall()
         for column, target in targets:  # same length as the target (and undamaged) only
             size = 8 * target.size
-            rows = [r for r in rows if type(r[column]) is bytes and len(r[column]) == size]
+            kept = [r for r in rows if type(r[column]) is bytes and len(r[column]) == size]
+            if rows and not kept:  # models to rank, but none comparable: a mistake, say so
+                key = "start" if column == 1 else "goal"
+                sizes = sorted({len(r[column]) // 8 for r in rows if type(r[column]) is bytes})
+                have = (
+                    f"the {len(rows)} entries it applies to have {key}s of "
+                    f"{' or '.join(map(str, sizes))} values"
+                    if sizes
+                    else f"none of the {len(rows)} entries it applies to has a {key}"
+                )
+                raise InvalidInputError(
+                    f"{key} has {target.size} values, but {have}: no stored model has the "
+                    f"{key}'s dimension"
+                )
+            rows = kept
         if not rows:
             return []
         d2 = np.zeros(len(rows))
@@ -1548,17 +1625,38 @@ class Library:
 
         Each model goes to ``<name>@<version>.json`` with exactly the bytes
         :func:`dmpkit.io.save` writes (so :func:`dmpkit.load` reads it), each skill memory to
-        ``<name>@<version>.skill.<skill>.json``, and the metadata to ``library.json``. Every
-        model is checked first (digest, record, loader): a damaged row raises
-        ModelFormatError naming it.
+        ``<name>@<version>.skill.<skill>.json``, and the metadata to ``library.json``, which
+        lists every file. In file names the name (and skill name) is percent-encoded: every
+        UTF-8 byte other than letters, digits and ``-_.`` (``%`` and ``@`` included) as
+        ``%XX``, and a leading ``.`` as ``%2E``; so two entries never share a file (of two
+        names equal but for case, the second gets ``~`` and a hash of its name, for
+        case-insensitive file systems; a long name is shortened the same way).
+
+        Every model is checked first (digest, record, loader): a damaged row raises
+        ModelFormatError naming it, and nothing is written.
+
+        Parameters
+        ----------
+        folder : str or Path
+            Created if absent; a path that is a file raises InvalidInputError.
+        overwrite : bool, default False
+            Without it, a folder holding ``library.json`` or any file the export would write
+            is refused (InvalidInputError; nothing is written). With it, those files are
+            replaced, and the files that the previous export's ``library.json`` listed and
+            this one does not write (entries deleted since) are removed; no other file in the
+            folder is touched.
         """
+        return self._export(folder, overwrite, "pass overwrite=True")
+
+    def _export(self, folder, overwrite, hint) -> list[Path]:
+        """:meth:`export`; ``hint`` says how to ask for overwriting (the CLI's flag)."""
         folder = Path(folder)
+        if folder.exists() and not folder.is_dir():
+            raise InvalidInputError(f"export folder {str(folder)!r} is a file, not a folder")
         manifest_path = folder / "library.json"
-        if manifest_path.exists() and not overwrite:
-            raise InvalidInputError(
-                f"{str(manifest_path)!r} exists; pass overwrite=True to replace the export"
-            )
-        folder.mkdir(parents=True, exist_ok=True)
+        previous = _previous_export(manifest_path) if manifest_path.exists() else None
+        if previous is not None and not overwrite:
+            raise InvalidInputError(f"{str(manifest_path)!r} exists; {hint} to replace the export")
         rows = self._conn.execute(
             "SELECT id, name, version, kind, object, frame, created, source, codec, body, "
             "arrays, sha256 FROM primitives ORDER BY name, version"
@@ -1571,23 +1669,21 @@ class Library:
             "SELECT primitive, name, memory, sha256 FROM skills ORDER BY name"
         ):
             skills.setdefault(pid, []).append((s, text, digest))
-        written, entries = [], []
+        files = _export_names(rows, skills)
+        outputs, entries = [], []  # everything is checked before anything is written
         for pid, name, version, kind, obj, frame, created, source, *stored in rows:
             label = f"{name}@{version}"
             text = self._row_text(name, version, *stored, check=True)
-            stem = _file_stem(label)
-            model_file = f"{stem}.json"
-            _write_text(folder / model_file, text + "\n")
-            written.append(folder / model_file)
+            model_file = files[(pid, None)]
+            outputs.append((model_file, text + "\n"))
             skill_files = {}
             for s, s_text, s_digest in skills.get(pid, []):
                 if not isinstance(s_text, str) or _digest(s_text) != s_digest:
                     raise ModelFormatError(
                         f"skill memory {s!r} of {label} was changed outside dmpkit"
                     )
-                fname = f"{stem}.skill.{_file_stem(s)}.json"
-                _write_text(folder / fname, s_text + "\n")
-                written.append(folder / fname)
+                fname = files[(pid, s)]
+                outputs.append((fname, s_text + "\n"))
                 skill_files[s] = fname
             entries.append(
                 {
@@ -1605,8 +1701,24 @@ class Library:
                 }
             )
         manifest = {"format": EXPORT_FORMAT, "version": 1, "entries": entries}
-        _write_text(manifest_path, json.dumps(manifest, indent=1) + "\n")
-        written.append(manifest_path)
+        outputs.append(("library.json", json.dumps(manifest, indent=1) + "\n"))
+        if not overwrite:
+            present = [f for f, _ in outputs if (folder / f).exists()]
+            if present:
+                raise InvalidInputError(
+                    f"{str(folder)!r} already holds {len(present)} of the files the export "
+                    f"would write ({present[0]!r}, ...); {hint} to replace them"
+                )
+        folder.mkdir(parents=True, exist_ok=True)
+        written = []
+        for fname, text in outputs:
+            _write_text(folder / fname, text)
+            written.append(folder / fname)
+        new = {f.casefold() for f, _ in outputs}
+        for fname in previous or ():
+            path = folder / fname
+            if fname.casefold() not in new and path.is_file():
+                path.unlink()
         return written
 
     def import_folder(self, folder, *, replace: bool = False) -> LoadReport:
@@ -1624,80 +1736,11 @@ class Library:
         LoadReport
             The imported models by (name, version).
         """
-        from .skill import SkillMemory
+        staged, report = _read_export(folder)
+        self._import_staged(staged, replace)
+        return report
 
-        folder = Path(folder)
-        manifest_path = folder / "library.json"
-        try:
-            manifest = json.loads(manifest_path.read_text(encoding="utf-8"))
-        except FileNotFoundError:
-            raise InvalidInputError(f"{str(folder)!r} has no library.json manifest") from None
-        except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-            raise ModelFormatError(f"{str(manifest_path)!r} is not valid JSON: {exc}") from None
-        if not isinstance(manifest, dict) or manifest.get("format") != EXPORT_FORMAT:
-            raise ModelFormatError(f"{str(manifest_path)!r} is not a dmpkit library export")
-        if manifest.get("version") != 1:
-            raise ModelFormatError(
-                f"{str(manifest_path)!r} has export version {manifest.get('version')!r} (expected 1)"
-            )
-        entries = manifest.get("entries")
-        if not isinstance(entries, list):
-            raise ModelFormatError(f"{str(manifest_path)!r} lacks a list of entries")
-        report = LoadReport()
-        staged = []
-        for j, e in enumerate(entries):
-            where = f"{str(manifest_path)!r} entry {j}"
-            if not isinstance(e, dict):
-                raise ModelFormatError(f"{where} is not an object")
-            try:
-                name = _text(e.get("name"), "name", optional=False)
-                version = _version(e.get("version"))
-                file = _text(e.get("file"), "file", optional=False)
-            except InvalidInputError as exc:
-                raise ModelFormatError(f"{where}: {exc}") from None
-            path = _inside(folder, file, where)
-            raw = path.read_bytes()
-            if "sha256" in e and hashlib.sha256(raw).hexdigest() != e["sha256"]:
-                raise ModelFormatError(f"{str(path)!r} does not match its SHA-256 in the manifest")
-            try:
-                text = raw.decode("utf-8")
-            except UnicodeDecodeError:
-                raise ModelFormatError(f"{str(path)!r} is not UTF-8 text") from None
-            text = text[:-1] if text.endswith("\n") else text
-            data = _decode_text(text, repr(str(path)))
-            model = _from_dict(data, repr(str(path)))
-            codec, body, arrays = _encode(data) if _dumps(data) == text else (TEXT, text, None)
-            if codec == TEXT:
-                body = text  # stored byte for byte
-            skills = {}
-            for s, fname in (e.get("skills") or {}).items():
-                spath = _inside(folder, fname, where)
-                s_text = spath.read_text(encoding="utf-8")
-                s_text = s_text[:-1] if s_text.endswith("\n") else s_text
-                try:
-                    SkillMemory.from_dict(json.loads(s_text))
-                except (json.JSONDecodeError, ModelFormatError) as exc:
-                    raise ModelFormatError(f"{str(spath)!r}: {exc}") from None
-                skills[s] = s_text
-            try:
-                pending = _Pending(
-                    name=name,
-                    model=model,
-                    tags=e.get("tags"),
-                    object=e.get("object"),
-                    frame=e.get("frame"),
-                    source=e.get("source"),
-                    version=version,
-                    created=e.get("created") or None,
-                    kind=e.get("kind") or type(model).__name__,
-                    record=(codec, body, arrays, _row_digest(codec, body, arrays)),
-                    skill_texts=skills,
-                )
-            except InvalidInputError as exc:
-                raise ModelFormatError(f"{where}: {exc}") from None
-            staged.append(pending)
-            report.models[(name, version)] = model
-
+    def _import_staged(self, staged, replace: bool) -> None:
         with self.transaction():
             if replace:
                 self._conn.executemany(
@@ -1705,7 +1748,92 @@ class Library:
                     [(p.name, p.version) for p in staged if p.version is not None],
                 )
             self._insert(staged)
-        return report
+
+
+def _read_export(folder):
+    """``(pending entries, LoadReport)`` of an exported folder, every file validated (see
+    :meth:`Library.import_folder`); reads only, so a failure leaves every library as it was."""
+    from .skill import SkillMemory
+
+    folder = Path(folder)
+    if not folder.exists():
+        raise InvalidInputError(f"import folder {str(folder)!r} does not exist")
+    if not folder.is_dir():
+        raise InvalidInputError(f"import folder {str(folder)!r} is a file, not a folder")
+    manifest_path = folder / "library.json"
+    try:
+        manifest = json.loads(manifest_path.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise InvalidInputError(
+            f"{str(folder)!r} has no library.json manifest (not a folder written by "
+            "Library.export / `dmpkit library export`)"
+        ) from None
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise ModelFormatError(f"{str(manifest_path)!r} is not valid JSON: {exc}") from None
+    if not isinstance(manifest, dict) or manifest.get("format") != EXPORT_FORMAT:
+        raise ModelFormatError(f"{str(manifest_path)!r} is not a dmpkit library export")
+    if manifest.get("version") != 1:
+        raise ModelFormatError(
+            f"{str(manifest_path)!r} has export version {manifest.get('version')!r} (expected 1)"
+        )
+    entries = manifest.get("entries")
+    if not isinstance(entries, list):
+        raise ModelFormatError(f"{str(manifest_path)!r} lacks a list of entries")
+    report = LoadReport()
+    staged = []
+    for j, e in enumerate(entries):
+        where = f"{str(manifest_path)!r} entry {j}"
+        if not isinstance(e, dict):
+            raise ModelFormatError(f"{where} is not an object")
+        try:
+            name = _text(e.get("name"), "name", optional=False)
+            version = _version(e.get("version"))
+            file = _text(e.get("file"), "file", optional=False)
+        except InvalidInputError as exc:
+            raise ModelFormatError(f"{where}: {exc}") from None
+        path = _inside(folder, file, where)
+        raw = path.read_bytes()
+        if "sha256" in e and hashlib.sha256(raw).hexdigest() != e["sha256"]:
+            raise ModelFormatError(f"{str(path)!r} does not match its SHA-256 in the manifest")
+        try:
+            text = raw.decode("utf-8")
+        except UnicodeDecodeError:
+            raise ModelFormatError(f"{str(path)!r} is not UTF-8 text") from None
+        text = text[:-1] if text.endswith("\n") else text
+        data = _decode_text(text, repr(str(path)))
+        model = _from_dict(data, repr(str(path)))
+        codec, body, arrays = _encode(data) if _dumps(data) == text else (TEXT, text, None)
+        if codec == TEXT:
+            body = text  # stored byte for byte
+        skills = {}
+        for s, fname in (e.get("skills") or {}).items():
+            spath = _inside(folder, fname, where)
+            s_text = spath.read_text(encoding="utf-8")
+            s_text = s_text[:-1] if s_text.endswith("\n") else s_text
+            try:
+                SkillMemory.from_dict(json.loads(s_text))
+            except (json.JSONDecodeError, ModelFormatError) as exc:
+                raise ModelFormatError(f"{str(spath)!r}: {exc}") from None
+            skills[s] = s_text
+        try:
+            pending = _Pending(
+                name=name,
+                model=model,
+                tags=e.get("tags"),
+                object=e.get("object"),
+                frame=e.get("frame"),
+                source=e.get("source"),
+                version=version,
+                created=e.get("created") or None,
+                kind=e.get("kind") or type(model).__name__,
+                record=(codec, body, arrays, _row_digest(codec, body, arrays)),
+                skill_texts=skills,
+            )
+        except InvalidInputError as exc:
+            raise ModelFormatError(f"{where}: {exc}") from None
+        staged.append(pending)
+        report.models[(name, version)] = model
+    return staged, report
 
 
 def _add_arguments(item) -> dict:
@@ -1784,13 +1912,116 @@ def _skill_rows(skills) -> list[tuple[str, str]]:
     return out
 
 
-def _file_stem(label: str) -> str:
-    """A file name for ``label``: characters other than letters, digits, ``-_.@`` as ``%XX``."""
+_SAFE = frozenset("abcdefghijklmnopqrstuvwxyzABCDEFGHIJKLMNOPQRSTUVWXYZ0123456789-_.")
+#: longest file stem export writes (file systems allow 255 bytes a name; the suffixes
+#: ``.skill.<skill>.json`` of a skill memory's file are hashed down to fit as well)
+_MAX_STEM = 120
+
+
+def _escape(text: str) -> str:
+    """``text`` percent-encoded: every UTF-8 byte outside letters, digits, ``-_.`` as ``%XX``
+    (so ``%`` and ``@`` are encoded too), and a leading ``.`` as ``%2E`` (no hidden files).
+
+    Injective: the encoding decodes back to ``text`` (every ``%`` starts a code, the other
+    characters stand for themselves), so two different texts never get one file name.
+    """
+    out = [ch if ch in _SAFE else "".join(f"%{b:02X}" for b in ch.encode("utf-8")) for ch in text]
+    if out and out[0] == ".":
+        out[0] = "%2E"
+    return "".join(out)
+
+
+def _short(stem: str) -> str:
+    """``stem`` if it is at most :data:`_MAX_STEM` characters, else its first characters
+    and ``~`` with 32 hex digits of its SHA-256 (``~`` is never part of an escaped name, so a
+    shortened stem never equals an unshortened one)."""
+    if len(stem) <= _MAX_STEM:
+        return stem
+    return stem[: _MAX_STEM - 33] + "~" + hashlib.sha256(stem.encode("utf-8")).hexdigest()[:32]
+
+
+def _file_stem(name: str, version: int) -> str:
+    """The export file stem of entry ``name@version``: ``<escaped name>@<version>``.
+
+    The ``@`` is the only unescaped one, and the version is digits, so different entries
+    never share a stem, and no model file (``<stem>.json``) equals a skill memory's
+    (``<stem>.skill.<escaped skill>.json``) or ``library.json``."""
+    return _short(f"{_escape(name)}@{version}")
+
+
+def _suffix(identity: str) -> str:
+    """``~`` and 12 hex digits of the SHA-256 of ``identity`` (what tells apart two files
+    whose names are equal but for case)."""
+    return "~" + hashlib.sha256(identity.encode("utf-8")).hexdigest()[:12]
+
+
+def _export_names(rows, skills) -> dict:
+    """``{(row id, None or skill): file name}`` for an export, refusing a clash.
+
+    The escaping is injective, but a case-insensitive file system (macOS, Windows) sees
+    ``A@1.json`` and ``a@1.json`` as one file: the second of two names equal but for case
+    gets ``~`` and a hash of its exact name (:func:`_suffix`). A clash even then (which would
+    need a SHA-256 collision) raises InvalidInputError: export never writes one entry's file
+    over another's.
+    """
+    names, taken = {}, {"library.json": "the manifest"}
+
+    def claim(make, identity, what):
+        fname = make("")
+        if fname.casefold() in taken:
+            fname = make(_suffix(identity))
+        if fname.casefold() in taken:
+            raise InvalidInputError(
+                f"export: {what} and {taken[fname.casefold()]} would both be written to "
+                f"{fname!r}; rename one of them"
+            )
+        taken[fname.casefold()] = what
+        return fname
+
+    for pid, name, version, *_ in rows:
+        label = f"{name}@{version}"
+        stem = _file_stem(name, version)
+        model_file = claim(lambda x, stem=stem: f"{_short(stem + x)}.json", label, label)
+        names[(pid, None)] = model_file
+        stem = model_file[: -len(".json")]
+        for s, *_ in skills.get(pid, []):
+            names[(pid, s)] = claim(
+                lambda x, s=s, stem=stem: f"{stem}.skill.{_short(_escape(s) + x)}.json",
+                s,
+                f"{label} skill {s!r}",
+            )
+    return names
+
+
+def _previous_export(manifest_path: Path) -> list[str]:
+    """The files an earlier export's manifest lists (plain names inside its folder); a
+    ``library.json`` that is not a dmpkit export is refused (never replaced)."""
+    try:
+        manifest = json.loads(manifest_path.read_text(encoding="utf-8"))
+    except (OSError, ValueError) as exc:
+        raise InvalidInputError(
+            f"{str(manifest_path)!r} is not a dmpkit library export ({exc}); not replacing it"
+        ) from None
+    if not isinstance(manifest, dict) or manifest.get("format") != EXPORT_FORMAT:
+        raise InvalidInputError(
+            f"{str(manifest_path)!r} is not a dmpkit library export; not replacing it"
+        )
     out = []
-    for ch in label:
-        out.append(ch if ch.isalnum() and ch.isascii() or ch in "-_.@" else f"%{ord(ch):02X}")
-    stem = "".join(out)
-    return "_" + stem if stem.startswith(".") else stem
+    for e in manifest.get("entries") or []:
+        if isinstance(e, dict):
+            out.append(e.get("file"))
+            skills = e.get("skills")
+            out.extend(skills.values() if isinstance(skills, dict) else ())
+    return [
+        f
+        for f in out
+        if isinstance(f, str)
+        and f.endswith(".json")
+        and f != "library.json"
+        and "/" not in f
+        and "\\" not in f
+        and f not in (".", "..")
+    ]
 
 
 def _inside(folder: Path, name, where) -> Path:
