@@ -1,11 +1,14 @@
 """``dmpkit library add|list|show|export|import`` through a parser built with add_parser."""
 
 import argparse
+import os
+from pathlib import Path
 
 import numpy as np
 import pytest
 
 import dmpkit as dk
+from dmpkit.errors import InvalidInputError
 from dmpkit.memory.cli import add_parser
 
 
@@ -73,3 +76,42 @@ def test_an_old_library_is_listed_after_migrate_and_its_backup_kept(tmp_path, ca
     assert "already at the current schema" in capsys.readouterr().out
     with pytest.raises(dk.InvalidInputError, match="does not exist"):
         run(["library", "migrate", str(tmp_path / "absent.db")])
+
+
+DATA = Path(__file__).parent / "data" / "models"
+
+
+def test_add_stores_learning_model_files(tmp_path, capsys):
+    """`library add` read model files with dmpkit.io.load, which did not know the
+    dmpkit.learning kinds that the library stores, shows and exports."""
+    db = str(tmp_path / "lib.db")
+    for name in ("learning_gmr", "learning_stiffness", "learning_hsmm", "learning_weights"):
+        assert run(["library", "add", db, str(DATA / f"{name}.json")]) == 0
+        assert f"added {name}@1" in capsys.readouterr().out
+        assert run(["library", "show", db, name]) == 0
+    assert run(["library", "export", db, str(tmp_path / "out")]) == 0
+    for name in ("learning_gmr", "learning_stiffness"):
+        exported = (tmp_path / "out" / f"{name}@1.json").read_bytes()
+        assert exported == (DATA / f"{name}.json").read_bytes()
+
+
+def test_a_failed_import_creates_no_library_file(tmp_path):
+    db = tmp_path / "new.db"
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(InvalidInputError, match="no library.json"):
+        run(["library", "import", str(db), str(tmp_path / "empty")])
+    assert sorted(os.listdir(tmp_path)) == ["empty"]
+    with pytest.raises(InvalidInputError, match="does not exist"):
+        run(["library", "import", str(db), str(tmp_path / "missing")])
+    assert sorted(os.listdir(tmp_path)) == ["empty"]
+
+
+def test_export_names_the_cli_flag(tmp_path, model_file, capsys):
+    db = str(tmp_path / "lib.db")
+    run(["library", "add", db, str(model_file)])
+    out = str(tmp_path / "out")
+    assert run(["library", "export", db, out]) == 0
+    with pytest.raises(InvalidInputError, match="pass --overwrite") as info:
+        run(["library", "export", db, out])
+    assert "overwrite=True" not in str(info.value)
+    assert run(["library", "export", db, out, "--overwrite"]) == 0

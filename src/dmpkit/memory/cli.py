@@ -135,10 +135,12 @@ def cmd_show(args) -> int:
         ("frame", e.frame or "-"),
         ("created", e.created),
         ("source", e.source or "-"),
-        ("dimensions", model.n_dims),
-        ("duration", f"{model.duration:.6g} s"),
+        ("dimensions", getattr(model, "n_dims", "-")),
         ("skill memories", ", ".join(e.skills) or "-"),
     ]
+    duration = getattr(model, "duration", None)  # the learning models need not have one
+    if isinstance(duration, int | float):
+        rows.insert(-1, ("duration", f"{duration:.6g} s"))
     if e.start is not None:
         rows[7:7] = [("start", _vec(e.start)), ("goal", _vec(e.goal))]
     width = max(len(k) for k, _ in rows) + 2
