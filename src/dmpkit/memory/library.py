@@ -814,7 +814,7 @@ _CONTROL = re.compile("[\x00-\x1f\x7f-\x9f\u2028\u2029\ud800-\udfff]").search
 
 def _text(value, name, *, optional=True) -> str | None:
     if type(value) is str and 0 < len(value) <= 1000:
-        if _CONTROL(value):
+        if not value.isprintable() and _CONTROL(value):  # isprintable: the fast common case
             raise InvalidInputError(
                 f"{name} must not contain control characters (newline, tab, ...), got {value!r}"
             )
@@ -911,9 +911,10 @@ class Library:
     Parameters
     ----------
     path : str or Path
-        The database file; created (with its folder) if it does not exist. An existing file
-        must be a dmpkit library: anything else raises :class:`ModelFormatError` and is not
-        modified. A library of an older schema is migrated in one transaction, after a copy of
+        The database file; created (with its folder) if it does not exist, complete (written
+        beside it and hard-linked into place, so no process sees it half-made). An existing
+        file must be a dmpkit library: anything else, an empty (0-byte) file included, raises
+        :class:`ModelFormatError` and is not modified. A library of an older schema is migrated in one transaction, after a copy of
         it is written beside it (``<file>.schema<N>.bak``, see :attr:`backup_path`); if the
         migration fails the file is left as it was and ModelFormatError says why.
     timeout : float, default 30

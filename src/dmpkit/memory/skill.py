@@ -334,7 +334,7 @@ def _detector_args(threshold, consecutive):
 
 def _finite_number(value) -> bool:
     """True for a finite real scalar (a 0-d or one-element array too)."""
-    if type(value) is float or type(value) is int:
+    if isinstance(value, float | int):  # numpy.float64 is a float
         return math.isfinite(value)
     try:
         arr = np.asarray(value, dtype=float)
