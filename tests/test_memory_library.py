@@ -874,3 +874,29 @@ def test_importing_a_missing_or_bad_folder_says_what_is_wrong(tmp_path):
     (tmp_path / "empty").mkdir()
     with pytest.raises(InvalidInputError, match="no library.json"):
         lib.import_folder(tmp_path / "empty")
+
+
+def _create_and_add(path, worker, barrier):
+    barrier.wait()  # all open the absent file at once
+    lib = Library(path, timeout=0.05, retries=50)
+    lib.add_many([(f"w{worker}", reach([worker, j])) for j in range(5)])
+    lib.close()
+
+
+def test_processes_creating_one_library_at_once_share_it(tmp_path):
+    """A new library appears complete (written beside it, hard-linked into place): a process
+    opening it meanwhile never meets an empty file, which is refused."""
+    path = tmp_path / "new.db"
+    ctx = mp.get_context("fork")
+    barrier = ctx.Barrier(4)
+    procs = [ctx.Process(target=_create_and_add, args=(path, w, barrier)) for w in range(4)]
+    for p in procs:
+        p.start()
+    for p in procs:
+        p.join(60)
+    assert [p.exitcode for p in procs] == [0, 0, 0, 0]
+    lib = Library(path)
+    assert sorted(e.label for e in lib.list()) == [
+        f"w{w}@{v}" for w in range(4) for v in range(1, 6)
+    ]
+    assert not [f for f in os.listdir(tmp_path) if f.endswith(".new")]
