@@ -42,7 +42,7 @@ def test_samples_converge_to_the_model_mean_and_covariance(dist):
 def test_trajectory_distribution_matches_the_rollouts_of_samples(dist):
     rollouts = dist.sample_rollouts(10_000, seed=2)  # one batched call
     assert rollouts.y.shape == (10_000, dist.dmp.time_grid().size, 2)
-    mean, cov, full = dist.trajectory()
+    mean, cov, full = dist.trajectory(full=True)
     assert full.shape == (mean.size, mean.size)
     err = rollouts.y - mean
     emp = np.einsum("btd,bte->tde", err, err) / (err.shape[0] - 1)
@@ -119,3 +119,115 @@ def test_any_via_point_inside_the_movement_is_passed(dist, frac, point, speed):
     assert np.max(np.abs(out.y[0] - point)) < 1e-6 * scale
     if speed is not None:
         assert np.max(np.abs(out.yd[0] - speed)) < 1e-6 * max(1.0, np.max(np.abs(speed)))
+
+
+def test_sampling_a_singular_covariance_works_and_keeps_its_statistics():
+    """ridge=0 with 8 demonstrations of 20 weights: rank 7, no Cholesky factor."""
+    dist = WeightDistribution(10, ridge=0).fit(_demos())
+    with pytest.raises(np.linalg.LinAlgError):
+        np.linalg.cholesky(dist.cov)
+    n = 40_000
+    samples = dist.sample(n, seed=0)
+    assert samples.shape == (n, 20) and np.all(np.isfinite(samples))
+    # the samples stay in the range of the covariance (the demonstrations' span) ...
+    vals, vecs = np.linalg.eigh(dist.cov)
+    null = vecs[:, vals < 1e-9 * vals[-1]]
+    assert null.shape[1] >= 20 - 7
+    assert np.max(np.abs((samples - dist.mean) @ null)) < 1e-6 * np.sqrt(vals[-1])
+    # ... and have its covariance (entries' sd ~ sqrt(2/n) of the scale)
+    emp = np.cov(samples, rowvar=False)
+    assert np.max(np.abs(emp - dist.cov)) < 6.0 * np.sqrt(2.0 / n) * vals[-1]
+    assert dist.sample_rollouts(3, seed=0).y.shape[0] == 3
+    # a covariance that is not positive semi-definite is named, not a LinAlgError
+    bad = WeightDistribution(10, ridge=0).fit(_demos())
+    bad.cov = bad.cov - 0.1 * vals[-1] * np.eye(20)
+    with pytest.raises(dk.InvalidInputError, match="cov is not positive semi-definite"):
+        bad.sample(2, seed=0)
+
+
+def test_the_sampler_of_a_definite_covariance_is_unchanged(dist):
+    """Cholesky first: the samples of a seed are those of mu + Z L^T, L = cholesky(Sigma)."""
+    z = np.random.default_rng(4).standard_normal((5, dist.mean.size))
+    expected = dist.mean + z @ np.linalg.cholesky(dist.cov).T
+    assert np.array_equal(dist.sample(5, seed=4), expected)
+
+
+def test_via_point_shapes_are_checked_before_any_reshape(dist):
+    tau = dist.dmp.duration
+    with pytest.raises(
+        dk.InvalidInputError, match=r"y must have shape \(1, 2\).*got shape \(1, 3\)"
+    ):
+        dist.condition(t=[0.6 * tau], y=[[1, 2, 3]])
+    with pytest.raises(dk.InvalidInputError, match=r"y must have shape \(2, 2\).*got shape \(4,\)"):
+        dist.condition(t=[0.5 * tau, tau], y=[1, 2, 3, 4])
+    with pytest.raises(dk.InvalidInputError, match=r"yd must have shape \(2, 2\)"):
+        dist.condition(t=[0.5 * tau, tau], y=[[0, 0], [1, 1]], yd=[[1, 2, 3, 4]])
+    # a single via-point as a plain position is accepted and means the same
+    a = dist.condition(t=[0.6 * tau], y=[0.4, 0.5])
+    b = dist.condition(t=[0.6 * tau], y=[[0.4, 0.5]])
+    assert np.array_equal(a.mean, b.mean)
+
+
+def test_trajectory_arguments_and_memory(dist):
+    with pytest.raises(dk.InvalidInputError, match="derivative must be 0"):
+        dist.trajectory(derivative=-1)
+    with pytest.raises(dk.InvalidInputError, match="derivative must be 0"):
+        dist.trajectory(derivative=3)
+    with pytest.raises(dk.InvalidInputError, match="derivative must be 0"):
+        dist.trajectory(derivative=True)
+    t = np.linspace(0, dist.dmp.duration, 40)
+    for k in (0, 1, 2):
+        mean, cov, none = dist.trajectory(t, derivative=k)
+        assert none is None  # the (T D)^2 covariance only when asked for
+        m_full, c_full, full = dist.trajectory(t, derivative=k, full=True)
+        blocks = full.reshape(40, 2, 40, 2)[np.arange(40), :, np.arange(40), :]
+        assert np.array_equal(mean, m_full)
+        assert np.allclose(cov, blocks, rtol=1e-10, atol=1e-12 * np.max(np.abs(blocks)))
+    mean_y, _, _ = dist.trajectory(t)
+    assert np.allclose(dist.trajectory(t, derivative=1)[0], dist.rollout(t=t).yd)
+    assert np.allclose(mean_y, dist.rollout(t=t).y)
+    # 5000 times x 2 dimensions: the full covariance would be 800 MB: a clear error
+    many = np.linspace(0, dist.dmp.duration, 5001)
+    assert dist.trajectory(many)[1].shape == (5001, 2, 2)
+    with pytest.raises(dk.InvalidInputError, match="full=True.*entries"):
+        dist.trajectory(many, full=True)
+
+
+def test_seed_and_hyperparameter_errors_name_the_argument(dist):
+    for seed in ("a", 1.5, -3, True):
+        with pytest.raises(dk.InvalidInputError, match="seed must be"):
+            dist.sample(3, seed=seed)
+    assert np.array_equal(dist.sample(3, seed=np.random.default_rng(7)), dist.sample(3, seed=7))
+    with pytest.raises(dk.InvalidInputError, match="nbasis"):
+        WeightDistribution(10, nbasis=3)
+
+
+def _weights_file():
+    import json
+    from pathlib import Path
+
+    return json.loads((Path(__file__).parent / "data/models/learning_weights.json").read_text())
+
+
+def test_loader_rejects_covariances_that_are_not_symmetric_positive_semidefinite():
+    import dmpkit.modelformat as mf
+
+    assert isinstance(mf.from_dict(_weights_file()), WeightDistribution)
+    data = _weights_file()
+    data["cov"][0][0] = -1.0
+    with pytest.raises(dk.ModelFormatError, match=r"cov .*\[0\]\[0\] = -1.0"):
+        mf.from_dict(data)
+    data = _weights_file()
+    data["cov"][0][1] += 1.0
+    with pytest.raises(dk.ModelFormatError, match=r"cov is not symmetric: entry \[0\]\[1\]"):
+        mf.from_dict(data)
+    data = _weights_file()  # positive diagonal, a negative eigenvalue
+    c = np.array(data["cov"])
+    c[0, 1] = c[1, 0] = 2.0 * np.sqrt(c[0, 0] * c[1, 1])
+    data["cov"] = c.tolist()
+    with pytest.raises(dk.ModelFormatError, match="cov is not positive semi-definite"):
+        mf.from_dict(data)
+    # a singular (ridge=0) covariance is a valid one and round-trips
+    sing = WeightDistribution(10, ridge=0).fit(_demos())
+    back = mf.from_dict(sing.to_dict())
+    assert np.array_equal(back.cov, sing.cov)

@@ -32,10 +32,22 @@ import numpy as np
 from .. import modelformat as mf
 from .._checks import as_array, positive
 from ..errors import InvalidInputError
-from ._files import ModelFile
+from ._files import ModelFile, check_covariances
 from .gmr import _demo_list
 
 __all__ = ["WeightDistribution"]
+
+
+def _rng(seed) -> np.random.Generator:
+    """``numpy.random.default_rng(seed)``; InvalidInputError naming ``seed`` if it is not one."""
+    if isinstance(seed, bool):
+        raise InvalidInputError(f"seed must be None, an integer or a Generator, got {seed!r}")
+    try:
+        return np.random.default_rng(seed)
+    except (TypeError, ValueError) as exc:
+        raise InvalidInputError(
+            f"seed must be None, a non-negative integer or a Generator, got {seed!r} ({exc})"
+        ) from None
 
 
 @mf.register("dmpkit.learning.weight_distribution")
@@ -64,7 +76,13 @@ class WeightDistribution(ModelFile):
     def __init__(self, n_basis: int = 20, *, endpoints: bool = False, ridge=1e-6, **dmp):
         from ..dmp import DMP
 
-        self.template = DMP(n_basis, **dmp)  # validates the hyperparameters
+        try:
+            self.template = DMP(n_basis, **dmp)  # validates the hyperparameters
+        except TypeError as exc:  # an unknown keyword: name it as this class's argument
+            raise InvalidInputError(
+                f"WeightDistribution: {exc} (the keyword arguments after ridge are "
+                f"dmpkit.DMP hyperparameters)"
+            ) from None
         self.endpoints = bool(endpoints)
         if self.endpoints and self.template.formulation != "pastor":
             raise InvalidInputError(
@@ -135,13 +153,48 @@ class WeightDistribution(ModelFile):
 
     # -- sampling --------------------------------------------------------------------------
     def sample(self, n: int, seed=None) -> np.ndarray:
-        """``n`` parameter vectors, one product ``mu + Z L^T`` (``L L^T = Sigma``): (n, P)."""
+        """``n`` parameter vectors, one product ``mu + Z L^T`` with ``L L^T = Sigma``: (n, P).
+
+        ``L`` is the Cholesky factor when ``Sigma`` is positive definite. A positive
+        semi-definite ``Sigma`` (``ridge=0`` with fewer demonstrations than parameters, or a
+        conditioned one) has none; then ``L = U sqrt(max(Lambda, 0))`` from the
+        eigendecomposition ``Sigma = U Lambda U^T`` (eigenvalues above ``-1e-9 max|Sigma|``
+        count as rounding and are set to 0): the samples have covariance ``Sigma`` and stay in
+        its range.
+
+        Parameters
+        ----------
+        n : int
+            Number of samples (at least 1).
+        seed : None, int, numpy.random.Generator or SeedSequence, optional
+            Passed to ``numpy.random.default_rng``.
+
+        Raises
+        ------
+        InvalidInputError
+            For a bad ``n`` or ``seed``, or a covariance with clearly negative eigenvalues.
+        """
         self._require_fitted()
         if isinstance(n, bool) or not isinstance(n, int | np.integer) or n < 1:
             raise InvalidInputError(f"n must be a positive integer, got {n!r}")
-        rng = np.random.default_rng(seed)
-        chol = np.linalg.cholesky(self.cov)
-        return self.mean + rng.standard_normal((int(n), self.mean.shape[0])) @ chol.T
+        rng = _rng(seed)
+        return self.mean + rng.standard_normal((int(n), self.mean.shape[0])) @ self._factor().T
+
+    def _factor(self) -> np.ndarray:
+        """``L`` with ``L L^T = Sigma``: Cholesky, else from the eigendecomposition."""
+        try:
+            return np.linalg.cholesky(self.cov)
+        except np.linalg.LinAlgError:
+            pass
+        sym = 0.5 * (self.cov + self.cov.T)
+        vals, vecs = np.linalg.eigh(sym)
+        size = float(np.max(np.abs(sym)))
+        if vals[0] < -1e-9 * size:
+            raise InvalidInputError(
+                f"cov is not positive semi-definite (smallest eigenvalue {vals[0]!r}): cannot "
+                f"sample from it"
+            )
+        return vecs * np.sqrt(np.clip(vals, 0.0, None))[None, :]
 
     def rollout(self, theta=None, *, duration=None, dt=None, t=None):
         """Roll out parameter vectors ``theta`` (..., P) in one batched DMP rollout.
@@ -202,24 +255,62 @@ class WeightDistribution(ModelFile):
         idx = inverse[back]
         return a[:, idx], b[:, idx]
 
-    def trajectory(self, t=None, *, duration=None, derivative: int = 0):
-        """Mean (T, D) and covariance (T, D, D) of the trajectory at times ``t``.
+    def trajectory(self, t=None, *, duration=None, derivative: int = 0, full: bool = False):
+        """Mean and per-time covariance of the trajectory at times ``t``.
 
-        ``derivative`` 0, 1, 2: positions, velocities, accelerations. Also returns the full
-        covariance (T D, T D) as a third value.
+        ``Y_t ~ N(A_t mu + b_t, A_t Sigma A_t^T)``. The per-time covariances are computed
+        without the full covariance of the whole trajectory, whose ``(T D)^2`` entries grow
+        fast (5000 times in 3-D: 1.8 GB); it is built only with ``full=True``.
+
+        Parameters
+        ----------
+        t : float or array_like, shape (T,), optional
+            Times in seconds within ``[0, duration]`` (default: the DMP's time grid).
+        duration : float, optional
+            Movement time (default: the DMP's).
+        derivative : {0, 1, 2}
+            Positions, velocities or accelerations.
+        full : bool, default False
+            Also compute the full covariance ``A Sigma A^T`` (T D, T D).
+
+        Returns
+        -------
+        mean : ndarray, shape (T, D)
+        cov : ndarray, shape (T, D, D)
+        full_cov : ndarray, shape (T D, T D), or None
+            The full covariance when ``full=True``, else None.
+
+        Raises
+        ------
+        InvalidInputError
+            For a ``derivative`` other than 0, 1, 2, times outside the movement, or
+            ``full=True`` with more than 10^8 entries (800 MB; ask for fewer times).
         """
         self._require_fitted()
+        if isinstance(derivative, bool) or derivative not in (0, 1, 2):
+            raise InvalidInputError(
+                f"derivative must be 0 (positions), 1 (velocities) or 2 (accelerations), got "
+                f"{derivative!r}"
+            )
         tau = self._duration(duration)
         if t is None:
             t = self.dmp.time_grid(tau)
         a, b = self.affine_map(t, tau)
-        a, b = a[derivative], b[derivative]  # (T, D, P), (T, D)
+        a, b = a[int(derivative)], b[int(derivative)]  # (T, D, P), (T, D)
         mean = a @ self.mean + b
-        flat = a.reshape(-1, a.shape[-1])
-        full = flat @ self.cov @ flat.T
         n_t, n_d = b.shape
-        per_time = full.reshape(n_t, n_d, n_t, n_d)[np.arange(n_t), :, np.arange(n_t), :]
-        return mean, per_time, full
+        per_time = np.einsum("tdp,tep->tde", a @ self.cov, a)
+        per_time = 0.5 * (per_time + np.swapaxes(per_time, 1, 2))
+        if not full:
+            return mean, per_time, None
+        if (n_t * n_d) ** 2 > 10**8:
+            raise InvalidInputError(
+                f"full=True: the full covariance of {n_t} times x {n_d} dimensions has "
+                f"{(n_t * n_d) ** 2:.3g} entries ({8e-9 * (n_t * n_d) ** 2:.3g} GB), more than "
+                f"1e8; ask for fewer times t or use the per-time covariance"
+            )
+        flat = a.reshape(-1, a.shape[-1])
+        return mean, per_time, flat @ self.cov @ flat.T
 
     # -- conditioning -----------------------------------------------------------------------
     def condition(self, t, y=None, yd=None, *, duration=None, noise=0.0) -> WeightDistribution:
@@ -230,9 +321,11 @@ class WeightDistribution(ModelFile):
         t : float or array_like, shape (V,)
             Via-point times in seconds, within ``[0, duration]``.
         y : array_like, shape (V, D), optional
-            Positions at those times.
+            Positions at those times (a single via-point may be given as shape (D,), and
+            with ``D = 1`` shape (V,)); any other shape is an InvalidInputError, never
+            reshaped.
         yd : array_like, shape (V, D), optional
-            Velocities at those times.
+            Velocities at those times (same shapes).
         duration : float, optional
             Movement time (default: the DMP's).
         noise : float, default 0
@@ -252,10 +345,14 @@ class WeightDistribution(ModelFile):
         for k, (value, name) in enumerate(((y, "y"), (yd, "yd"))):
             if value is None:
                 continue
-            v = as_array(value, name).reshape(-1, self.n_dims) if np.ndim(value) else None
-            if v is None or v.shape != (times.size, self.n_dims):
+            v = as_array(value, name)
+            shape = (times.size, self.n_dims)
+            if v.ndim == 1 and (v.shape == (self.n_dims,) and times.size == 1 or self.n_dims == 1):
+                v = v.reshape(-1, self.n_dims)  # one via-point, or one value per time in 1-D
+            if v.shape != shape:
                 raise InvalidInputError(
-                    f"{name} must have shape ({times.size}, {self.n_dims}) (one per via-point)"
+                    f"{name} must have shape {shape} (one row of {self.n_dims} per via-point), "
+                    f"got shape {np.shape(value)}"
                 )
             rows.append(a[k].reshape(-1, a.shape[-1]))
             obs.append((v - b[k]).ravel())
@@ -307,7 +404,12 @@ class WeightDistribution(ModelFile):
 
     @classmethod
     def from_dict(cls, data: dict) -> WeightDistribution:
-        """Rebuild from :meth:`to_dict` output (ModelFormatError on a malformed dict)."""
+        """Rebuild from :meth:`to_dict` output (ModelFormatError on a malformed dict).
+
+        ``cov`` must be symmetric (relative tolerance 1e-9) and positive semi-definite (smallest
+        eigenvalue at least -1e-9 times the largest entry; ``ridge=0`` with fewer
+        demonstrations than parameters gives a singular one); a ModelFormatError names it.
+        """
         from ..dmp import DMP
 
         mf.check_envelope(data, cls.model_format)
@@ -321,5 +423,6 @@ class WeightDistribution(ModelFile):
         p = dmp.n_basis * dmp.n_dims + (2 * dmp.n_dims if endpoints else 0)
         out.mean = mf.array(mf.field(data, "mean", "model"), "mean", (p,))
         out.cov = mf.array(mf.field(data, "cov", "model"), "cov", (p, p))
+        check_covariances(out.cov, "cov", definite=False)
         out.dmp, out.n_dims = dmp, dmp.n_dims
         return out
