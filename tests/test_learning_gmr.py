@@ -107,3 +107,94 @@ def test_bad_input_names_it():
         gmr.predict([0.1, np.nan])
     with pytest.raises(dk.InvalidInputError, match="not fitted"):
         GMR(2).predict(0.5)
+
+
+def test_outside_the_fitted_time_the_prediction_is_that_of_the_nearest_end():
+    """s = t / duration is clipped to [0, 1]: no extrapolated local models past the goal."""
+    gmr = GMR(5, random_state=0).fit(_demos())
+    at_end, at_start = gmr.predict([1.0]), gmr.predict([0.0])
+    late = [1.0 + 1e-9, 1.5, 2.0, 5.0, 1e6]
+    mean, cov = gmr.predict(late)
+    assert np.array_equal(mean, np.repeat(at_end[0], 5, axis=0))
+    assert np.array_equal(cov, np.repeat(at_end[1], 5, axis=0))
+    assert np.array_equal(gmr.activations(late), np.repeat(gmr.activations(1.0), 5, axis=0))
+    early, _ = gmr.predict([-0.5, -3.0])
+    assert np.array_equal(early, np.repeat(at_start[0], 2, axis=0))
+    # the same in seconds, and the mean stays near the demonstrations' goals
+    tau = gmr.duration
+    mean_t, _ = gmr.predict_time([tau, 2 * tau, 3 * tau])
+    assert np.array_equal(mean_t, np.repeat(at_end[0], 3, axis=0))
+    goals = np.array([d.y[-1] for d in _demos()])
+    assert np.linalg.norm(mean_t[-1] - goals.mean(axis=0)) < 0.05
+    with pytest.raises(dk.InvalidInputError, match="t must be a number or a 1-D"):
+        gmr.predict_time(np.zeros((2, 2)))
+
+
+def test_time_slices_of_the_initialization_are_never_empty():
+    demos = _demos()
+    # the old code handed NaN means_init to scikit-learn ("Input contains NaN")
+    with pytest.raises(dk.InvalidInputError, match=r"n_components=120 .* n_samples=100"):
+        GMR(120).fit(demos)
+    with pytest.raises(dk.InvalidInputError, match=r"n_components=8 .* n_samples=5"):
+        GMR(8, n_samples=5).fit(demos)
+    # the limit itself is valid: one aligned time per slice
+    gmr = GMR(6, n_samples=6).fit(demos)
+    assert np.all(np.isfinite(gmr.means)) and np.all(np.isfinite(gmr.covariances))
+    # without the time initialization the limit is the number of samples of all demos
+    assert GMR(8, n_samples=5, time_init=False).fit(demos).means.shape == (8, 3)
+
+
+def test_fit_dmp_names_its_own_arguments():
+    gmr = GMR(3).fit(_demos())
+    with pytest.raises(dk.InvalidInputError, match="n_samples must be at least 3"):
+        gmr.fit_dmp(10, n_samples=2)
+    assert gmr.fit_dmp(10, n_samples=3).n_basis == 10
+
+
+def _model_file(name):
+    import json
+    from pathlib import Path
+
+    return json.loads((Path(__file__).parent / "data/models" / name).read_text())
+
+
+@pytest.mark.parametrize(
+    "name, where",
+    [
+        ("learning_gmr.json", ()),
+        ("learning_stiffness.json", ("gmr",)),
+        ("learning_hsmm.json", ("gmr",)),
+    ],
+)
+def test_loader_rejects_covariances_that_are_not_symmetric_positive_definite(name, where):
+    import dmpkit.modelformat as mf
+
+    def edited(change):
+        data = _model_file(name)
+        inner = data
+        for key in where:
+            inner = inner[key]
+        cov = np.array(inner["covariances"])
+        change(cov)
+        inner["covariances"] = cov.tolist()
+        return data
+
+    mf.from_dict(_model_file(name))  # the stored file is valid
+
+    def negative(c):
+        c[0, 1, 1] = -5.0
+
+    with pytest.raises(dk.ModelFormatError, match=r"covariances\[0\] .*\[1\]\[1\] = -5.0"):
+        mf.from_dict(edited(negative))
+
+    def asymmetric(c):
+        c[1, 1, 2] += 0.5 * abs(c[1, 1, 2]) + 1e-3
+
+    with pytest.raises(dk.ModelFormatError, match=r"covariances\[1\] is not symmetric"):
+        mf.from_dict(edited(asymmetric))
+
+    def indefinite(c):  # positive diagonal, correlation 2
+        c[2, 1, 2] = c[2, 2, 1] = 2.0 * np.sqrt(c[2, 1, 1] * c[2, 2, 2])
+
+    with pytest.raises(dk.ModelFormatError, match=r"covariances\[2\] is not positive definite"):
+        mf.from_dict(edited(indefinite))

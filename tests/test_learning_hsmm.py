@@ -74,3 +74,43 @@ def test_forward_variable_is_normalized_and_save_load(hsmm, tmp_path):
         hsmm.step([np.nan, 0.0])
     with pytest.raises(dk.InvalidInputError, match="weighting"):
         reproduce(hsmm, 10, weighting="space")
+
+
+def test_bad_model_input_names_the_argument(hsmm):
+    demos, gmr = hsmm._demos, hsmm.gmr
+    with pytest.raises(dk.InvalidInputError, match=r"demonstrations\[0\] is a ndarray"):
+        HSMM(gmr, [demos[0].y, demos[1].y], DT)
+    three = [dk.Trajectory(d.t, np.c_[d.y, d.y[:, :1]]) for d in demos[:2]]
+    with pytest.raises(dk.InvalidInputError, match=r"demonstrations\[0\] has 3 dimensions"):
+        HSMM(gmr, three, DT)
+    for d_max in (0.5, 0, -2, "10"):
+        with pytest.raises(dk.InvalidInputError, match="d_max"):
+            HSMM(gmr, demos, DT, d_max=d_max)
+    with pytest.raises(dk.InvalidInputError, match="gmr must be a fitted GMR"):
+        HSMM(demos, gmr, DT)
+    with pytest.raises(dk.InvalidInputError, match="min_duration_std"):
+        HSMM(gmr, demos, DT, min_duration_std=-1)
+    # a single Trajectory is one demonstration
+    one = HSMM(gmr, demos[0], DT)
+    assert one.n_states == hsmm.n_states and np.all(one.duration_std >= 1.0)
+    assert HSMM(gmr, demos, DT, d_max=40).d_max == 40
+
+
+def test_bad_reproduction_input_names_the_argument(hsmm):
+    for n_steps in (-5, 0, 2.5, "20"):
+        with pytest.raises(dk.InvalidInputError, match="n_steps"):
+            reproduce(hsmm, n_steps)
+    with pytest.raises(dk.InvalidInputError, match=r"hold must be a tuple"):
+        reproduce(hsmm, 20, hold=(2, 5))
+    with pytest.raises(dk.InvalidInputError, match=r"hold\[2\] \(position\) must have length 2"):
+        reproduce(hsmm, 20, hold=(2, 5, [1, 2, 3]))
+    with pytest.raises(dk.InvalidInputError, match=r"hold\[2\] \(position\) must be one"):
+        reproduce(hsmm, 20, hold=(2, 5, [[1, 2], [3, 4]]))
+    with pytest.raises(dk.InvalidInputError, match=r"hold\[0\]"):
+        reproduce(hsmm, 20, hold=(-1, 5, [0, 0]))
+    with pytest.raises(dk.InvalidInputError, match=r"step_to \(2\) must be at least"):
+        reproduce(hsmm, 20, hold=(5, 2, [0, 0]))
+    with pytest.raises(dk.InvalidInputError, match="hsmm must be an HSMM"):
+        reproduce(hsmm.gmr, 20)
+    x, _ = reproduce(hsmm, 20, hold=(2, 5, (0.5, 0.25)))
+    assert np.array_equal(x[2:5], [[0.5, 0.25]] * 3)

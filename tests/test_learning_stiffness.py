@@ -72,3 +72,39 @@ def test_save_load_and_bad_bounds(tmp_path, profile):
         StiffnessProfile(profile.gmr, 100.0, 10.0)
     with pytest.raises(dk.InvalidInputError, match="k_min"):
         StiffnessProfile(profile.gmr, np.nan, 10.0)
+
+
+def test_at_rest_at_the_goal_the_stiffness_stays_that_of_the_end(profile):
+    """The runner's s = -ln(x) / alpha_x keeps growing after the movement: clipped at 1."""
+    dmp = profile.gmr.fit_dmp(30)
+    run = StiffnessRunner(dmp.runner(), profile)
+    dt, tau = 0.01, dmp.duration
+    k_end = profile.stiffness([1.0])[0]
+    after = []
+    for _ in range(int(round(3 * tau / dt))):
+        state, k, d = run.step(dt)
+        if state.t >= tau:
+            after.append((k, d))
+    assert len(after) > 100
+    for k, d in after:
+        assert np.allclose(k, k_end, rtol=1e-12, atol=0)
+        assert np.allclose(d @ d, 4.0 * k_end)
+    # the same for the profile in seconds and in phase
+    k_t, _ = profile.at_time([tau, 2 * tau, 3 * tau], tau)
+    assert np.allclose(k_t, k_end, rtol=1e-12, atol=0)
+    assert np.allclose(profile.stiffness([1.5, 3.0, 100.0]), k_end, rtol=1e-12, atol=0)
+    assert np.allclose(profile.stiffness([-1.0]), profile.stiffness([0.0]), rtol=1e-12, atol=0)
+
+
+def test_runner_and_profile_arguments_are_checked(profile):
+    dmp = profile.gmr.fit_dmp(30)
+    with pytest.raises(dk.InvalidInputError, match="runner must be a dmpkit Runner"):
+        StiffnessRunner(None, profile)
+    with pytest.raises(dk.InvalidInputError, match="arguments are StiffnessRunner"):
+        StiffnessRunner(profile, dmp.runner())
+    with pytest.raises(dk.InvalidInputError, match="profile must be a StiffnessProfile"):
+        StiffnessRunner(dmp.runner(), profile.gmr)
+    with pytest.raises(dk.InvalidInputError, match="gmr must be a fitted GMR"):
+        StiffnessProfile(None, K_MIN, K_MAX)
+    with pytest.raises(dk.InvalidInputError, match="t must be a number or a 1-D array"):
+        profile.at_time(np.zeros((2, 2)))

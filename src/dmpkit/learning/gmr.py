@@ -18,6 +18,12 @@ the conditional density of ``y`` given ``s``::
     E[y | s]    = sum_i h_i(s) mu_i(s)
     Cov[y | s]  = sum_i h_i(s) (Sigma_i^y|s + mu_i(s) mu_i(s)^T) - E[y|s] E[y|s]^T
 
+Outside the fitted time range the normalized time is clipped, ``s -> min(max(s, 0), 1)``: a
+robot held at its goal after the movement (``t > duration``) keeps the mean, covariance and
+stiffness of the end of the movement (the Gaussians' linear models are not extrapolated, and
+the widest time Gaussian does not take over). This is the ``min(t / tau, 1)`` of the time
+weighting of :mod:`~dmpkit.learning.hsmm`.
+
 ``E[y | s]`` is the attractor path ``mu_hat(t) = sum_i h_i(t) [mu_1,i t + mu_0,i]`` of the
 "DMP with GMR learning scheme" of seed 004 (Calinon, IIT); :meth:`GMR.fit_dmp` fits a plain
 :class:`dmpkit.DMP` to it while the mixture keeps the covariance.
@@ -31,7 +37,7 @@ from .. import modelformat as mf
 from .._checks import as_array, count, positive
 from ..errors import InvalidInputError
 from ..trajectory import Trajectory, as_trajectory_list
-from ._files import ModelFile
+from ._files import ModelFile, check_covariances
 
 __all__ = ["GMR", "align_in_phase"]
 
@@ -103,7 +109,13 @@ class GMR(ModelFile):
         dimension (scikit-learn's ``reg_covar`` on standardized data).
     time_init : bool, default True
         Initialize the means by splitting the normalized time into ``K`` equal intervals
-        (as Calinon et al. do), else scikit-learn's k-means.
+        (as Calinon et al. do), else scikit-learn's k-means. Every interval must hold one of
+        the ``n_samples`` aligned times, so ``time_init`` needs ``n_components <= n_samples``.
+
+    Raises
+    ------
+    InvalidInputError
+        If ``time_init`` and ``n_components > n_samples`` (an empty time slice has no mean).
 
     Attributes (after :meth:`fit`)
     ------------------------------
@@ -131,6 +143,13 @@ class GMR(ModelFile):
         self.random_state = int(random_state)
         self.reg_covar = positive(reg_covar, "reg_covar")
         self.time_init = bool(time_init)
+        if self.time_init and self.n_components > self.n_samples:
+            raise InvalidInputError(
+                f"n_components={self.n_components} is more than n_samples={self.n_samples}: "
+                f"time_init splits the {self.n_samples} aligned times into n_components equal "
+                f"slices and each needs a sample; use n_components <= {self.n_samples}, a larger "
+                f"n_samples, or time_init=False"
+            )
         self.priors = self.means = self.covariances = None
 
     # -- fitting ---------------------------------------------------------------------------
@@ -168,6 +187,11 @@ class GMR(ModelFile):
         if self.time_init:
             edges = np.linspace(0.0, 1.0, k + 1)
             labels = np.minimum(np.searchsorted(edges, data[:, 0], side="right") - 1, k - 1)
+            empty = np.setdiff1d(np.arange(k), labels)
+            if empty.size:  # cannot happen for k <= n_samples (checked in __init__)
+                raise InvalidInputError(
+                    f"n_components={k}: the time slices {empty.tolist()} hold no sample"
+                )
             kwargs["means_init"] = np.array([z[labels == i].mean(axis=0) for i in range(k)])
             kwargs["init_params"] = "k-means++"  # only seeds the first responsibilities
         gmm = GaussianMixture(
@@ -200,15 +224,20 @@ class GMR(ModelFile):
             raise InvalidInputError("this GMR is not fitted yet: call fit(demonstrations) first")
 
     # -- regression ------------------------------------------------------------------------
-    def _phase(self, phase, name="phase") -> np.ndarray:
+    def _phase(self, phase, name="phase", scale=1.0) -> np.ndarray:
+        """Normalized times (Q,), clipped to the fitted range [0, 1]."""
         self._require_fitted()
         s = as_array(phase, name)
         if s.ndim > 1:
             raise InvalidInputError(f"{name} must be a number or a 1-D array, got shape {s.shape}")
-        return np.atleast_1d(s)
+        return np.clip(np.atleast_1d(s) / scale, 0.0, 1.0)
 
     def activations(self, phase) -> np.ndarray:
-        """``h_i(s)``, the responsibilities of the components for the input: (Q, K)."""
+        """``h_i(s)``, the responsibilities of the components for the input: (Q, K).
+
+        ``phase`` outside [0, 1] is clipped to it (the weights at the start or the end of the
+        movement, see the module's docstring).
+        """
         s = self._phase(phase)
         logp = np.log(self.priors)[None, :] + _log_gauss_1d(
             s, self.means[:, 0], self.covariances[:, 0, 0]
@@ -243,7 +272,10 @@ class GMR(ModelFile):
         Parameters
         ----------
         phase : float or array_like, shape (Q,)
-            Normalized time ``s = t / duration`` (usually in [0, 1]).
+            Normalized time ``s = t / duration``. Values outside the fitted range [0, 1] are
+            clipped to it: before the start the model's start, after the end its end (a robot
+            at rest at the goal keeps the end's mean and covariance; the local linear models
+            are never extrapolated).
         return_cov : bool, default True
 
         Returns
@@ -265,10 +297,15 @@ class GMR(ModelFile):
         return mean, cov
 
     def predict_time(self, t, duration: float | None = None, return_cov: bool = True):
-        """:meth:`predict` at times ``t`` in seconds of a movement lasting ``duration``."""
+        """:meth:`predict` at times ``t`` (number or 1-D) in seconds of a movement lasting
+        ``duration`` (default: the demonstrations' mean duration).
+
+        ``s = t / duration`` is clipped to [0, 1] as in :meth:`predict`: for ``t > duration``
+        the prediction at the end of the movement.
+        """
         self._require_fitted()
         tau = self.duration if duration is None else positive(duration, "duration")
-        return self.predict(as_array(t, "t") / tau, return_cov=return_cov)
+        return self.predict(self._phase(t, "t", tau), return_cov=return_cov)
 
     # -- the DMP -------------------------------------------------------------------------
     def fit_dmp(self, n_basis: int = 50, *, duration: float | None = None, n_samples=None, **dmp):
@@ -276,12 +313,21 @@ class GMR(ModelFile):
 
         The covariance stays with this mixture (:meth:`predict`, and
         :class:`~dmpkit.learning.StiffnessProfile`). Extra keyword arguments go to ``DMP``.
+
+        Parameters
+        ----------
+        n_basis : int, default 50
+        duration : float, optional
+            Duration of the fitted path (default: the demonstrations' mean duration).
+        n_samples : int, optional
+            Samples of the GMR mean the DMP is fitted to (at least 3; default
+            ``4 * self.n_samples``).
         """
         from ..dmp import DMP
 
         self._require_fitted()
         tau = self.duration if duration is None else positive(duration, "duration")
-        n = 4 * self.n_samples if n_samples is None else count(n_samples, "n_samples", minimum=2)
+        n = 4 * self.n_samples if n_samples is None else count(n_samples, "n_samples", minimum=3)
         s = np.linspace(0.0, 1.0, n)
         mean = self.predict(s, return_cov=False)
         return DMP(n_basis, **dmp).fit(Trajectory(s * tau, mean))
@@ -311,7 +357,12 @@ class GMR(ModelFile):
 
     @classmethod
     def from_dict(cls, data: dict) -> GMR:
-        """Rebuild from :meth:`to_dict` output (ModelFormatError on a malformed dict)."""
+        """Rebuild from :meth:`to_dict` output (ModelFormatError on a malformed dict).
+
+        Every covariance must be symmetric (relative tolerance 1e-9) and positive definite
+        (the regression divides by the time variance and the stiffness and HSMM invert the
+        spatial blocks); a ModelFormatError names the entry otherwise.
+        """
         mf.check_envelope(data, cls.model_format)
         n_dims = mf.count(mf.field(data, "n_dims", "model"), "n_dims", 10**6)
         hyper = mf.field(data, "hyperparameters", "model")
@@ -341,6 +392,7 @@ class GMR(ModelFile):
         )
         if np.any(model.priors <= 0) or np.any(model.covariances[:, 0, 0] <= 0):
             raise mf.ModelFormatError("priors and time variances must be positive")
+        check_covariances(model.covariances, "covariances", definite=True)
         model.duration = mf.number(mf.field(data, "duration", "model"), "duration", "time")
         model.n_demonstrations = mf.count(
             mf.field(data, "n_demonstrations", "model"), "n_demonstrations", 10**9

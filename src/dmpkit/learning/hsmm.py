@@ -26,10 +26,10 @@ import math
 import numpy as np
 
 from .. import modelformat as mf
-from .._checks import as_array, as_vector, positive
+from .._checks import as_vector, count, positive
 from ..errors import InvalidInputError
 from ._files import ModelFile
-from .gmr import align_in_phase
+from .gmr import GMR, _demo_list, align_in_phase
 
 __all__ = ["HSMM", "reproduce"]
 
@@ -49,12 +49,22 @@ class HSMM(ModelFile):
     ----------
     gmr : GMR
         Fitted mixture; its components, ordered by their mean time, are the states.
-    demonstrations : sequence of Trajectory
-        The demonstrations (for the state durations).
+    demonstrations : Trajectory or sequence of Trajectory
+        The demonstrations (for the state durations), with the GMR's number of dimensions;
+        a single Trajectory is one demonstration (the duration spread is then the floor
+        ``min_duration_std``).
     dt : float
         Step of the forward variable (the control period), seconds.
     d_max : int, optional
-        Longest duration considered, in steps (default: 3 x the longest mean duration).
+        Longest duration considered, in steps, an integer of at least 1 (default: 3 x the
+        longest mean duration).
+
+    Raises
+    ------
+    InvalidInputError
+        If ``gmr`` is not a fitted GMR, ``demonstrations`` are not Trajectories of its
+        dimension, or ``dt``, ``d_max``, ``min_duration_std``, ``observation_weight`` are
+        invalid; each naming the argument.
     min_duration_std : float, default 0.1
         Lower bound of ``sigma_i^D`` relative to ``mu_i^D`` (few demonstrations).
     observation_weight : float, default 1
@@ -75,10 +85,21 @@ class HSMM(ModelFile):
         min_duration_std=0.1,
         observation_weight=1.0,
     ):
+        if not isinstance(gmr, GMR):
+            raise InvalidInputError(f"gmr must be a fitted GMR, got {type(gmr).__name__}")
         gmr._require_fitted()
+        demonstrations = _demo_list(demonstrations)
+        for j, d in enumerate(demonstrations):
+            if d.n_dims != gmr.n_dims:
+                raise InvalidInputError(
+                    f"demonstrations[{j}] has {d.n_dims} dimensions, the GMR {gmr.n_dims}"
+                )
         self.gmr = gmr
         self.dt = positive(dt, "dt")
         self.observation_weight = positive(observation_weight, "observation_weight")
+        if d_max is not None:
+            d_max = count(d_max, "d_max", minimum=1)
+        min_duration_std = positive(min_duration_std, "min_duration_std")
         order = np.argsort(gmr.means[:, 0])
         self.means = gmr.means[order, 1:]  # (K, D)
         #: attractor points: the states' spatial means, the last one replaced by the mean goal
@@ -95,10 +116,10 @@ class HSMM(ModelFile):
         steps = share[None, :] * taus[:, None] / self.dt  # (J, K)
         self.duration_mean = np.maximum(steps.mean(axis=0), 1.0)
         spread = steps.std(axis=0, ddof=1) if len(taus) > 1 else np.zeros(k)
-        floor = positive(min_duration_std, "min_duration_std") * self.duration_mean
+        floor = min_duration_std * self.duration_mean
         self.duration_std = np.maximum(np.maximum(spread, floor), 1.0)
         top = int(math.ceil(3 * self.duration_mean.max()))
-        self.d_max = top if d_max is None else int(positive(d_max, "d_max"))
+        self.d_max = top if d_max is None else d_max
         self._build()
 
     def _build(self):
@@ -225,14 +246,16 @@ def reproduce(
     ----------
     hsmm : HSMM
     n_steps : int
+        Number of steps of ``hsmm.dt`` (at least 1).
     weighting : {"hsmm", "time"}
         ``h_i`` from the online forward variable fed with the positions, or from the GMR's
         time activations ``h_i(t / tau)``.
     kp, kv : float
         Gains (``kv`` default: critical ``2 sqrt(kp)``).
     hold : tuple (step_from, step_to, position), optional
-        A spatial perturbation: the position is held at ``position`` (velocity 0) for these
-        steps (a user holding the robot).
+        A spatial perturbation: the position is held at ``position`` (velocity 0) for the
+        steps ``step_from <= n < step_to`` (a user holding the robot); integers with
+        ``0 <= step_from <= step_to``, ``position`` of length D.
     start : array_like, optional
         Start position (default: the first state's mean).
 
@@ -240,19 +263,30 @@ def reproduce(
     -------
     x : ndarray, shape (n_steps + 1, D)
     h : ndarray, shape (n_steps + 1, K)
+
+    Raises
+    ------
+    InvalidInputError
+        Naming the argument: ``hsmm`` not an HSMM, ``n_steps`` not a positive integer, a
+        malformed ``hold`` or ``start``, bad gains or ``weighting``.
     """
+    if not isinstance(hsmm, HSMM):
+        raise InvalidInputError(f"hsmm must be an HSMM, got {type(hsmm).__name__}")
+    n_steps = count(n_steps, "n_steps", minimum=1)
+    n_dims = hsmm.means.shape[1]
+    if hold is not None:
+        hold = _hold(hold, n_dims)
     if weighting not in ("hsmm", "time"):
         raise InvalidInputError(f"weighting must be 'hsmm' or 'time', got {weighting!r}")
     kp = positive(kp, "kp")
     kv = 2.0 * math.sqrt(kp) if kv is None else positive(kv, "kv")
-    n_dims = hsmm.means.shape[1]
     x = hsmm.means[0].copy() if start is None else as_vector(start, "start", n_dims).copy()
     v = np.zeros(n_dims)
     order = np.argsort(hsmm.gmr.means[:, 0])
     tau = hsmm.gmr.duration
     hsmm.reset()
     xs, hs = [x.copy()], [hsmm.h.copy()]
-    for n in range(1, int(n_steps) + 1):
+    for n in range(1, n_steps + 1):
         if weighting == "hsmm":
             h = hsmm.step(x)
         else:
@@ -261,8 +295,27 @@ def reproduce(
         v = v + hsmm.dt * acc
         x = x + hsmm.dt * v
         if hold is not None and hold[0] <= n < hold[1]:
-            x = as_array(hold[2], "hold position").copy()
+            x = hold[2].copy()
             v = np.zeros(n_dims)
         xs.append(x.copy())
         hs.append(h.copy())
     return np.array(xs), np.array(hs)
+
+
+def _hold(hold, n_dims: int):
+    """``hold`` checked: (step_from, step_to, position (D,))."""
+    if isinstance(hold, str | bytes) or not hasattr(hold, "__len__") or len(hold) != 3:
+        raise InvalidInputError(
+            f"hold must be a tuple (step_from, step_to, position), got {hold!r}"
+        )
+    first = count(hold[0], "hold[0] (step_from)", minimum=0)
+    last = count(hold[1], "hold[1] (step_to)", minimum=0)
+    if last < first:
+        raise InvalidInputError(f"hold: step_to ({last}) must be at least step_from ({first})")
+    position = as_vector(hold[2], "hold[2] (position)", n_dims)
+    if position.ndim != 1:
+        raise InvalidInputError(
+            f"hold[2] (position) must be one position of length {n_dims}, got shape "
+            f"{position.shape}"
+        )
+    return first, last, position

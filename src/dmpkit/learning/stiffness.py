@@ -9,6 +9,8 @@ spatial covariance, with the eigenvalues clipped::
     K(t) = sum_i h_i(t) K_i                    (h_i the GMR activations, full matrices)
 
 so the robot is stiff where the demonstrations agree and compliant where they differ.
+The normalized time is clipped to the fitted range [0, 1] (as the GMR does): after the
+movement, at rest at the goal, ``K`` stays what it was at its end, ``K(min(s, 1))``.
 ``Sigma_i`` is the component's spatial covariance at a fixed time (the Schur complement
 ``Sigma_i^yy - Sigma_i^ys Sigma_i^sy / Sigma_i^ss``), which leaves out the spread caused by the
 motion along the path during the component's time span. A convex combination of matrices
@@ -26,7 +28,7 @@ import math
 import numpy as np
 
 from .. import modelformat as mf
-from .._checks import as_array, positive
+from .._checks import positive
 from ..errors import InvalidInputError
 from ._files import ModelFile
 
@@ -57,6 +59,10 @@ class StiffnessProfile(ModelFile):
     """
 
     def __init__(self, gmr, k_min: float, k_max: float, *, scale=1.0, damping_ratio=1.0):
+        from .gmr import GMR
+
+        if not isinstance(gmr, GMR):
+            raise InvalidInputError(f"gmr must be a fitted GMR, got {type(gmr).__name__}")
         gmr._require_fitted()
         self.gmr = gmr
         self.k_min = positive(k_min, "k_min")
@@ -76,7 +82,11 @@ class StiffnessProfile(ModelFile):
         return self.gmr.duration
 
     def stiffness(self, phase) -> np.ndarray:
-        """``K(s) = sum_i h_i(s) K_i`` at normalized times ``phase`` (Q,): (Q, D, D)."""
+        """``K(s) = sum_i h_i(s) K_i`` at normalized times ``phase`` (Q,): (Q, D, D).
+
+        ``phase`` is clipped to [0, 1] (:meth:`GMR.activations`): past the end of the
+        movement the stiffness of its end, so a robot held at the goal does not go soft.
+        """
         h = self.gmr.activations(phase)
         return np.einsum("qk,kde->qde", h, self.components)
 
@@ -90,9 +100,11 @@ class StiffnessProfile(ModelFile):
         return k, self.damping(k)
 
     def at_time(self, t, duration: float | None = None):
-        """``(K, D)`` at times ``t`` in seconds of a movement lasting ``duration``."""
+        """``(K, D)`` at times ``t`` (number or 1-D array) in seconds of a movement lasting
+        ``duration`` (default: the demonstrations' mean); ``t / duration`` is clipped to
+        [0, 1]."""
         tau = self.duration if duration is None else positive(duration, "duration")
-        return self.gains(as_array(t, "t") / tau)
+        return self.gains(self.gmr._phase(t, "t", tau))
 
     @property
     def n_dims(self) -> int:
@@ -146,11 +158,36 @@ class StiffnessRunner:
     """Wrap a :class:`dmpkit.Runner`: each step returns ``(state, K, D)``.
 
     The normalized time of the profile is taken from the runner's phase,
-    ``s = -ln(x) / alpha_x``, so phase stopping (a perturbation slowing the phase) also holds
-    the stiffness where the movement is.
+    ``s = min(-ln(x) / alpha_x, 1)``, so phase stopping (a perturbation slowing the phase) also
+    holds the stiffness where the movement is, and after the movement (``x`` keeps decaying,
+    ``-ln(x) / alpha_x`` grows past 1) the stiffness stays that of its end.
+
+    Parameters
+    ----------
+    runner : dmpkit.Runner
+        A runner of a DMP with the profile's number of dimensions.
+    profile : StiffnessProfile
+
+    Raises
+    ------
+    InvalidInputError
+        If ``runner`` is not a Runner (e.g. the arguments swapped), ``profile`` is not a
+        StiffnessProfile, or their dimensions differ.
     """
 
     def __init__(self, runner, profile: StiffnessProfile):
+        if isinstance(runner, StiffnessProfile):
+            raise InvalidInputError(
+                "runner is a StiffnessProfile: the arguments are StiffnessRunner(runner, profile)"
+            )
+        if not isinstance(profile, StiffnessProfile):
+            raise InvalidInputError(
+                f"profile must be a StiffnessProfile, got {type(profile).__name__}"
+            )
+        if not all(hasattr(runner, a) for a in ("step", "state", "dmp")):
+            raise InvalidInputError(
+                f"runner must be a dmpkit Runner (dmp.runner()), got {type(runner).__name__}"
+            )
         if profile.gmr.n_dims != runner.state.y.shape[0]:
             raise InvalidInputError(
                 f"profile has {profile.gmr.n_dims} dimensions, the runner {runner.state.y.shape[0]}"
@@ -160,7 +197,7 @@ class StiffnessRunner:
         self._alpha_x = runner.dmp.alpha_phase
 
     def _gains(self, state):
-        s = -math.log(max(state.phase, 1e-300)) / self._alpha_x
+        s = min(-math.log(max(state.phase, 1e-300)) / self._alpha_x, 1.0)
         k, d = self.profile.gains(np.array([s]))
         return k[0], d[0]
 
