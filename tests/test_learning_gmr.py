@@ -4,6 +4,8 @@ import pytest
 import dmpkit as dk
 
 pytest.importorskip("sklearn", reason="needs the learning extra (scikit-learn)")
+from hypothesis import given, settings  # noqa: E402
+from hypothesis import strategies as st  # noqa: E402
 from scipy.stats import spearmanr  # noqa: E402
 
 from dmpkit.learning import GMR, align_in_phase  # noqa: E402
@@ -198,3 +200,19 @@ def test_loader_rejects_covariances_that_are_not_symmetric_positive_definite(nam
 
     with pytest.raises(dk.ModelFormatError, match=r"covariances\[2\] is not positive definite"):
         mf.from_dict(edited(indefinite))
+
+
+_CLIP_GMR = None
+
+
+@settings(max_examples=40, deadline=None)
+@given(s=st.floats(-1e6, 1e6, allow_nan=False))
+def test_any_phase_predicts_as_its_clip_to_the_fitted_range(s):
+    global _CLIP_GMR
+    if _CLIP_GMR is None:
+        _CLIP_GMR = GMR(4, random_state=1).fit(_demos())
+    gmr = _CLIP_GMR
+    mean, cov = gmr.predict([s])
+    ref_mean, ref_cov = gmr.predict([min(max(s, 0.0), 1.0)])
+    assert np.array_equal(mean, ref_mean) and np.array_equal(cov, ref_cov)
+    assert np.all(np.linalg.eigvalsh(cov) > 0)

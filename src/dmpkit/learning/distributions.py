@@ -23,6 +23,10 @@ observation noise ``R``, default 0 = pass exactly) is closed form (Gaussian cond
 
     mu'    = mu + Sigma H^T (H Sigma H^T + R)^-1 (o - H mu - c)
     Sigma' = Sigma - Sigma H^T (H Sigma H^T + R)^-1 H Sigma
+
+Sampling is ``mu + Z L^T`` with ``L L^T = Sigma``: the Cholesky factor, or for a positive
+semi-definite ``Sigma`` (``ridge=0`` with fewer demonstrations than parameters) the factor
+``U sqrt(Lambda)`` of its eigendecomposition.
 """
 
 from __future__ import annotations
