@@ -112,5 +112,10 @@ def test_bad_reproduction_input_names_the_argument(hsmm):
         reproduce(hsmm, 20, hold=(5, 2, [0, 0]))
     with pytest.raises(dk.InvalidInputError, match="hsmm must be an HSMM"):
         reproduce(hsmm.gmr, 20)
+    with pytest.raises(dk.InvalidInputError, match="start must be one position"):
+        reproduce(hsmm, 20, start=[[0, 0], [1, 1]])
+    with pytest.raises(dk.InvalidInputError, match="x must be one position"):
+        hsmm.step(np.zeros((3, 2)))
+    hsmm.reset()
     x, _ = reproduce(hsmm, 20, hold=(2, 5, (0.5, 0.25)))
     assert np.array_equal(x[2:5], [[0.5, 0.25]] * 3)

@@ -159,7 +159,7 @@ class HSMM(ModelFile):
             logb = np.zeros(self.n_states)
         else:
             logb = self.observation_weight * self.log_observation(
-                as_vector(x, "x", self.means.shape[1])
+                _position(x, "x", self.means.shape[1])
             )
         self._n += 1
         cum = self._cum[-1] + logb
@@ -280,7 +280,7 @@ def reproduce(
         raise InvalidInputError(f"weighting must be 'hsmm' or 'time', got {weighting!r}")
     kp = positive(kp, "kp")
     kv = 2.0 * math.sqrt(kp) if kv is None else positive(kv, "kv")
-    x = hsmm.means[0].copy() if start is None else as_vector(start, "start", n_dims).copy()
+    x = hsmm.means[0].copy() if start is None else _position(start, "start", n_dims).copy()
     v = np.zeros(n_dims)
     order = np.argsort(hsmm.gmr.means[:, 0])
     tau = hsmm.gmr.duration
@@ -312,10 +312,14 @@ def _hold(hold, n_dims: int):
     last = count(hold[1], "hold[1] (step_to)", minimum=0)
     if last < first:
         raise InvalidInputError(f"hold: step_to ({last}) must be at least step_from ({first})")
-    position = as_vector(hold[2], "hold[2] (position)", n_dims)
+    return first, last, _position(hold[2], "hold[2] (position)", n_dims)
+
+
+def _position(value, name: str, n_dims: int):
+    """One position (D,) (a number when D = 1)."""
+    position = as_vector(value, name, n_dims)
     if position.ndim != 1:
         raise InvalidInputError(
-            f"hold[2] (position) must be one position of length {n_dims}, got shape "
-            f"{position.shape}"
+            f"{name} must be one position of length {n_dims}, got shape {position.shape}"
         )
-    return first, last, position
+    return position
