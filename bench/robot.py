@@ -42,19 +42,20 @@ def _median(fn, repeat=7, number=None, budget=0.3):
     return min(rounds)
 
 
+def _round(prepare, n_steps):
+    """Seconds per call of ``n_steps`` calls of the step ``prepare()`` returns (a fresh one)."""
+    step = prepare()
+    t0 = time.process_time()
+    for _ in range(n_steps):
+        step()
+    return (time.process_time() - t0) / n_steps
+
+
 def _per_step(prepare, n_steps, repeat=5):
     """Fastest seconds per call of the step ``prepare()`` returns, a fresh one per round
     (``prepare`` warms its runner up: the steps timed are steps 3..N)."""
-
-    def once():
-        step = prepare()
-        t0 = time.process_time()
-        for _ in range(n_steps):
-            step()
-        return (time.process_time() - t0) / n_steps
-
-    once()
-    return min(once() for _ in range(repeat))
+    _round(prepare, n_steps)
+    return min(_round(prepare, n_steps) for _ in range(repeat))
 
 
 def pose_dmp(arm):
@@ -122,10 +123,66 @@ def _replaced_parts(arm):
     return fk, Replaced(arm)
 
 
+def _previous_lapack_wdls(arm):
+    """The WDLS solve of the previous tick (before the float kernel; default options only):
+    the weights in plain floats, ``np.dot`` for ``A``, one ``dposv`` for the factor and the
+    undamped solve, ``dtrtri`` for the bound ``lambda_min >= 1 / tr(A^-1)``."""
+    import math
+    from operator import gt, lt, mul
+
+    from scipy.linalg.lapack import dposv, dtrtri
+
+    from dmpkit.robot.ik import WDLS
+
+    class Previous(WDLS):
+        def velocity(self, q, xdot, jac, *, dt=None, rotation=None):
+            ql = q.tolist()
+            winv = []
+            put = winv.append
+            for qi, vi, (mi, hh, tt, ff) in zip(ql, self._qdl, self._jl, strict=True):
+                u = qi - mi
+                if (u > 0.0 and vi > 0.0) or (u < 0.0 and vi < 0.0):
+                    d = hh - u * u
+                    if d < ff:
+                        d = ff
+                    d2 = d * d
+                    put(d2 / (d2 + tt * (u if u > 0.0 else -u)))
+                else:
+                    put(1.0)
+            jw = jac * np.array(winv)
+            a = np.dot(jw, jac.T)
+            chol, sol, info = dposv(a, xdot, lower=1)
+            inv_l, info = dtrtri(chol, lower=1)
+            r = inv_l.ravel("K")
+            eps2 = self.epsilon * self.epsilon
+            if not float(r @ r) * eps2 <= 0.999:
+                sol = self._damped_solve(a, np.asarray(xdot, dtype=float))
+            qd = np.dot(sol, jw)
+            qdl = qd.tolist()
+            if not math.isfinite(sum(qdl)):
+                raise ValueError("NaN")
+            ratio = max(map(abs, map(mul, qdl, self._ivl)))
+            if ratio > 1.0:
+                qd = qd / ratio
+                qdl = qd.tolist()
+            qn = [a + b * dt for a, b in zip(ql, qdl, strict=True)]
+            if any(map(lt, qn, self._lo_ml)) or any(map(gt, qn, self._hi_ml)):
+                q_safe = np.minimum(np.maximum(np.array(qn), self._lo_m), self._hi_m)
+                qd = (q_safe - q) / dt
+                self.q_next = q_safe
+            else:
+                self.q_next = np.array(qn)
+            self._qdl = qd.tolist()
+            return qd
+
+    return Previous(arm)
+
+
 def measure() -> dict:
     from dmpkit.robot import models
     from dmpkit.robot.execute import KinematicRobot, execute
-    from dmpkit.robot.ik import WDLS, _quaternion_error
+    from dmpkit.robot.ik import WDLS
+    from dmpkit.spaces import quat_log_of_product as _quaternion_error
 
     arm = models.panda()
     dmp, demo = pose_dmp(arm)
@@ -163,6 +220,20 @@ def measure() -> dict:
     xdot = [0.1, -0.05, 0.02, 0.1, 0.2, -0.1]
     ik._qd_prev = np.array([0.1, -0.2, 0.3, -0.1, 0.2, -0.3, 0.1])  # weights in play
     res["WDLS velocity (7 x 6)"] = _median(lambda: ik.velocity(q, xdot, jac, dt=DT))
+    prev_ik = _previous_lapack_wdls(arm)
+    prev_ik._qd_prev = ik._qd_prev
+    res["previous WDLS velocity (LAPACK dposv + dtrtri bound)"] = _median(
+        lambda: prev_ik.velocity(q, xdot, jac, dt=DT)
+    )
+    q_str = arm.home.copy()
+    q_str[3] = -0.0698  # elbow straight: sigma_min 0.057, below a threshold of 0.1: damped
+    _, jac_str = arm.tip_state(q_str)
+    ik_str = WDLS(arm, threshold=0.1)
+    ik_str.velocity(q_str, xdot, jac_str, dt=DT)
+    assert ik_str.damping_used > 0.0
+    res["WDLS velocity near a singularity (damped: exact sigma_min)"] = _median(
+        lambda: ik_str.velocity(q_str, xdot, jac_str, dt=DT)
+    )
     target = arm.forward(q + 0.01)
     tq = target[3:].tolist()
     res["pose error (quaternion log)"] = _median(lambda: _quaternion_error(tq, xl[3:]))
@@ -174,8 +245,9 @@ def measure() -> dict:
         lambda: old_ik.velocity(q, xdot_a, jac, dt=DT)
     )
 
-    def bare_tick(feedback, with_runner=True):
+    def bare_tick(feedback, with_runner=True, solver=ik, rounds=False):
         """execute()'s tick without its log: measure, FK + J, DMP step, error, IK, command."""
+        ik = solver
 
         def prepare():
             r = dmp.runner()
@@ -208,9 +280,14 @@ def measure() -> dict:
 
             return tick
 
+        if rounds:
+            return prepare
         return _per_step(prepare, n_ticks)
 
     res["IK side of a tick (no runner step)"] = bare_tick(False, with_runner=False)
+    res["IK side of a tick, previous LAPACK solve"] = bare_tick(
+        False, with_runner=False, solver=prev_ik
+    )
     res["control tick (no feedback)"] = bare_tick(False)
     res["control tick (measured pose fed back)"] = bare_tick(True)
 
@@ -240,6 +317,25 @@ def measure() -> dict:
     urdf = models.data_path(models.PANDA_URDF).read_text()
     chain = MPKinematics(urdf).create_chain(arm.joint_names, "panda_link0", "panda_hand")
     res["mp forward"] = _median(lambda: chain.forward(q))
+    # the issue's ratio, robust to the load: the tick, the IK side and mp's forward kinematics
+    # timed in alternating rounds of this process, the fastest round of each
+    fed_tick = bare_tick(True, rounds=True)
+    ik_tick = bare_tick(False, with_runner=False, rounds=True)
+
+    def mp_round(number=400):
+        t0 = time.process_time()
+        for _ in range(number):
+            chain.forward(q)
+        return (time.process_time() - t0) / number
+
+    t_tick, t_ik, t_mp = [], [], []
+    for _ in range(5):
+        t_tick.append(_round(fed_tick, n_ticks))
+        t_mp.append(mp_round())
+        t_ik.append(_round(ik_tick, n_ticks))
+    res["tick / mp forward (alternating rounds)"] = min(t_tick) / min(t_mp)
+    res["IK side / mp forward (alternating rounds)"] = min(t_ik) / min(t_mp)
+    res["mp forward (alternating rounds)"] = min(t_mp)
     res["ours forward (pose)"] = _median(lambda: arm.forward(q))
     rng = np.random.default_rng(0)
     targets = [arm.random_configuration(rng) for _ in range(5)]
@@ -299,7 +395,7 @@ def run() -> list[str]:
         "|---|---|---|",
     ]
     for key, v in res.items():
-        if key.startswith(("mp ", "ours ")) or key == "movement_primitives":
+        if key.startswith(("mp ", "ours ", "tick /", "IK side /")) or key == "movement_primitives":
             continue
         lines.append(f"| {key} | {_us(v)} | {v / unit:.2f}x |")
     fed = res["control tick (measured pose fed back)"]
@@ -311,7 +407,10 @@ def run() -> list[str]:
         f" and the IK side (measure, FK + Jacobian, error, WDLS, command) {_us(ik_side)}. "
         f"New / replaced in this run: FK + Jacobian + quaternion "
         f"{res['FK + Jacobian (tip_state: pose and J)'] / res['replaced FK + Jacobian + quaternion (before the rewrite)']:.2f}x, "
-        f"WDLS {res['WDLS velocity (7 x 6)'] / res['replaced WDLS velocity (before the rewrite)']:.2f}x.",
+        f"WDLS {res['WDLS velocity (7 x 6)'] / res['replaced WDLS velocity (before the rewrite)']:.2f}x; "
+        f"float kernel / previous LAPACK solve: WDLS "
+        f"{res['WDLS velocity (7 x 6)'] / res['previous WDLS velocity (LAPACK dposv + dtrtri bound)']:.2f}x, "
+        f"IK side of a tick {ik_side / res['IK side of a tick, previous LAPACK solve']:.2f}x.",
     ]
     lines += [
         "",
@@ -337,6 +436,17 @@ def run() -> list[str]:
             f"{_us(res['control tick (measured pose fed back)'])} | "
             f"{res['mp forward'] / res['control tick (measured pose fed back)']:.2f}x |"
         )
+        lines += [
+            "",
+            "Against the issue's row (a tick of at most 30 us where movement_primitives' forward "
+            "kinematics takes about 55 us, i.e. a tick at most 0.55x one mp forward), timed in "
+            "alternating rounds of this run (mp forward "
+            f"{_us(res['mp forward (alternating rounds)'])}): "
+            f"**control tick / mp forward = {res['tick / mp forward (alternating rounds)']:.2f}x** "
+            "(target 0.55x); the IK side of the tick (measure, FK + Jacobian, pose error, WDLS, "
+            f"command; no runner step) / mp forward = "
+            f"{res['IK side / mp forward (alternating rounds)']:.2f}x.",
+        ]
     else:
         lines.append(f"| all | {res.get('movement_primitives')} | | |")
     return lines

@@ -101,6 +101,28 @@ def reference_velocity(ik, q, xdot, jac, qd_prev, dt=None, rotation=None):
     return qd, q_next, math.sqrt(smin2), math.sqrt(lam2), scale, clamped
 
 
+def reference_gram(ik, q, jac, qd_prev, rotation=None):
+    """The reference's A = J W^-1 J^T (weighted rows), for the rounding allowance of sigma_min."""
+    kin = ik.kinematics
+    lo, hi = np.asarray(kin.lower, float), np.asarray(kin.upper, float)
+    m = ik.m
+    jac = jac[:m]
+    w = ik.weights
+    if not (np.all(w == 1.0) and ik.weights_frame == "world"):
+        if ik.weights_frame == "tip":
+            rt = rotation.T
+            jac = np.vstack([rt @ jac[:3], rt @ jac[3:]]) if m == 6 else rt @ jac
+        keep = np.flatnonzero(w > 0)
+        jac = jac[keep] * np.sqrt(w[keep])[:, None]
+    winv = np.ones(q.size)
+    if ik.joint_limit_weighting:
+        mid, h2 = 0.5 * (hi + lo), (0.5 * (hi - lo)) ** 2
+        u = q - mid
+        d = np.maximum(h2 - u * u, 1e-6 * h2)
+        winv = d * d / (d * d + 2.0 * h2 * np.maximum(u * np.sign(qd_prev), 0.0))
+    return (jac * winv) @ jac.T
+
+
 def compare(ik, q, xdot, jac, qd_prev, dt=None, rotation=None, as_list=False):
     want = reference_velocity(ik, q, xdot, jac, qd_prev, dt, rotation)
     ik._qd_prev = np.array(qd_prev, dtype=float)
@@ -110,9 +132,15 @@ def compare(ik, q, xdot, jac, qd_prev, dt=None, rotation=None, as_list=False):
     np.testing.assert_allclose(qd, want[0], rtol=1e-9, atol=1e-11 * scale_qd)
     if dt is not None:
         np.testing.assert_allclose(ik.q_next, want[1], rtol=0, atol=1e-12)
-    np.testing.assert_allclose(ik.sigma_min, want[2], rtol=1e-9, atol=1e-12)
-    np.testing.assert_allclose(ik.damping_used, want[3], rtol=1e-9, atol=1e-12)
-    np.testing.assert_allclose(ik.scale, want[4], rtol=1e-12)
+    # sigma_min^2 is an eigenvalue of A = J W^-1 J^T, which the fast path forms in floats and
+    # the reference with BLAS: they agree to Weyl's bound |d lambda| <= |dA|_2 ~ u tr(A), which
+    # near an exact singularity is most of sigma_min^2 (compare in the eigenvalue domain)
+    tr_a = float(np.sum(reference_gram(ik, q, jac, qd_prev, rotation).diagonal()))
+    np.testing.assert_allclose(ik.sigma_min**2, want[2] ** 2, rtol=1e-9, atol=1e-14 * tr_a)
+    # lambda^2 = lambda_max^2 (1 - sigma_min^2 / eps^2): the same allowance, scaled
+    atol_lam2 = 1e-14 * tr_a * ik.lambda_max**2 / ik.epsilon**2
+    np.testing.assert_allclose(ik.damping_used**2, want[3] ** 2, rtol=1e-9, atol=atol_lam2)
+    np.testing.assert_allclose(ik.scale, want[4], rtol=1e-9)  # the tolerance of qd
     assert ik.clamped == want[5]
     return qd
 
@@ -284,3 +312,124 @@ def test_a_deep_copy_has_its_own_live_tip_reference():
     np.testing.assert_allclose(pose_a, arm.forward(qa), atol=1e-14)
     np.testing.assert_allclose(pose_b, arm.forward(qb), atol=1e-14)
     np.testing.assert_allclose(twin.tip_rotation(), arm.forward_matrix(qb)[:3, :3], atol=1e-14)
+
+
+def _jacobian(rng, m, n, singular):
+    """An (m, n) Jacobian with the singular values ``singular`` (random singular vectors)."""
+    u, _ = np.linalg.qr(rng.normal(size=(m, m)))
+    v, _ = np.linalg.qr(rng.normal(size=(n, n)))
+    k = min(m, n)
+    return (u[:, :k] * np.asarray(singular[:k])) @ v[:, :k].T
+
+
+@settings(max_examples=300, deadline=None)
+@given(
+    st.integers(0, 2**32 - 1),
+    st.sampled_from([PANDA, ARM5]),
+    st.sampled_from(["plain", "posture", "position", "no_weighting", "tip", "world_drop"]),
+    st.sampled_from(["spread", "near_threshold", "tiny", "rank_deficient", "large"]),
+    st.sampled_from([None, 1e-3]),
+)
+def test_fast_wdls_equals_the_reference_on_random_jacobians(seed, arm, option, kind, dt):
+    """Random Jacobians (not the arm's: random singular vectors, chosen singular values) from
+    well conditioned to exactly singular, with the smallest singular value on either side of
+    and within 1e-12..1e-3 of the threshold, at random joints (also at their limits) and
+    previous velocities: the float kernel's joint velocity, reference, sigma_min, damping and
+    flags equal the reference formula's (numpy, dsyevd on every call) to 1e-9."""
+    rng = np.random.default_rng(seed)
+    kw = {
+        "plain": {},
+        "posture": {"posture_gain": 2.0},
+        "position": {"task": "position"},
+        "no_weighting": {"joint_limit_weighting": False},
+        "tip": {"weights": [1, 1, 1, 0.5, 0.5, 0], "weights_frame": "tip"},
+        "world_drop": {"weights": [1, 2, 1, 0, 1, 1]},
+    }[option]
+    threshold = float(rng.choice([0.04, 0.1, 0.3]))
+    ik = WDLS(arm, threshold=threshold, **kw)
+    n = arm.n_joints
+    if kind == "spread":
+        sv = np.sort(rng.uniform(0.05, 2.0, 6))[::-1]
+    elif kind == "near_threshold":  # sigma_min = eps (1 + delta), either side
+        delta = float(rng.choice([-1e-3, -1e-7, -1e-12, 0.0, 1e-12, 1e-7, 1e-3]))
+        sv = np.array([1.5, 1.2, 0.9, 0.7, 0.5, threshold * (1.0 + delta)])
+    elif kind == "tiny":
+        sv = np.array([1.0, 0.8, 0.6, 0.4, 0.3, float(rng.choice([1e-4, 1e-8, 1e-12]))])
+    elif kind == "rank_deficient":
+        sv = np.array([1.0, 0.8, 0.6, 0.4, 0.0, 0.0])
+    else:
+        sv = np.sort(rng.uniform(1.0, 30.0, 6))[::-1]
+    jac = _jacobian(rng, 6, n, sv)
+    f = rng.uniform(0.0, 1.0, n)
+    f[rng.uniform(size=n) < 0.15] = 0.0  # some joints exactly at a limit
+    f[rng.uniform(size=n) < 0.15] = 1.0
+    q = arm.lower + (arm.upper - arm.lower) * f
+    prev = rng.choice([-1.0, 0.0, 0.5, 1.0], n)
+    x = rng.normal(scale=0.3, size=ik.m)
+    rot = arm.forward_matrix(q)[:3, :3]
+    compare(ik, q, x, jac, prev, dt=dt, rotation=rot, as_list=bool(seed % 2))
+
+
+def test_the_damping_decision_is_exact_at_the_threshold():
+    """W = I and sigma_min(J) = eps (1 + delta): the solve is undamped (no eigenvalues
+    computed) exactly when sigma_min >= eps beyond the rounding allowance, and damped with the
+    formula's lambda below; the certificate never passes a sigma_min below the threshold."""
+    rng = np.random.default_rng(11)
+    eps = 0.05
+    ik = WDLS(PANDA, joint_limit_weighting=False, threshold=eps)
+    xdot = np.array([0.1, -0.2, 0.05, 0.3, 0.0, -0.1])
+    for delta in (-1e-3, -1e-9, -1e-12, 1e-9, 1e-6, 1e-3):
+        jac = _jacobian(rng, 6, 7, [1.4, 1.1, 0.8, 0.6, 0.3, eps * (1.0 + delta)])
+        compare(ik, PANDA.home, xdot, jac, np.zeros(7))
+        ik.velocity(PANDA.home, xdot, jac)
+        certified = ik._gram is not None
+        if delta < 0:
+            assert not certified and ik.damping_used > 0.0
+        elif delta >= 1e-9:  # far above the allowance ~1e-14 tr(A) / eps^2 ~ 1e-11
+            assert certified and ik.damping_used == 0.0
+        np.testing.assert_allclose(ik.sigma_min, eps * (1.0 + delta), rtol=1e-9)
+
+
+@settings(max_examples=200, deadline=None)
+@given(
+    st.integers(1, 6),
+    st.integers(1, 9),
+    st.integers(0, 2**32 - 1),
+    st.booleans(),
+    st.sampled_from([1e-6, 1e-3, 0.1]),
+)
+def test_generated_kernel_is_sound_and_equals_numpy(m, n, seed, weighting, eps2):
+    """The generated solve for every size (1-6 rows, 1-9 joints): A equals numpy's
+    J W^-1 J^T; when it solves, lambda_min(A) >= eps^2 (the certificate is sound) and
+    qd = W^-1 J^T A^-1 b; when it declines, lambda_min(A) is below eps^2 + the allowance."""
+    from dmpkit.robot._wdls import solve_kernel
+
+    rng = np.random.default_rng(seed)
+    sv = np.exp(rng.uniform(np.log(1e-5), np.log(3.0), min(m, n)))
+    jac = _jacobian(rng, m, n, sv)
+    if weighting:
+        lo = -rng.uniform(0.5, 3.0, n)
+        hi = rng.uniform(0.5, 3.0, n)
+        mid, h2 = 0.5 * (hi + lo), (0.5 * (hi - lo)) ** 2
+        joints = tuple(zip(mid, h2, 2.0 * h2, 1e-6 * h2, strict=True))
+        q = rng.uniform(lo, hi)
+        prev = rng.choice([-1.0, 0.0, 1.0], n)
+        u = q - mid
+        d = np.maximum(h2 - u * u, 1e-6 * h2)
+        winv = d * d / (d * d + 2.0 * h2 * np.maximum(u * np.sign(prev), 0.0))
+    else:
+        joints, q, prev, winv = None, np.zeros(n), np.zeros(n), np.ones(n)
+    b = rng.normal(size=m)
+    rho = 2.0 * (m * n + m + 1) * 1.1102230246251565e-16
+    qd, gram, w = solve_kernel(m, n, joints)(q.tolist(), prev.tolist(), jac.tolist(), b, eps2, rho)
+    a = (jac * winv) @ jac.T
+    tr = float(np.trace(a))
+    np.testing.assert_allclose(w, winv, rtol=1e-15)
+    np.testing.assert_allclose(np.array(gram), a, rtol=0, atol=1e-14 * tr)
+    lam = np.linalg.eigvalsh(a)[0]
+    if qd is not None:
+        assert lam >= eps2 * (1.0 - 1e-9)
+        want = (jac * winv).T @ np.linalg.solve(a, b)
+        np.testing.assert_allclose(qd, want, rtol=1e-9, atol=1e-12 * np.abs(want).max())
+    else:
+        assert lam <= eps2 + 4.0 * rho * tr

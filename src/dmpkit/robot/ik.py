@@ -68,15 +68,16 @@ error as the task velocity (damped Gauss-Newton, Levenberg-Marquardt style), the
 from __future__ import annotations
 
 import math
-from operator import gt, lt, mul
+from operator import mul
 from typing import NamedTuple
 
 import numpy as np
-from scipy.linalg.lapack import dposv, dsyevd, dtrtri
+from scipy.linalg.lapack import dposv, dsyevd
 
 from .._checks import as_array, choice, count, positive
 from ..errors import InvalidInputError
 from ..spaces import quat_conjugate, quat_log, quat_log_of_product, quat_multiply
+from ._wdls import limit_kernel, solve_kernel
 
 __all__ = ["WDLS", "IKResult", "solve_pose", "pose_error"]
 
@@ -253,8 +254,8 @@ class WDLS:
         self._h2 = (0.5 * (hi - lo)) ** 2
         self._two_h2 = 2.0 * self._h2
         self._d_floor = 1e-6 * self._h2  # bounds the gradient (and w) at a limit: no inf
-        # the hot path's plain-float copies
-        self._jl = list(
+        # the hot path's plain-float copies (literals of the generated kernels, robot._wdls)
+        self._jl = tuple(
             zip(
                 self._mid.tolist(),
                 self._h2.tolist(),
@@ -265,11 +266,15 @@ class WDLS:
         )
         self._ivl = self._inv_vlim.tolist()
         self._lo_ml, self._hi_ml = self._lo_m.tolist(), self._hi_m.tolist()
+        self._kernels = {}  # (rows solved, weighting) -> the generated solve kernel
+        self._limit = limit_kernel(n, tuple(self._ivl), tuple(self._lo_ml), tuple(self._hi_ml))
+        # the rounding allowance of the exact damping test, rho = 2 (m n + m + 1) u
+        self._rho = {k: 2.0 * (k * n + k + 1) * 1.1102230246251565e-16 for k in range(1, 7)}
         self.reset()
 
     def reset(self) -> None:
         """Forget the previous tick (the joint-limit weighting's direction test)."""
-        self._qd_prev = np.zeros(self.n)
+        self._qdl = [0.0] * self.n
         self._sigma_min = math.nan
         self._gram = None
         self.damping_used = 0.0
@@ -318,110 +323,99 @@ class WDLS:
 
         Notes
         -----
-        The hot path of a control tick, written for few numpy calls (each costs microseconds
-        on a 7 x 6 problem): the Chan & Lawrence weights in plain floats, one product for
-        :math:`A = J W^{-1} J^T`, one Cholesky factorization :math:`A = L L^T` (``dpotrf``)
-        and, to decide whether damping is needed without an eigen-decomposition, the bound
-        :math:`\\sigma_{min}^2 = \\lambda_{min}(A) \\ge 1 / \\mathrm{tr}(A^{-1})
-        = 1 / \\|L^{-1}\\|_F^2` (``dtrtri``; true for any symmetric positive definite
-        matrix, within a factor ``m`` of :math:`\\lambda_{min}`). When the bound is at
-        least :math:`\\varepsilon^2` the damping is exactly 0 and the solve is ``dpotrs``
-        on the factor. Otherwise (within a factor ``m`` of the threshold, or ``A`` not
-        positive definite) :math:`\\sigma_{min}` is computed exactly (``dsyevd``) and the
-        damping follows the formula of the module notes. Either way the result is the one of
-        the formula; only the work differs. :attr:`sigma_min` is then computed on demand
-        from the last :math:`A` when it is read.
+        The hot path of a control tick, in plain Python floats (a numpy or LAPACK call costs
+        as much as 20-100 float operations on a 7 x 6 problem, more inside a control loop):
+        the Chan & Lawrence weights, then one generated straight-line function
+        (:func:`dmpkit.robot._wdls.undamped_kernel`) that forms :math:`A = J W^{-1} J^T`,
+        decides whether damping is needed and, when it is not, solves. The decision is exact:
+
+        .. math::
+
+            \\sigma_{min}^2 = \\lambda_{min}(A) > s \\iff A - s I \\succ 0 \\iff
+            \\text{the Cholesky factorization of } A - s I \\text{ exists},
+
+        with :math:`s = \\varepsilon^2 + \\rho\\,\\mathrm{tr}(A)`, :math:`\\rho \\approx
+        10^{-14}` the rounding allowance of the factorization (see :mod:`dmpkit.robot._wdls`),
+        so a passed test proves :math:`\\sigma_{min} \\ge \\varepsilon`, where the damping is
+        exactly 0: then :math:`A = L L^T` and :math:`\\dot q = W^{-1} J^T L^{-T} L^{-1} \\dot x`
+        by substitution. Only when the test fails (:math:`\\sigma_{min}` below the threshold,
+        or within :math:`\\rho\\,\\mathrm{tr}(A)` above it) is :math:`\\sigma_{min}` computed
+        exactly (LAPACK ``dsyevd``, eigenvalues only) and the damped system
+        :math:`(A + \\lambda^2 I) y = \\dot x` solved (``dposv``) with the damping of the
+        module notes. Either way the result is the formula's; only the work differs.
+        :attr:`sigma_min` is computed on demand from the last :math:`A` when it is read.
         """
-        jac = jacobian
         m = self.m
-        if jac.shape[0] != m:
-            jac = jac[:m]
+        if type(q) is not np.ndarray:
+            q = np.asarray(q, dtype=float)
+        ql = q.tolist()
         if not self._all_ones:
+            jac = jacobian if jacobian.shape[0] == m else jacobian[:m]
             xdot = np.asarray(xdot, dtype=float)
             if self.weights_frame == "tip":
                 rt = rotation.T
                 jac = np.vstack([rt @ jac[:3], rt @ jac[3:]]) if m == 6 else rt @ jac
                 xdot = np.concatenate([rt @ xdot[:3], rt @ xdot[3:]]) if m == 6 else rt @ xdot
-            jac = jac[self._keep] * self._sqrt_w[:, None]
-            xdot = xdot[self._keep] * self._sqrt_w
-        ql = q.tolist()
+            jr = (jac[self._keep] * self._sqrt_w[:, None]).tolist()
+            xl = (xdot[self._keep] * self._sqrt_w).tolist()
+        else:
+            jr = jacobian.tolist()
+            if len(jr) != m:
+                jr = jr[:m]
+            xl = xdot.tolist() if type(xdot) is np.ndarray else list(xdot)
+        n = self.n
+        if len(xl) != len(jr) or len(jr[0]) != n or len(ql) != n:
+            raise InvalidInputError(
+                f"xdot must have {len(jr)} values and the Jacobian {n} columns, "
+                f"got {len(xl)} and {len(jr[0])}"
+            )
         if not math.isfinite(sum(ql)):
             raise InvalidInputError("xdot, q or the Jacobian contains NaN or inf values")
-        if self.joint_limit_weighting:
-            # 1/w_i = d^2 / (d^2 + 2 h^2 |u|) while joint i moves towards its nearer limit
-            # (u = q - mid and qd_prev of one sign), else 1; d = max(h^2 - u^2, floor)
-            winv = []
-            put = winv.append
-            for qi, vi, (mi, hh, tt, ff) in zip(ql, self._qd_prev.tolist(), self._jl, strict=True):
-                u = qi - mi
-                if (u > 0.0 and vi > 0.0) or (u < 0.0 and vi < 0.0):
-                    d = hh - u * u
-                    if d < ff:
-                        d = ff
-                    d2 = d * d
-                    put(d2 / (d2 + tt * (u if u > 0.0 else -u)))
-                else:
-                    put(1.0)
-            jw = jac * np.array(winv)
-        else:
-            jw = jac
-        a = np.dot(jw, jac.T)  # J W^-1 J^T, (m, m)
-        if self.posture_gain > 0.0:
-            qd0 = self.posture_gain * (self.posture - q)
-            rhs = np.subtract(xdot, np.dot(jac, qd0))
+        if self.posture_gain > 0.0:  # xdot - J qd0, qd0 = k (q_posture - q)
+            g = self.posture_gain
+            qd0 = [g * (a - b) for a, b in zip(self.posture.tolist(), ql, strict=True)]
+            xl = [x - sum(map(mul, row, qd0)) for x, row in zip(xl, jr, strict=True)]
         else:
             qd0 = None
-            rhs = xdot
-        # the undamped solve and the Cholesky factor A = L L^T in one call; then the bound
-        # lambda_min >= 1 / tr(A^-1) = 1 / |L^-1|_F^2 decides whether it stands (dposv leaves
-        # A's strictly upper part in the array, which only adds to the sum: still a bound)
-        chol, sol, info = dposv(a, rhs, lower=1)
-        if info == 0:
-            inv_l, info = dtrtri(chol, lower=1)
-            r = inv_l.ravel("K")
-            eps2 = self.epsilon * self.epsilon
-            if info == 0 and float(r @ r) * (eps2 if eps2 > 2e-12 else 2e-12) <= 0.999:
-                self._gram = a
-                self._sigma_min = None  # computed from the Gram matrix when read
-                self.damping_used = 0.0
-            else:
-                sol = None
+        k = len(jr)
+        kernel = self._kernels.get((k, self.joint_limit_weighting))
+        if kernel is None:
+            joints = self._jl if self.joint_limit_weighting else None
+            kernel = self._kernels[k, self.joint_limit_weighting] = solve_kernel(k, n, joints)
+        qdl, gram, winv = kernel(ql, self._qdl, jr, xl, self.epsilon * self.epsilon, self._rho[k])
+        if qdl is not None:
+            self._gram = gram
+            self._sigma_min = None  # computed from the Gram matrix when read
+            self.damping_used = 0.0
         else:
-            sol = None
-        if sol is None:
-            sol = self._damped_solve(a, rhs)
-        qd = np.dot(sol, jw)  # W^-1 J^T y
+            sol = self._damped_solve(np.array(gram), np.array(xl))
+            qdl = np.dot(sol, np.array(jr) * winv).tolist()  # W^-1 J^T y
         if qd0 is not None:
-            qd += qd0
-        # joint speed limits: scale the whole vector (keeps the direction)
-        qdl = qd.tolist()
+            qdl = [a + b for a, b in zip(qdl, qd0, strict=True)]
         if not math.isfinite(sum(qdl)):  # never a NaN command
             raise InvalidInputError("xdot, q or the Jacobian contains NaN or inf values")
-        ratio = max(map(abs, map(mul, qdl, self._ivl)))
-        if ratio > 1.0:
-            qd = qd / ratio
-            self.scale = 1.0 / ratio
-        else:
-            self.scale = 1.0
-        self.clamped = False
-        if dt is not None:  # stop each joint at its position limit within this tick
-            if ratio > 1.0:
-                qdl = qd.tolist()
-            qn = [a + b * dt for a, b in zip(ql, qdl, strict=True)]
-            if any(map(lt, qn, self._lo_ml)) or any(map(gt, qn, self._hi_ml)):
-                q_safe = np.minimum(np.maximum(np.array(qn), self._lo_m), self._hi_m)
-                qd = (q_safe - q) / dt
-                self.clamped = True
-                self.q_next = q_safe
-            else:
-                self.q_next = np.array(qn)  # q + qd dt within the limits (the joint reference)
-        self._qd_prev = qd
-        return qd
+        # joint speed limits (the whole vector scaled), then each joint stopped at its
+        # position limit within the tick dt
+        qdl, qn, ratio, self.clamped = self._limit(ql, qdl, dt)
+        self.scale = 1.0 / ratio if ratio > 1.0 else 1.0
+        if qn is not None:
+            self.q_next = np.array(qn)  # q + qd dt within the limits (the joint reference)
+        self._qdl = qdl
+        return np.array(qdl)
+
+    @property
+    def _qd_prev(self) -> np.ndarray:
+        """The previous tick's joint velocity (the joint-limit weighting's direction test)."""
+        return np.array(self._qdl)
+
+    @_qd_prev.setter
+    def _qd_prev(self, value) -> None:
+        self._qdl = np.asarray(value, dtype=float).reshape(self.n).tolist()
 
     def _damped_solve(self, a, rhs):
         """``(A + lambda^2 I)^-1 rhs`` with the damping from the exact sigma_min of ``A``."""
         e, _, info = dsyevd(a, compute_v=0)  # ascending eigenvalues: sigma_min^2 = e[0]
-        if info != 0:  # LAPACK failure: a matrix with NaN or inf
+        if info != 0 or not math.isfinite(float(e[0])):  # a matrix with NaN or inf
             raise InvalidInputError("xdot, q or the Jacobian contains NaN or inf values")
         e0 = float(e[0])
         smin2 = e0 if e0 > 0.0 else 0.0
@@ -450,7 +444,7 @@ class WDLS:
         :meth:`velocity` call (``nan`` before the first)."""
         s = self._sigma_min
         if s is None:
-            e, _, _ = dsyevd(self._gram, compute_v=0)
+            e, _, _ = dsyevd(np.array(self._gram), compute_v=0)
             e0 = float(e[0])
             s = self._sigma_min = math.sqrt(e0 if e0 > 0.0 else 0.0)
         return s
