@@ -2,6 +2,10 @@
 side by side with movement_primitives' kinematics (``Kinematics(urdf).create_chain(...)``,
 ``forward`` and ``inverse``) in the same process.
 
+Each timed round starts ``SETTLE`` s after its runner was built, once OpenBLAS's worker threads
+(woken by the fit and the runner's set-up) have stopped spinning: their CPU time would otherwise
+be counted as the tick's (20-25 us of a 2000-tick round here).
+
 Run alone: ``python bench/robot.py`` (needs the ``robot`` and ``bench`` extras; movement_primitives'
 kinematics also needs numba). Times are the fastest of several rounds of this process's CPU time
 (``time.process_time``), so time the scheduler gives to other processes on a shared machine is
@@ -42,9 +46,17 @@ def _median(fn, repeat=7, number=None, budget=0.3):
     return min(rounds)
 
 
+SETTLE = 0.15  # s: OpenBLAS's worker threads busy-wait about 0.1 s after a threaded call
+
+
 def _round(prepare, n_steps):
-    """Seconds per call of ``n_steps`` calls of the step ``prepare()`` returns (a fresh one)."""
+    """Seconds per call of ``n_steps`` calls of the step ``prepare()`` returns (a fresh one).
+
+    ``prepare`` builds a runner (threaded BLAS in the fit of its step matrices); OpenBLAS's
+    worker threads then spin for about 0.1 s, and ``process_time`` counts their CPU time as
+    this process's: the round starts after they have gone idle."""
     step = prepare()
+    time.sleep(SETTLE)
     t0 = time.process_time()
     for _ in range(n_steps):
         step()
@@ -296,6 +308,7 @@ def measure() -> dict:
         r.step(DT)  # set-up of the step matrices outside the timing (the robot lags 2 ticks)
         r.step(DT)
         robot = KinematicRobot(arm)
+        time.sleep(SETTLE)
         t0 = time.process_time()
         log = execute(r, robot, ik, DT, end_time=DURATION, feedback_tolerance=tol)
         return (time.process_time() - t0) / (log.t.size - 1)
