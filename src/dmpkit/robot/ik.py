@@ -37,14 +37,15 @@ posture term :math:`\dot q_0` moves only in the null space of the task,
   Siciliano & Egeland 1994 (IEEE TCST 2(2)). Away from singularities the solution is exact.
   :math:`\sigma_{min}^2` is the smallest eigenvalue of the ``m x m`` matrix
   :math:`A = J W^{-1} J^T` and the solve is a Cholesky solve of
-  :math:`(A + \lambda^2 I) y = \dot x` (LAPACK ``dposv``). To spare the eigenvalues on
-  every tick, the undamped solve is tried first and kept when the bound
-  :math:`\lambda_{min}(A) \ge 1/\mathrm{tr}(A^{-1}) = 1/\|L^{-1}\|_F^2` (``dtrtri`` on
-  the Cholesky factor; :math:`\lambda_{min} \le m/\mathrm{tr}(A^{-1})`, so it decides
-  everywhere but within a factor :math:`\sqrt m` of the threshold) proves
-  :math:`\sigma_{min} \ge \varepsilon`, where the damping is exactly 0. Otherwise
-  :math:`\sigma_{min}` comes from LAPACK ``dsyevd`` (eigenvalues only) and the damping from
-  the formula above: the result is the formula's either way. Only an undamped, exactly
+  :math:`(A + \lambda^2 I) y = \dot x`. To spare the eigenvalues on every tick, whether
+  damping applies is decided exactly and cheaply: :math:`\lambda_{min}(A) > s` if and only if
+  the Cholesky factorization of :math:`A - s I` exists (all its pivots are positive), with
+  :math:`s = \varepsilon^2 + \rho\,\mathrm{tr}(A)` and :math:`\rho \approx 10^{-14}` the
+  rounding allowance (:mod:`dmpkit.robot._wdls`); a passed test proves
+  :math:`\sigma_{min} \ge \varepsilon`, where the damping is exactly 0. Both factorizations
+  and the solve are plain-float straight-line code. Only when the test fails is
+  :math:`\sigma_{min}` computed (LAPACK ``dsyevd``, eigenvalues only) and the damped system
+  solved (``dposv``): the result is the formula's either way. Only an undamped, exactly
   singular matrix (``damping=0``) falls back to a truncated eigen-decomposition.
 * **Task**: ``"pose"`` (6 rows, ``[v; omega]``, world-aligned) or ``"position"`` (3 rows; 2 for a
   :class:`~dmpkit.robot.planar.PlanarArm`). The pose error is ``[p_d - p; Log(q_d q^*)]``, the
