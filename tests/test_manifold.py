@@ -577,8 +577,8 @@ def test_quaternion_pose_and_spd_points_are_checked_everywhere():
     run = dq.runner()
     with pytest.raises(err, match="^goal .*not unit"):
         run.goal = 1.5 * quats[-1]
-    with pytest.raises(err, match="^y .*not unit"):
-        run.step(0.01, y=0.5 * quats[10])
+    with pytest.raises(err, match="^y: a measured quaternion must be unit within 0.01"):
+        run.step(0.01, y=0.5 * quats[10])  # measured: normalized within 1e-2, refused beyond
     pose = pose_demo()
     dp = dk.DMP(20, space=Pose()).fit((T, pose))
     bad = pose[-1].copy()

@@ -371,3 +371,26 @@ def test_ude_measured_matrix_fast_path_equals_validation(rv, noise, seed):
     fast = np.array(run._measured(m))
     ref = as_quaternion(SO3().validate(m, "y"), True)
     np.testing.assert_allclose(fast * np.sign(fast @ ref), ref, rtol=0, atol=1e-12)
+
+
+@pytest.mark.parametrize("space", ["quaternion", "pose"])
+def test_measured_quaternions_are_checked_alike_as_lists_and_arrays(space):
+    # an array used to be normalized at any norm above 0.5 (even 3) while the same values as a
+    # list were refused at 1e-6 with advice to pass an argument step() does not have
+    t = np.linspace(0.0, 1.0, 200)
+    q = quat_exp(np.c_[0.5 * t, 0.2 * t, 0 * t])
+    sp, pts = (dk.UnitQuaternion(), q) if space == "quaternion" else (dk.Pose(), np.c_[t, t, t, q])
+    dmp = dk.DMP(20, space=sp).fit((t, pts))
+    steps = {}
+    for kind in ("array", "list"):
+        run = dmp.runner()
+        run.step(0.01)
+        y = run.state.y.copy()
+        y[-4:] *= 1.001  # sensor drift: normalized
+        steps[kind] = run.step(0.01, y=y if kind == "array" else y.tolist()).y
+        for bad in (0.6, 3.0):
+            z = run.state.y.copy()
+            z[-4:] *= bad
+            with pytest.raises(dk.InvalidInputError, match="^y.*: a measured quaternion must be"):
+                run.step(0.01, y=z if kind == "array" else z.tolist())
+    assert np.array_equal(steps["array"], steps["list"])

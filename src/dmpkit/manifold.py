@@ -73,6 +73,20 @@ __all__ = ["ManifoldDMP", "ManifoldTrajectory", "ManifoldRunner", "MANIFOLD_FORM
 
 MANIFOLD_FORMULATIONS = ("goal_tangent", "ude")
 
+# a measured quaternion (sensor data) is normalized if its norm is within this of 1
+MEASURED_QUATERNION_TOLERANCE = 1e-2
+_LOW, _HIGH = 1.0 - MEASURED_QUATERNION_TOLERANCE, 1.0 + MEASURED_QUATERNION_TOLERANCE
+
+
+def _check_measured_norm(n: float, name: str = "y") -> None:
+    """InvalidInputError for a finite measured quaternion norm ``n`` off unit length by more
+    than the tolerance (a NaN is left to the space's validation, which names it)."""
+    if math.isfinite(n) and not _LOW < n < _HIGH:
+        raise InvalidInputError(
+            f"{name}: a measured quaternion must be unit within {MEASURED_QUATERNION_TOLERANCE:g} "
+            f"(it is normalized), got norm {n:.6g}"
+        )
+
 
 def _demo_arrays(demo, space, normalize, name="demonstrations"):
     """(t, points) from a Trajectory (flattened points) or a (t, points) pair; ``name`` names
@@ -837,12 +851,19 @@ class ManifoldRunner:
     def _tangent_of_measured(self, y):
         """Tangent coordinates at the current goal of a measured point (validated).
 
-        A float64 point of a rotation space is checked and mapped in plain floats: a finite
-        quaternion of norm above 0.5 divided by its norm, a rotation matrix orthonormal within
-        1e-9 (:func:`~dmpkit.spaces._matrix_quaternion`); then ``Log(q conj(g))``
-        (:func:`~dmpkit.spaces.quat_log_of_product`). Anything else is validated by the space
-        (which raises for what it rejects).
+        A point of a rotation space is checked and mapped in plain floats: a measured
+        quaternion (alone or in a pose) must be finite and unit within
+        ``MEASURED_QUATERNION_TOLERANCE`` (1e-2: sensor data drifts from unit length) and is
+        divided by its norm; a rotation matrix must be orthonormal within 1e-9
+        (:func:`~dmpkit.spaces._matrix_quaternion`); then ``Log(q conj(g))``
+        (:func:`~dmpkit.spaces.quat_log_of_product`). Lists and arrays are treated alike.
+        Anything else is validated by the space (which raises for what it rejects).
         """
+        if self._rot and type(y) is not np.ndarray and not self._so3:
+            try:  # a list or tuple: the same checks as an array
+                y = np.asarray(y, dtype=float)
+            except (TypeError, ValueError):
+                pass  # the space's validation names the problem
         if self._rot and type(y) is np.ndarray and y.dtype == np.float64:
             shape = y.shape
             if self._pose:
@@ -850,9 +871,10 @@ class ManifoldRunner:
                     px, py, pz, qw, qx, qy, qz = y.tolist()
                     n = math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
                     # NaN fails both tests; an inf position makes the sum inf or NaN
-                    if 0.5 < n < math.inf and math.isfinite(px + py + pz):
+                    if _LOW < n < _HIGH and math.isfinite(px + py + pz):
                         rx, ry, rz = _log_of_product((qw / n, qx / n, qy / n, qz / n), self._g_quat)
                         return np.array((px, py, pz, rx, ry, rz))
+                    _check_measured_norm(n, "y (quaternion part)")
             elif self._so3:
                 if shape == (3, 3):
                     q = _matrix_quaternion(y.tolist())
@@ -861,8 +883,9 @@ class ManifoldRunner:
             elif shape == (4,):
                 qw, qx, qy, qz = y.tolist()
                 n = math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
-                if 0.5 < n < math.inf:
+                if _LOW < n < _HIGH:
                     return np.array(_log_of_product((qw / n, qx / n, qy / n, qz / n), self._g_quat))
+                _check_measured_norm(n)
         if self._spd and type(y) is np.ndarray and y.shape == self.space.point_shape:
             r = self._spd_measured(y)
             if r is not None:
