@@ -313,3 +313,25 @@ def test_save_of_something_that_is_not_a_model_names_it(tmp_path):
 
 def test_datasets_is_an_attribute_of_the_package():
     assert dk.datasets.lasa_names()[0] == "Angle"
+
+
+@pytest.mark.parametrize(
+    "edit",
+    [
+        lambda d: d["defaults"].__setitem__("duration", 10**400),
+        lambda d: d["weights"][0].__setitem__(0, 10**400),
+        lambda d: d["hyperparameters"].__setitem__("alpha", -(10**400)),
+    ],
+)
+def test_integers_beyond_the_float_range_are_a_model_format_error(edit):
+    # float(10**400) raises OverflowError: it used to escape the strict loader
+    data = json.loads((Path(__file__).parent / "data/models/dmp_pastor.json").read_text())
+    edit(data)
+    with pytest.raises(dk.ModelFormatError, match="too large for a float"):
+        dk.modelformat.loads(json.dumps(data))
+
+
+def test_an_integer_of_too_many_digits_is_a_model_format_error():
+    text = '{"format": "dmpkit.dmp", "version": ' + "9" * 5000 + "}"
+    with pytest.raises(dk.ModelFormatError, match="cannot be read"):
+        dk.modelformat.loads(text)

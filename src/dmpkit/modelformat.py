@@ -121,6 +121,8 @@ def loads(text: str, source: str = "the model"):
         data = json.loads(text, parse_constant=_reject_constant)
     except json.JSONDecodeError as exc:
         raise ModelFormatError(f"{source} is not valid JSON: {exc}") from None
+    except ValueError as exc:  # an integer of more than 4300 digits (Python's limit)
+        raise ModelFormatError(f"{source} holds a number that cannot be read: {exc}") from None
     except RecursionError:
         raise ModelFormatError(f"{source} is nested too deeply") from None
     return from_dict(data)
@@ -146,7 +148,12 @@ def number(value, name: str, kind: str = "any") -> float:
     """A finite real (not a bool). ``kind``: ``"pos"``, ``"nonneg"``, ``"time"`` (1e-9..1e9 s)."""
     if isinstance(value, bool) or not isinstance(value, numbers.Real):
         raise ModelFormatError(f"{name} must be a number, got {type(value).__name__}")
-    v = float(value)
+    try:
+        v = float(value)
+    except OverflowError:  # a JSON integer beyond the float range (10**400)
+        raise ModelFormatError(
+            f"{name} must be finite, got an integer too large for a float"
+        ) from None
     if not math.isfinite(v):
         raise ModelFormatError(f"{name} must be finite, got {value!r}")
     if kind == "time" and not 1e-9 <= v <= 1e9:
@@ -188,7 +195,10 @@ def array(value, name: str, shape: tuple) -> np.ndarray:
             check(item, depth + 1)
 
     check(value, 0)
-    arr = np.array(value, dtype=float).reshape(shape)
+    try:
+        arr = np.array(value, dtype=float).reshape(shape)
+    except OverflowError:  # a JSON integer beyond the float range
+        raise ModelFormatError(f"{name} contains a number too large for a float") from None
     if not np.all(np.isfinite(arr)):
         raise ModelFormatError(f"{name} contains NaN or infinite values")
     return arr
