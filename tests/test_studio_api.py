@@ -1,10 +1,13 @@
 """The studio's JSON API (dmpkit.studio.app) through FastAPI's TestClient."""
 
+import json
 import socket
 import threading
 
 import numpy as np
 import pytest
+from hypothesis import example, given, settings
+from hypothesis import strategies as st
 
 pytest.importorskip("fastapi")
 pytest.importorskip("httpx")
@@ -237,3 +240,193 @@ def test_import_without_fastapi_names_the_extra():
     )
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert "study" in r.stdout and "studio" not in r.stdout.replace("study", "")
+
+
+# --- every bad body is a 4xx JSON reply; no request ever gets a bare 500 ------------------
+
+SMOOTH = {"t": [0, 0.1, 0.2, 0.3], "y": [[0, 0], [1, 1], [2, 2], [3, 3]]}
+HUGE = 10**400  # a JSON integer beyond any float
+
+
+@pytest.mark.parametrize(
+    ("url", "body", "word"),
+    [
+        ("/api/fit", {**SMOOTH, "t": [HUGE] * 4}, "t"),
+        ("/api/fit", {**SMOOTH, "y": [[HUGE, 0]] * 4}, "y"),
+        ("/api/fit", {**SMOOTH, "n_basis": HUGE}, "n_basis"),
+        ("/api/fit", {**SMOOTH, "smoothing": HUGE}, "smoothing"),
+        ("/api/fit", {**SMOOTH, "samples": -HUGE}, "samples"),
+        ("/api/model", {**SMOOTH, "points": HUGE}, "points"),
+        ("/api/export", {"t": [HUGE, 1], "y": [[0, 0], [1, 1]]}, "t"),
+    ],
+)
+def test_huge_integers_are_a_4xx_naming_the_field(client, url, body, word):
+    r = client.post(url, json=body)
+    assert 400 <= r.status_code < 500, r.text
+    assert word in r.json()["detail"] and len(r.json()["detail"]) < 200
+
+
+def test_huge_integers_in_rollout_fields_and_model_fields(client, fitted):
+    m = fitted["model"]
+    for body in [
+        {"model": m, "goal": [HUGE, 0]},
+        {"model": m, "start": [0, -HUGE]},
+        {"model": m, "duration": HUGE},
+        {"model": m, "dt": HUGE},
+        {"model": m, "end_time": HUGE},
+        {"model": m, "obstacles": [{"center": [HUGE, 0], "radius": 0.1}]},
+        {"model": m, "obstacles": [{"center": [0, 0], "radius": HUGE}]},
+        {"model": m, "goal_change": {"time": HUGE, "goal": [0, 0]}},
+    ]:
+        r = client.post("/api/rollout", json=body)
+        assert 400 <= r.status_code < 500, (body, r.text)
+        assert r.json()["detail"]
+    for path in [("weights",), ("hyperparameters", "alpha"), ("defaults", "duration")]:
+        bad = json.loads(json.dumps(m))
+        where = bad
+        for k in path[:-1]:
+            where = where[k]
+        where[path[-1]] = [[HUGE, 0]] * 30 if path == ("weights",) else HUGE
+        for url in ("/api/rollout", "/api/save", "/api/library/save"):
+            r = client.post(url, json={"model": bad, "name": "x"})
+            assert 400 <= r.status_code < 500, (path, url, r.text)
+            assert r.json()["detail"]
+
+
+@pytest.mark.parametrize("url", ["/api/fit", "/api/rollout", "/api/export", "/api/save"])
+def test_deeply_nested_bodies_and_giant_integers_are_a_400(client, url):
+    for text in [
+        "[" * 1000 + "]" * 1000,  # 2 kB; json.loads raises RecursionError
+        '{"t": ' + "[" * 100000 + "]" * 100000 + "}",
+        '{"t": ' + "[" * 200 + "1" + "]" * 200 + ', "y": [[0, 0]]}',
+        '{"model": {"weights": ' + "[" * 500 + "]" * 500 + "}}",
+        '{"t": [' + "9" * 5000 + "]}",  # beyond Python's 4300-digit int conversion limit
+    ]:
+        r = client.post(url, content=text.encode(), headers={"content-type": "application/json"})
+        assert r.status_code == 400, (text[:40], r.text)
+        assert r.json()["detail"]
+
+
+def test_depth_skips_brackets_inside_strings():
+    assert studio._depth(b'{"a": [[1], {"b": "[[[[[[\\"]]"}]}') == 3
+    assert studio._depth(b"[]") == 1 and studio._depth(b"1") == 0
+
+
+def test_a_bug_is_a_logged_json_500_and_the_connection_stays_open(tmp_path, caplog):
+    """A live server: a bad body and an internal error each get a JSON reply on the same
+    keep-alive connection (an exception reaching uvicorn made it close the connection)."""
+    import http.client
+    import json as json_
+
+    import uvicorn
+
+    app = studio.create_app(tmp_path)
+
+    def boom():
+        raise ZeroDivisionError("a bug")
+
+    app.add_api_route("/api/boom", boom, methods=["GET"])
+    sock = studio.listening_socket()
+    sock.bind(("127.0.0.1", 0))
+    sock.listen(8)
+    server = uvicorn.Server(uvicorn.Config(app, log_level="warning"))
+    thread = threading.Thread(target=server.run, kwargs={"sockets": [sock]}, daemon=True)
+    thread.start()
+    try:
+        for _ in range(200):
+            if server.started:
+                break
+            threading.Event().wait(0.02)
+        conn = http.client.HTTPConnection("127.0.0.1", sock.getsockname()[1], timeout=10)
+        conn.request("GET", "/api/config")
+        assert conn.getresponse().read() == b'{"library":false}'
+        first = conn.sock
+        body = '{"t": [' + "1" + "0" * 400 + ', 1], "y": [[0, 0], [1, 1]]}'
+        head = {"content-type": "application/json"}
+        with caplog.at_level("ERROR", logger="dmpkit.studio"):
+            for method, url, data, status in [
+                ("POST", "/api/export", body, 400),
+                ("POST", "/api/fit", "[" * 1000 + "]" * 1000, 400),
+                ("GET", "/api/boom", None, 500),
+                ("POST", "/api/save", '{"name": "a", "model": {}, "overwrite": "no"}', 400),
+            ]:
+                conn.request(method, url, body=data, headers=head)
+                r = conn.getresponse()
+                reply = json_.loads(r.read())
+                assert r.status == status and reply["detail"], (url, reply)
+                assert r.getheader("connection") != "close" and conn.sock is first
+        assert reply != {"detail": "internal error"}
+        assert "ZeroDivisionError: a bug" in caplog.text  # the bug's traceback is logged
+        conn.close()
+    finally:
+        server.should_exit = True
+        thread.join(10)
+        sock.close()
+
+
+# --- replies are strict JSON: no NaN or Infinity ------------------------------------------
+
+
+def strict(text):
+    def refuse(name):
+        raise AssertionError(f"non-finite JSON constant {name} in a reply")
+
+    return json.loads(text, parse_constant=refuse)
+
+
+def test_huge_coordinates_are_refused_naming_the_field(client):
+    t, y = mouse_samples()
+    y = np.array(y)
+    for scale in (1e300, 1e150):
+        r = client.post("/api/fit", json={"t": t, "y": (y * scale).tolist()})
+        assert r.status_code == 400 and "y" in r.json()["detail"], r.text
+        assert "1e+100" in r.json()["detail"]
+    r = client.post("/api/export", json={"t": [0, 1], "y": [[0, 1e300], [1, 1]]})
+    assert r.status_code == 400 and "y" in r.json()["detail"]
+
+
+@pytest.fixture(scope="module")
+def shared_client(tmp_path_factory):
+    return TestClient(studio.create_app(tmp_path_factory.mktemp("models")))
+
+
+@settings(max_examples=12, deadline=None)
+@given(exponent=st.integers(-300, 308))
+@example(exponent=300)
+def test_every_fit_reply_is_strict_json(shared_client, exponent):
+    """Any accepted scale of coordinates gives a fit whose reply a browser's JSON.parse
+    reads (the reply of a fit of y * 1e300 contained "error":Infinity)."""
+    client = shared_client
+    t, y = mouse_samples(n=60)
+    body = {"t": t, "y": (np.array(y) * 10.0**exponent).tolist(), "n_basis": 10}
+    for url in ("/api/fit", "/api/model"):
+        r = client.post(url, json=body)
+        assert r.status_code in (200, 422) if exponent <= 99 else r.status_code == 400, r.text
+        reply = strict(r.text)
+        if r.status_code == 200 and url == "/api/fit":
+            assert np.isfinite(reply["error"])
+
+
+def test_strict_dumps_refuses_non_finite_numbers():
+    from dmpkit.studio import compute
+
+    with pytest.raises(ValueError):
+        compute.dumps({"error": float("inf")})
+
+
+# --- booleans must be JSON booleans -------------------------------------------------------
+
+
+def test_save_overwrite_must_be_a_json_boolean(client, fitted, folder):
+    m = fitted["model"]
+    assert client.post("/api/save", json={"name": "keep", "model": m}).status_code == 200
+    before = (folder / "keep.json").read_text()
+    other = client.post("/api/fit", json={**SMOOTH, "n_basis": 5}).json()["model"]
+    for flag in ["false", "true", "yes", 0, 1, None, [True]]:
+        r = client.post("/api/save", json={"name": "keep", "model": other, "overwrite": flag})
+        assert r.status_code == 400 and "overwrite" in r.json()["detail"], (flag, r.text)
+        assert (folder / "keep.json").read_text() == before
+    r = client.post("/api/save", json={"name": "keep", "model": other, "overwrite": False})
+    assert r.status_code == 422 and (folder / "keep.json").read_text() == before
+    r = client.post("/api/save", json={"name": "keep", "model": other, "overwrite": True})
+    assert r.status_code == 200 and dmpkit.load(folder / "keep.json").n_basis == 5

@@ -21,6 +21,11 @@ Endpoints (all bodies JSON, every bad input a 4xx with ``{"detail": message}``):
   ``GET /api/library/open?name=&version=`` through :class:`dmpkit.memory.Library`'s public
   ``add``/``list``/``query``/``get``.
 
+Coordinates are bounded by :data:`MAX_COORD`, bodies nested at most :data:`MAX_DEPTH` deep,
+booleans must be JSON booleans, replies are strict JSON (never NaN/Infinity), and an
+exception no handler answers is logged and sent as a JSON 500 ``{"detail": "internal
+error"}`` without closing the connection (docs/studio.md).
+
 Curves go out as compact JSON, positions with 6 significant digits, times to 1 us
 (:mod:`dmpkit.studio.compute`). The server keeps no state a client depends on (the page sends
 the model back; parsed models and fits are cached by the hash of their content), so
@@ -31,6 +36,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import logging
 import math
 import re
 import socket
@@ -61,6 +67,11 @@ _NAME = re.compile(r"^[A-Za-z0-9_-]{1,64}$")
 _LABEL = re.compile(r"^[^\x00-\x1f\x7f]{1,64}$")  # library names and tags: no control characters
 MAX_TAGS = 16
 MODEL_CACHE = 64  # fitted and parsed models kept (content-addressed, see compute.ModelCache)
+MAX_DEPTH = 32  # nesting of a body's arrays and objects (a model is 3 deep)
+MAX_COORD = 1e100  # |coordinate| bound: squares and sums of squares stay finite
+_STRING = re.compile(rb'"(?:[^"\\]|\\.)*"')  # a JSON string literal
+_NOT_BRACKET = bytes(b for b in range(256) if b not in b"[]{}")
+log = logging.getLogger("dmpkit.studio")
 
 
 class BadRequest(Exception):
@@ -73,6 +84,19 @@ def _reject_constant(name):
     raise BadRequest(f"JSON constant {name} (NaN/Infinity) is not allowed")
 
 
+def _depth(body: bytes) -> int:
+    """Deepest nesting of arrays and objects in the JSON text ``body`` (strings skipped): the
+    brackets alone, one cumulative sum, so a 2 MB body costs about a millisecond."""
+    if b'"' in body:
+        body = _STRING.sub(b'""', body)
+    brackets = np.frombuffer(body.translate(None, _NOT_BRACKET), dtype=np.uint8)
+    if brackets.size == 0:
+        return 0
+    # "[" 91 and "{" 123 open, "]" 93 and "}" 125 close
+    steps = np.where((brackets == 91) | (brackets == 123), 1, -1)
+    return int(np.cumsum(steps).max())
+
+
 async def _json_body(request: Request) -> dict:
     length = request.headers.get("content-length")
     if length is not None and length.isdigit() and int(length) > MAX_BODY:
@@ -82,15 +106,25 @@ async def _json_body(request: Request) -> dict:
         body += chunk
         if len(body) > MAX_BODY:
             raise BadRequest(f"request body larger than {MAX_BODY} bytes", 413)
+    if _depth(body) > MAX_DEPTH:
+        raise BadRequest(f"body is nested deeper than {MAX_DEPTH} levels")
     try:
         data = json.loads(body.decode("utf-8"), parse_constant=_reject_constant)
     except BadRequest:
         raise
     except (UnicodeDecodeError, json.JSONDecodeError) as exc:
         raise BadRequest(f"body is not valid JSON: {exc}") from None
+    except (ValueError, RecursionError) as exc:  # an integer of more than 4300 digits, ...
+        raise BadRequest(f"body is not valid JSON: {str(exc)[:120]}") from None
     if not isinstance(data, dict):
         raise BadRequest("body must be a JSON object")
     return data
+
+
+def _short(v) -> str:
+    """``v`` for a message: a huge integer as its first digits and length."""
+    text = str(v)
+    return text if len(text) <= 24 else f"{text[:8]}... ({len(text)} digits)"
 
 
 def _number(data, key, default=None, *, lo=-math.inf, hi=math.inf, integer=False):
@@ -99,11 +133,20 @@ def _number(data, key, default=None, *, lo=-math.inf, hi=math.inf, integer=False
         raise BadRequest(f"{key} is required")
     if isinstance(v, bool) or not isinstance(v, int | float):
         raise BadRequest(f"{key} must be a number, got {type(v).__name__}")
-    if integer and (not float(v).is_integer()):
+    # compared exactly: a JSON integer may be far beyond a float (10**400)
+    if (isinstance(v, float) and not math.isfinite(v)) or not (lo <= v <= hi):
+        raise BadRequest(f"{key} must lie in [{lo:g}, {hi:g}], got {_short(v)}")
+    if integer and isinstance(v, float) and not v.is_integer():
         raise BadRequest(f"{key} must be an integer, got {v}")
-    if not (lo <= v <= hi) or not math.isfinite(v):
-        raise BadRequest(f"{key} must lie in [{lo:g}, {hi:g}], got {v}")
     return int(v) if integer else float(v)
+
+
+def _flag(data, key, default=False) -> bool:
+    """A JSON boolean (``true``/``false``); a string such as ``"false"`` is refused."""
+    v = data.get(key, default)
+    if not isinstance(v, bool):
+        raise BadRequest(f"{key} must be true or false, got {type(v).__name__} {_short(v)!r}")
+    return v
 
 
 def _array(data, key, shape_text, *, ndim, max_len=MAX_SAMPLES, dims=None):
@@ -114,6 +157,8 @@ def _array(data, key, shape_text, *, ndim, max_len=MAX_SAMPLES, dims=None):
         raise BadRequest(f"{key} has {len(v)} entries, at most {max_len} are allowed")
     try:
         a = np.asarray(v, dtype=float)
+    except OverflowError:  # a JSON integer beyond a float
+        raise BadRequest(f"{key} contains numbers beyond +-{MAX_COORD:g}") from None
     except (TypeError, ValueError):
         raise BadRequest(f"{key} must be a numeric array of shape {shape_text}") from None
     if a.ndim != ndim or (ndim == 2 and not (1 <= a.shape[1] <= 3)):
@@ -122,6 +167,8 @@ def _array(data, key, shape_text, *, ndim, max_len=MAX_SAMPLES, dims=None):
         raise BadRequest(f"{key} must have {dims} entries per sample, got {a.shape[-1]}")
     if not np.all(np.isfinite(a)):
         raise BadRequest(f"{key} contains NaN or infinite values")
+    if a.size and np.abs(a).max() > MAX_COORD:
+        raise BadRequest(f"{key} contains numbers beyond +-{MAX_COORD:g}")
     return a
 
 
@@ -225,6 +272,8 @@ def _model(data, cache=None):
         model = dio.loads(json.dumps(m), "model")
     except DmpkitError as exc:
         raise BadRequest(f"model: {exc}") from None
+    except (OverflowError, ValueError, TypeError) as exc:  # a field beyond a float, ...
+        raise BadRequest(f"model: invalid field ({str(exc)[:120]})") from None
     if not isinstance(model, DMP) or model.n_basis > MAX_BASIS:
         raise BadRequest(f"model must be a Euclidean DMP with at most {MAX_BASIS} basis functions")
     return model
@@ -282,6 +331,9 @@ def _rollout(data, cache=None):
     return np.array(ts), np.array(ys)
 
 
+_NOT_FINITE = "the fit is not finite (coordinates too large?)"
+
+
 def _curve(t, y) -> str:
     """``{"t", "y"}`` as compact JSON (6 significant digits, times to 1 us; see compute)."""
     try:
@@ -313,6 +365,35 @@ def _entry_json(entry) -> dict:
     }
 
 
+class _LastResort:
+    """ASGI middleware: an exception no handler turned into a reply (a bug, never a bad body,
+    which is always a 4xx) is logged with its traceback and answered with a JSON 500
+    ``{"detail": "internal error"}``; the connection stays open (uvicorn closes a keep-alive
+    connection on an exception that reaches it)."""
+
+    def __init__(self, app):
+        self.app = app
+
+    async def __call__(self, scope, receive, send):
+        if scope["type"] != "http":
+            return await self.app(scope, receive, send)
+        started = False
+
+        async def send_(message):
+            nonlocal started
+            started = started or message["type"] == "http.response.start"
+            await send(message)
+
+        try:
+            await self.app(scope, receive, send_)
+        except Exception:
+            log.exception("studio: %s %s failed", scope.get("method"), scope.get("path"))
+            if started:  # too late for a reply of our own
+                raise
+            reply = JSONResponse({"detail": "internal error"}, status_code=500)
+            await reply(scope, receive, send)
+
+
 def create_app(folder=".", *, library=None) -> FastAPI:
     """The studio app.
 
@@ -338,6 +419,7 @@ def create_app(folder=".", *, library=None) -> FastAPI:
     app = FastAPI(title="dmpkit studio", docs_url=None, redoc_url=None, openapi_url=None)
     app.state.cache = cache
     app.state.library = lib
+    app.add_middleware(_LastResort)
 
     @app.exception_handler(BadRequest)
     async def _bad(request, exc: BadRequest):
@@ -375,7 +457,10 @@ def create_app(folder=".", *, library=None) -> FastAPI:
     @app.post("/api/fit")
     async def fit(request: Request):
         dmp, demo, idx, (t, y), err, used = _fit(await _json_body(request), cache)
-        rest = compute.dumps({"error": err, "smoothing": used, "model": dmp.to_dict()})
+        try:  # strict JSON: a non-finite number would make the page's JSON.parse fail
+            rest = compute.dumps({"error": err, "smoothing": used, "model": dmp.to_dict()})
+        except ValueError:
+            raise BadRequest(_NOT_FINITE, 422) from None
         text = (
             '{"demo":'
             + _curve(demo.t[idx], demo.y[idx])
@@ -394,6 +479,10 @@ def create_app(folder=".", *, library=None) -> FastAPI:
     @app.post("/api/model")
     async def model(request: Request):
         dmp = _fit(await _json_body(request), cache)[0]
+        try:
+            compute.dumps(dmp.to_dict())  # strict JSON check (dio.dumps writes the file text)
+        except ValueError:
+            raise BadRequest(_NOT_FINITE, 422) from None
         return Response(dio.dumps(dmp), media_type="application/json")
 
     @app.post("/api/export")
@@ -414,7 +503,7 @@ def create_app(folder=".", *, library=None) -> FastAPI:
         data = await _json_body(request)
         path = path_of(data.get("name"))
         dmp = _model(data)
-        dio.save(dmp, path, overwrite=bool(data.get("overwrite", False)))
+        dio.save(dmp, path, overwrite=_flag(data, "overwrite"))
         return {"saved": path.name}
 
     @app.get("/api/open")

@@ -266,8 +266,10 @@ def curve_json(t, y) -> str:
 
 
 def dumps(obj) -> str:
-    """Compact JSON text (no spaces)."""
-    return json.dumps(obj, separators=(",", ":"))
+    """Compact, strict JSON text (no spaces); ValueError on NaN or infinity, which
+    :func:`json.dumps` would write as ``NaN``/``Infinity`` and a browser's ``JSON.parse``
+    refuses."""
+    return json.dumps(obj, separators=(",", ":"), allow_nan=False)
 
 
 def decimate(n: int, points: int) -> np.ndarray:
