@@ -358,3 +358,69 @@ def test_bad_search_space_input():
         DMPSearchSpace("a dmp")
     with pytest.raises(InvalidInputError, match="shape"):
         make_goal_task().costs(np.zeros((3, 20)))
+
+
+# --- arguments checked up front, with messages that say what was wrong --------------------
+
+
+def test_a_non_executor_is_refused_before_any_evaluation():
+    calls = []
+
+    def cost(theta):
+        calls.append(1)
+        return 0.0
+
+    for bad in (5, "pool", object()):
+        with pytest.raises(InvalidInputError, match=r"executor must be a concurrent\.futures"):
+            optimize(MAKERS["pibb"](0), cost, 1, executor=bad)
+    assert calls == []  # refused up front, not retried 3 times then an EvaluationError
+
+
+def test_a_cost_returning_none_says_none():
+    with pytest.raises(InvalidInputError, match="returned None"):
+        optimize(MAKERS["pibb"](0), lambda theta: None, 1)
+    with pytest.raises(InvalidInputError, match="returned None"):
+        optimize(MAKERS["pibb"](0), lambda samples: None, 1, batched=True)
+
+
+def test_state_path_in_a_missing_folder_is_refused_before_the_search(tmp_path):
+    calls = []
+
+    def cost(samples):
+        calls.append(1)
+        return TASK.costs(samples)
+
+    missing = tmp_path / "no" / "such" / "state.json"
+    with pytest.raises(InvalidInputError, match="does not exist"):
+        optimize(MAKERS["pibb"](0), cost, 2, batched=True, state_path=missing)
+    with pytest.raises(InvalidInputError, match="folder"):
+        optimize(MAKERS["pibb"](0), cost, 2, batched=True, state_path=tmp_path, overwrite=True)
+    assert calls == [] and not missing.parent.exists()
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "word"),
+    [
+        ({"dt": np.nan}, "dt"),  # was ValueError
+        ({"dt": -0.01}, "dt"),  # was IndexError
+        ({"dt": 0.0}, "dt"),  # was ZeroDivisionError
+        ({"duration": np.inf}, "duration"),  # was OverflowError
+        ({"duration": -1.0}, "duration"),
+        ({"dt": 5.0}, "dt"),  # fewer than 2 steps: was NaN positions
+        ({"duration": 1e6}, "duration"),  # 1e8 samples
+    ],
+)
+def test_via_point_checks_duration_and_dt(kwargs, word):
+    with pytest.raises(InvalidInputError, match=word):
+        ViaPoint(**kwargs)
+
+
+def test_split_refuses_non_finite_samples():
+    space = TASK.space
+    for bad in (np.nan, np.inf):
+        samples = np.tile(space.initial, (2, 1))
+        samples[1, 3] = bad
+        with pytest.raises(InvalidInputError, match="NaN or infinite.*sample 1, parameter 3"):
+            space.split(samples)
+    with pytest.raises(InvalidInputError, match="NaN"):
+        space.split(np.full((2, space.n_params), np.nan))

@@ -231,6 +231,10 @@ class Optimizer:
 
 
 def _check_costs(costs, n) -> np.ndarray:
+    if costs is None:
+        raise InvalidInputError(
+            f"cost returned None: a batched cost must return {n} finite numbers (missing return?)"
+        )
     try:
         c = np.asarray(costs, dtype=float)
     except (TypeError, ValueError) as exc:

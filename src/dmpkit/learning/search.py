@@ -70,8 +70,21 @@ def _call(cost, theta, attempt):
     return cost(theta)
 
 
+def _check_executor(executor):
+    """``executor`` is None or has a callable ``submit`` (any concurrent.futures.Executor)."""
+    if executor is not None and not callable(getattr(executor, "submit", None)):
+        raise InvalidInputError(
+            "executor must be a concurrent.futures.Executor (has submit), got "
+            f"{type(executor).__name__}"
+        )
+
+
 def _scalar(value, index):
     label = "the mean" if index < 0 else f"sample {index}"
+    if value is None:  # np.asarray(None, dtype=float) is NaN: say what it was
+        raise InvalidInputError(
+            f"cost returned None for {label}: it must return a finite number (missing return?)"
+        )
     try:
         v = float(np.asarray(value, dtype=float).reshape(()))
     except (TypeError, ValueError):
@@ -119,6 +132,7 @@ def evaluate(
     retries = count(retries, "retries", minimum=0)
     if timeout is not None:
         timeout = positive(timeout, "timeout")
+    _check_executor(executor)
     thetas = np.asarray(thetas, dtype=float)
     n = thetas.shape[0]
     labels = list(range(n)) if labels is None else list(labels)
@@ -302,13 +316,24 @@ def optimize(
     if not callable(cost):
         raise InvalidInputError("cost must be callable")
     n_updates = count(n_updates, "n_updates", minimum=0)
+    retries = count(retries, "retries", minimum=0)
+    if timeout is not None:
+        timeout = positive(timeout, "timeout")
     if batched and executor is not None:
         raise InvalidInputError(
             "a batched cost is evaluated in this process (one matrix product); pass executor "
             "only with a per-vector cost"
         )
+    _check_executor(executor)
     if state_path is not None:
         state_path = Path(state_path)
+        if state_path.is_dir():
+            raise InvalidInputError(f"state_path {str(state_path)!r} is a folder, not a file")
+        if not state_path.parent.is_dir():  # else the first save fails after an update
+            raise InvalidInputError(
+                f"state_path {str(state_path)!r}: the folder {str(state_path.parent)!r} "
+                "does not exist"
+            )
         if not overwrite and state_path.exists() and not optimizer._extends(state_path):
             raise InvalidInputError(
                 f"state_path {str(state_path)!r} exists and is not an earlier state of this "

@@ -21,12 +21,15 @@ from __future__ import annotations
 
 import numpy as np
 
-from .._checks import as_array, positive
+from .._checks import as_array, positive, seconds
 from ..dmp import DMP
 from ..errors import InvalidInputError
 from ..trajectory import Trajectory
 
 __all__ = ["DMPSearchSpace", "ViaPoint"]
+
+#: most samples of :class:`ViaPoint`'s demonstration (``duration / dt``)
+MAX_STEPS = 1e6
 
 
 class DMPSearchSpace:
@@ -103,11 +106,21 @@ class DMPSearchSpace:
     def split(self, samples):
         """Weights (K, N, D), goals (K, D) or None, durations (K,) or None of ``samples``
         (K, P); durations clipped to ``min_duration``. A vector (P,) gives K = 1."""
-        x = np.asarray(samples, dtype=float)
+        try:
+            x = np.asarray(samples, dtype=float)
+        except (TypeError, ValueError):
+            raise InvalidInputError(
+                f"samples must be a numeric array (K, {self.n_params})"
+            ) from None
         x = x[None] if x.ndim == 1 else x
         if x.ndim != 2 or x.shape[1] != self.n_params:
             raise InvalidInputError(
                 f"samples must have shape (K, {self.n_params}), got {np.shape(samples)}"
+            )
+        if not np.all(np.isfinite(x)):
+            bad = np.argwhere(~np.isfinite(x))[0]
+            raise InvalidInputError(
+                f"samples contains NaN or infinite values (sample {bad[0]}, parameter {bad[1]})"
             )
         n_w = self._goal_slice.start
         weights = x[:, :n_w].reshape((-1,) + self.shape)
@@ -150,6 +163,7 @@ class ViaPoint:
     ----------
     n_basis : int, default 10
     duration, dt : float, default 1 s and 10 ms
+        Seconds in [1e-9, 1e9], with ``duration / dt`` between 2 and 1e6 steps.
     start, goal : array_like, shape (2,), default (0, 0) and (1, 1)
     via : array_like, shape (2,), default (0.4, 0.7)
     via_time : float, default 0.3
@@ -194,7 +208,14 @@ class ViaPoint:
         self.via = as_array(via, "via", ndim=1)
         if not start.shape == goal.shape == self.via.shape:
             raise InvalidInputError("start, goal and via must have the same length")
-        t = np.arange(int(round(duration / dt)) + 1) * dt
+        duration, dt = seconds(duration, "duration"), seconds(dt, "dt")
+        steps = duration / dt
+        if not 2 <= steps <= MAX_STEPS:
+            raise InvalidInputError(
+                f"duration / dt must be between 2 and {MAX_STEPS:g} steps, got {steps:.3g} "
+                f"(duration {duration:g} s, dt {dt:g} s)"
+            )
+        t = np.arange(int(round(steps)) + 1) * dt
         s = t / t[-1]
         y = start + np.outer(10 * s**3 - 15 * s**4 + 6 * s**5, goal - start)
         self.dmp = DMP(n_basis).fit(Trajectory(t, y))
