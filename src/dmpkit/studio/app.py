@@ -351,7 +351,9 @@ def _tags(value) -> list[str]:
         raise BadRequest(f"tags must be a list of at most {MAX_TAGS} strings")
     for tag in value:
         if not isinstance(tag, str) or not _LABEL.match(tag):
-            raise BadRequest(f"tags must be 1-64 printable characters each, got {tag!r}")
+            raise BadRequest(
+                f"tags must be 1-64 printable characters each, got {_short(repr(tag))}"
+            )
     return value
 
 
