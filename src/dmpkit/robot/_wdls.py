@@ -163,9 +163,21 @@ def _limit_source(n: int, ivl, lo, hi) -> str:
         put(f"            n{i} = {a!r}")
         put(f"        elif n{i} > {b!r}:")
         put(f"            n{i} = {b!r}")
+    # a joint measured past its limit is pulled back at most at its speed limit per tick:
+    # the recovery (limit - q) / dt is clamped per joint to [-qdmax_i, qdmax_i]
+    for i, c in enumerate(ivl):
+        vmax = 1.0 / c if c > 0.0 else math.inf
+        put(f"        r{i} = (n{i} - q{i}) / dt")
+        if math.isfinite(vmax):
+            put(f"        if r{i} > {vmax!r}:")
+            put(f"            r{i} = {vmax!r}")
+            put(f"            n{i} = q{i} + r{i} * dt")
+            put(f"        elif r{i} < {-vmax!r}:")
+            put(f"            r{i} = {-vmax!r}")
+            put(f"            n{i} = q{i} + r{i} * dt")
     put(
         "        return ["
-        + ", ".join(f"(n{i} - q{i}) / dt" for i in range(n))
+        + ", ".join(f"r{i}" for i in range(n))
         + "], ["
         + ", ".join(f"n{i}" for i in range(n))
         + "], ratio, True"
@@ -201,6 +213,8 @@ def limit_kernel(n: int, inverse_speed_limits, lower, upper):
     """The generated ``limit(ql, qdl, dt)``: the joint velocity ``qdl`` scaled by
     :math:`\\min(1, 1/r)`, :math:`r = \\max_i |\\dot q_i| / \\dot q_{i,max}`, then (with a
     tick ``dt``) ``q + qd dt`` clipped into ``[lower, upper]`` and, when a joint was clipped,
-    every :math:`\\dot q_i = (q_{i,next} - q_i)/dt`. Returns ``(qd, q_next, r, clamped)``
+    every :math:`\\dot q_i = (q_{i,next} - q_i)/dt`, clamped per joint to
+    :math:`[-\\dot q_{i,max}, \\dot q_{i,max}]` (a joint measured past its limit is pulled back
+    at most at its speed limit, over as many ticks as that takes). Returns ``(qd, q_next, r, clamped)``
     (``q_next`` ``None`` without ``dt``); all arguments are tuples of floats."""
     return _compile(_limit_source(n, inverse_speed_limits, lower, upper), "limit", f"limits n={n}")

@@ -1,0 +1,52 @@
+"""Defects from the second user trial: limits, validation and error messages."""
+
+import numpy as np
+import pytest
+
+pytest.importorskip("pinocchio")
+
+from hypothesis import given, settings  # noqa: E402
+from hypothesis import strategies as st  # noqa: E402
+
+import dmpkit as dk  # noqa: E402
+from dmpkit.robot import ik, models  # noqa: E402
+from dmpkit.robot.execute import KinematicRobot, execute  # noqa: E402
+
+PANDA = models.panda()
+
+
+@settings(max_examples=25, deadline=None)
+@given(
+    joint=st.integers(0, 6),
+    past=st.floats(1e-4, 0.5),
+    side=st.sampled_from([-1.0, 1.0]),
+    dt=st.sampled_from([0.001, 0.004]),
+)
+def test_recovery_from_past_a_position_limit_respects_the_speed_limits(joint, past, side, dt):
+    arm = PANDA
+    q = arm.home.copy()
+    q[joint] = (arm.upper[joint] if side > 0 else arm.lower[joint]) + side * past
+    _, jac = arm.forward_and_jacobian(q)
+    w = ik.WDLS(arm)
+    for xd in (np.zeros(6), np.r_[0.05, 0.0, 0.0, 0.0, 0.0, 0.0]):
+        qd = w.velocity(q, xd, jac, dt=dt)
+        assert np.all(np.abs(qd) <= w.velocity_limit * (1 + 1e-12)), qd
+        # pulled back towards the limit (never pushed further out), and flagged
+        assert -side * qd[joint] > 0.0
+        assert w.clamped
+        np.testing.assert_allclose(w.q_next, q + qd * dt, atol=1e-12)
+
+
+def test_execute_from_past_a_limit_logs_speeds_within_limits():
+    arm = PANDA
+    q = arm.home.copy()
+    q[3] = arm.upper[3] + 0.01
+    t = np.linspace(0, 1, 101)
+    s = t**2 * (3 - 2 * t)
+    x0 = arm.forward(q)
+    d = dk.DMP(n_basis=10).fit(dk.Trajectory(t, x0[:3] + np.outer(s, [0.05, 0, 0])))
+    r = KinematicRobot(arm)
+    r.set_joint_positions(q)
+    log = execute(d.runner(), r, dt=0.001)
+    assert np.all(np.abs(log.joint_velocities) <= arm.velocity_limit * (1 + 1e-9))
+    assert log.limit_clamped[0]
