@@ -153,8 +153,10 @@ def test_joint_space_dmp_is_executed_directly(panda):
     np.testing.assert_allclose(log.joints[-1], q_goal, atol=1e-4)
     # a joint goal beyond a limit: commands are clipped into it and flagged
     beyond = dmp.runner(goal=np.where(np.arange(7) == 3, 0.3, q_goal))  # joint 4 upper limit 0
-    log = execute(beyond, KinematicRobot(panda), dt=0.002, end_time=1.0)
-    assert log.limit_clamped.any()
+    # (joint 4 would move 2.4 rad in 1 s, over its 2.175 rad/s: the speed is scaled down too)
+    log = execute(beyond, KinematicRobot(panda), dt=0.002, end_time=3.0)
+    assert log.limit_clamped.any() and log.velocity_scaled.any()
+    assert np.all(np.abs(log.joint_velocities) <= panda.velocity_limit * (1 + 1e-9))
     assert np.all(log.joints <= panda.upper) and np.all(log.joints >= panda.lower)
 
 

@@ -31,9 +31,10 @@ def test_recovery_from_past_a_position_limit_respects_the_speed_limits(joint, pa
     for xd in (np.zeros(6), np.r_[0.05, 0.0, 0.0, 0.0, 0.0, 0.0]):
         qd = w.velocity(q, xd, jac, dt=dt)
         assert np.all(np.abs(qd) <= w.velocity_limit * (1 + 1e-12)), qd
-        # pulled back towards the limit (never pushed further out), and flagged
+        # pulled back towards the limit (never pushed further out); flagged when the stop acted
         assert -side * qd[joint] > 0.0
-        assert w.clamped
+        if not xd.any():
+            assert w.clamped
         np.testing.assert_allclose(w.q_next, q + qd * dt, atol=1e-12)
 
 
@@ -50,3 +51,20 @@ def test_execute_from_past_a_limit_logs_speeds_within_limits():
     log = execute(d.runner(), r, dt=0.001)
     assert np.all(np.abs(log.joint_velocities) <= arm.velocity_limit * (1 + 1e-9))
     assert log.limit_clamped[0]
+
+
+def test_joint_mode_approaches_a_distant_start_at_the_speed_limits():
+    arm = PANDA
+    t = np.linspace(0, 1, 101)
+    s = t**2 * (3 - 2 * t)
+    offset = np.array([0.8, 0, 0, 0, 0, 0, 0])
+    demo = dk.Trajectory(t, (arm.home + offset) + np.outer(s, [0.1, 0.1, 0, 0.1, 0, 0, 0]))
+    j = dk.DMP(n_basis=10).fit(demo)
+    dt = 0.001
+    log = execute(j.runner(), KinematicRobot(arm), dt=dt, end_time=0.5)
+    vlim = arm.velocity_limit
+    assert np.all(np.abs(np.diff(log.joints, axis=0)) <= vlim * dt * (1 + 1e-9))
+    assert np.all(np.abs(log.joint_velocities) <= vlim * (1 + 1e-9))
+    assert log.velocity_scaled[0]
+    assert log.info["start_offset"] == pytest.approx(0.8)
+    assert np.all(log.joints <= arm.upper) and np.all(log.joints >= arm.lower)

@@ -27,7 +27,11 @@ Three kinds of DMP run this way (``mode``):
 * ``"position"``: a Euclidean DMP on the tip position (3-D, or 2-D for a planar arm); the
   orientation is left free (the IK solves the position rows only);
 * ``"joints"``: a DMP learned on joint trajectories, executed directly (``q_r = y``,
-  ``qd_r = yd``, clipped into the joint limits) and fed back with the measured joints.
+  ``qd_r = yd``, clipped into the joint limits) and fed back with the measured joints. The
+  step ``q_r - q_k`` and ``yd`` are scaled together (one factor, the direction kept) to the
+  joint speed limits, flagged in ``log.velocity_scaled``: a runner that starts away from the
+  robot's joints (``log.info["start_offset"]``, the largest joint offset at the start, in rad)
+  is approached at the speed limits, never jumped to.
 
 A robot backend is any object with ``kinematics`` (a :class:`~dmpkit.robot.kinematics.Kinematics`
 or :class:`~dmpkit.robot.planar.PlanarArm`), ``joint_positions() -> (n,)`` (a new array each
@@ -335,6 +339,9 @@ def execute(
 
     lo = np.asarray(kin.lower, dtype=float)
     hi = np.asarray(kin.upper, dtype=float)
+    ivl = 1.0 / np.asarray(kin.velocity_limit, dtype=float)  # joints mode's speed limits
+    ivl_dt = ivl / dt
+    start_offset = None  # joints mode: max |y0 - q0| (rad)
     step = runner.step
     t = 0.0
     k = 0
@@ -360,6 +367,8 @@ def execute(
         # measured point and Jacobian in one pass; the tracking error at t_k in plain floats
         yd_prev = state.y
         if joint_mode:
+            if start_offset is None:
+                start_offset = float(np.max(np.abs(yd_prev - q)))
             x = q
             el = (yd_prev - q).tolist()
         elif planar:
@@ -402,10 +411,21 @@ def execute(
         else:
             new = step(dt, y=x) if feed else step(dt)
         if joint_mode:
+            # the same limits as the IK: positions clipped into [lower, upper], then the step
+            # from the measured joints (and the DMP's velocity) scaled to the speed limits,
+            # keeping its direction: a runner starting away from the robot is approached at
+            # the joint speed limits, never jumped to (phase stopping makes the DMP wait)
             q_ref = np.minimum(np.maximum(new.y, lo), hi)
             qd = new.yd
             log_clamped.append(bool((q_ref != new.y).any()))
-            log_scaled.append(False)
+            step_q = q_ref - q
+            ratio = max(float(np.max(np.abs(step_q) * ivl_dt)), float(np.max(np.abs(qd) * ivl)))
+            if ratio > 1.0:
+                q_ref = q + step_q / ratio
+                qd = step_q / (ratio * dt)
+                log_scaled.append(True)
+            else:
+                log_scaled.append(False)
             log_damped.append(False)
         else:
             # xdot_r = (xdot_d(t_k) + xdot_d(t_k+1)) / 2 + K_p e, as floats (the IK takes them)
@@ -451,5 +471,11 @@ def execute(
         mode=mode,
         done=bool(runner.done),
         reached=final_err <= positive(tolerance, "tolerance"),
-        info={"dt": dt, "gain": kp, "feedback": feedback, "feedback_tolerance": fb_tol},
+        info={
+            "dt": dt,
+            "gain": kp,
+            "feedback": feedback,
+            "feedback_tolerance": fb_tol,
+            "start_offset": start_offset,
+        },
     )
