@@ -9,6 +9,7 @@ from hypothesis import given, settings  # noqa: E402
 from hypothesis import strategies as st  # noqa: E402
 
 import dmpkit as dk  # noqa: E402
+from dmpkit.errors import InvalidInputError  # noqa: E402
 from dmpkit.robot import ik, models  # noqa: E402
 from dmpkit.robot.execute import KinematicRobot, execute  # noqa: E402
 
@@ -68,3 +69,24 @@ def test_joint_mode_approaches_a_distant_start_at_the_speed_limits():
     assert log.velocity_scaled[0]
     assert log.info["start_offset"] == pytest.approx(0.8)
     assert np.all(log.joints <= arm.upper) and np.all(log.joints >= arm.lower)
+
+
+def test_kinematic_robot_refuses_bad_commands():
+    r = KinematicRobot(PANDA)
+    q0 = r.joint_positions()
+    bad = [
+        ((np.zeros(3), np.zeros(7), 0.001), "q_ref"),
+        ((np.full(7, np.nan), np.zeros(7), 0.001), "q_ref"),
+        ((q0, np.r_[np.nan, np.zeros(6)], 0.001), "qd_ref"),
+        ((q0, np.zeros(2), 0.001), "qd_ref"),
+        ((q0, np.zeros(7), -1.0), "dt"),
+        ((q0, np.zeros(7), np.nan), "dt"),
+        (("x", np.zeros(7), 0.001), "q_ref"),
+    ]
+    for args, name in bad:
+        with pytest.raises(InvalidInputError, match=name):
+            r.command(*args)
+    with pytest.raises(InvalidInputError, match="q"):
+        r.set_joint_positions(np.zeros(2))
+    np.testing.assert_array_equal(r.joint_positions(), q0)
+    assert r.t == 0.0

@@ -90,19 +90,43 @@ class KinematicRobot:
     def joint_velocities(self) -> np.ndarray:
         return self._qd.copy()
 
+    def _vector(self, value, name: str) -> np.ndarray:
+        """``value`` as a new float array of shape (n,), or InvalidInputError naming it."""
+        try:
+            arr = np.array(value, dtype=float)  # a copy: the caller may reuse its array
+        except (TypeError, ValueError):
+            raise InvalidInputError(
+                f"{name} must be {self.kinematics.n_joints} numbers, got {type(value).__name__}"
+            ) from None
+        if arr.shape != (self.kinematics.n_joints,):
+            raise InvalidInputError(
+                f"{name} must have shape ({self.kinematics.n_joints},), got {arr.shape}"
+            )
+        return arr
+
     def set_joint_positions(self, q) -> None:
-        """Teleport (for tests: a perturbation, a NaN sensor)."""
-        self._q = np.array(q, dtype=float)
+        """Teleport (for tests: a perturbation, a NaN sensor): shape (n,), NaN allowed."""
+        self._q = self._vector(q, "q")
 
     def command(self, q_ref, qd_ref, dt: float) -> None:
-        """Follow ``q_ref`` exactly (clipped into the limits) unless held; time advances by dt."""
+        """Follow ``q_ref`` exactly (clipped into the limits) unless held; time advances by dt.
+
+        ``q_ref`` and ``qd_ref``: finite, shape (n,); ``dt`` finite and positive, else
+        InvalidInputError naming the argument."""
+        q = self._vector(q_ref, "q_ref")
+        ql = q.tolist()
+        if not math.isfinite(sum(ql)):
+            raise InvalidInputError("q_ref contains NaN or inf values")
+        qd = self._vector(qd_ref, "qd_ref")
+        if not math.isfinite(sum(qd.tolist())):
+            raise InvalidInputError("qd_ref contains NaN or inf values")
+        if type(dt) is not float or not 0.0 < dt < math.inf:
+            dt = positive(dt, "dt")
         if not self.held:
-            q = np.array(q_ref, dtype=float)  # a copy: the caller may reuse its array
-            ql = q.tolist()
             if any(map(lt, ql, self._lol)) or any(map(gt, ql, self._hil)):
                 q = np.minimum(np.maximum(q, self._lo), self._hi)
             self._q = q
-            self._qd = qd_ref
+            self._qd = qd
         else:
             self._qd = np.zeros_like(self._q)
         self.t += dt
