@@ -95,7 +95,12 @@ def reference_velocity(ik, q, xdot, jac, qd_prev, dt=None, rotation=None):
         q_next = q + qd * dt
         q_safe = np.clip(q_next, lo + ik.limit_margin, hi - ik.limit_margin)
         if (q_safe != q_next).any():
+            # the recovery into the limits, clamped per joint to the speed limits
             qd = (q_safe - q) / dt
+            vlim = ik.velocity_limit
+            over = np.abs(qd) > vlim
+            qd = np.clip(qd, -vlim, vlim)
+            q_safe = np.where(over, q + qd * dt, q_safe)
             clamped = True
         q_next = q_safe
     return qd, q_next, math.sqrt(smin2), math.sqrt(lam2), scale, clamped
