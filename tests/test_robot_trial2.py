@@ -90,3 +90,50 @@ def test_kinematic_robot_refuses_bad_commands():
         r.set_joint_positions(np.zeros(2))
     np.testing.assert_array_equal(r.joint_positions(), q0)
     assert r.t == 0.0
+
+
+def _position_dmp():
+    t = np.linspace(0, 1, 51)
+    s = t**2 * (3 - 2 * t)
+    x0 = PANDA.forward(PANDA.home)
+    return dk.DMP(n_basis=10).fit(dk.Trajectory(t, x0[:3] + np.outer(s, [0.05, 0, 0])))
+
+
+def test_execute_names_bad_arguments():
+    d = _position_dmp()
+    with pytest.raises(InvalidInputError, match=r"dmp\.runner\(\)"):
+        execute(d, KinematicRobot(PANDA))
+    with pytest.raises(InvalidInputError, match="runner"):
+        execute(None, KinematicRobot(PANDA))
+    with pytest.raises(InvalidInputError, match="couplings"):
+        execute(d.runner(), KinematicRobot(PANDA), couplings=5)
+    with pytest.raises(InvalidInputError, match="measurements"):
+        execute(d.runner(), KinematicRobot(PANDA), measurements=lambda r: 5, end_time=0.01)
+    with pytest.raises(InvalidInputError, match="measurements"):
+        execute(d.runner(), KinematicRobot(PANDA), measurements=5, end_time=0.01)
+
+
+def test_ik_names_bad_arguments():
+    q = PANDA.home
+    x, jac = PANDA.forward_and_jacobian(q)
+    tip = ik.WDLS(PANDA, weights=[1, 1, 1, 1, 1, 0], weights_frame="tip")
+    with pytest.raises(InvalidInputError, match="rotation"):
+        tip.velocity(q, np.zeros(6), jac)
+    with pytest.raises(InvalidInputError, match="rotation"):
+        tip.velocity(q, np.zeros(6), jac, rotation=np.eye(2))
+    with pytest.raises(InvalidInputError, match="jacobian"):
+        ik.WDLS(PANDA).velocity(q, np.zeros(6), jac[:3])
+    with pytest.raises(InvalidInputError, match="jacobian"):
+        ik.WDLS(PANDA).velocity(q, np.zeros(6), jac[:, :5])
+    with pytest.raises(InvalidInputError, match="broadcast"):
+        ik.pose_error(np.tile(x, (3, 1)), np.tile(x, (2, 1)))
+    with pytest.raises(InvalidInputError, match="target"):
+        ik.pose_error(x, np.r_[x[:3], 0.0, 0.0, 0.0, 0.0])
+    with pytest.raises(InvalidInputError, match="pose"):
+        ik.pose_error(np.r_[x[:3], 2.0, 0.0, 0.0, 0.0], x)
+    with pytest.raises(InvalidInputError, match="seed"):
+        ik.solve_pose(PANDA, x, seed="x")
+    # a quaternion unit within 1e-2 is normalized: the same error as the unit one
+    near = x.copy()
+    near[3:] *= 1.005
+    np.testing.assert_allclose(ik.pose_error(near, x), np.zeros(6), atol=1e-12)

@@ -43,6 +43,7 @@ ideal one (the command is followed exactly); ``dmpkit.robot.sim.PybulletArm`` is
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from operator import gt, lt
 
@@ -312,6 +313,17 @@ def execute(
             raise InvalidInputError(
                 f"robot must have {attr!r} (a backend: see dmpkit.robot.execute)"
             )
+    if not (callable(getattr(runner, "step", None)) and hasattr(runner, "state")):
+        hint = " (pass dmp.runner(), not the DMP)" if hasattr(runner, "runner") else ""
+        raise InvalidInputError(
+            f"runner must be a DMP runner, e.g. dmp.runner(), got {type(runner).__name__}{hint}"
+        )
+    if callback is not None and not callable(callback):
+        raise InvalidInputError(f"callback must be callable, got {type(callback).__name__}")
+    if measurements is not None and not callable(measurements):
+        raise InvalidInputError(
+            f"measurements must be callable (robot -> dict), got {type(measurements).__name__}"
+        )
     kin = robot.kinematics
     dt = seconds(dt, "dt")
     mode = (
@@ -335,6 +347,10 @@ def execute(
     if couplings is not None:
         if not hasattr(type(runner), "couplings"):
             raise InvalidInputError("couplings: this runner takes its couplings at construction")
+        if isinstance(couplings, str) or not hasattr(couplings, "__iter__"):
+            raise InvalidInputError(
+                f"couplings must be a list of Coupling objects, got {type(couplings).__name__}"
+            )
         runner.couplings = couplings
     duration = float(getattr(runner, "duration", 1.0))
     if end_time is not None:
@@ -431,6 +447,11 @@ def execute(
         feed = feedback and (ep > fb_tol or eo > fb_tol)
         if measurements is not None:
             extra = measurements(robot)
+            if type(extra) is not dict and not isinstance(extra, Mapping):
+                raise InvalidInputError(
+                    f"measurements(robot) must return a dict of keyword arguments of "
+                    f"run.step, got {type(extra).__name__} at t={t:.6g} s"
+                )
             new = step(dt, y=x, **extra) if feed else step(dt, **extra)
         else:
             new = step(dt, y=x) if feed else step(dt)

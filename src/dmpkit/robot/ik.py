@@ -87,7 +87,9 @@ def pose_error(pose, target) -> np.ndarray:
     """Task error ``[p_d - p; Log(q_d q^*)]`` (6,) (or (..., 6)) from ``pose`` to ``target``.
 
     The rotation vector ``r`` satisfies ``q_d = Exp(r) q`` (world frame): an angular velocity
-    ``omega = K r`` turns ``q`` towards ``q_d``. Both are ``(x, y, z, qw, qx, qy, qz)`` arrays.
+    ``omega = K r`` turns ``q`` towards ``q_d``. Both are ``(x, y, z, qw, qx, qy, qz)`` arrays
+    with broadcastable batch shapes; their quaternions are normalized when unit within 1e-2 and
+    refused (InvalidInputError) beyond, e.g. a zero quaternion.
     """
     x = as_array(pose, "pose")
     xd = as_array(target, "target")
@@ -95,7 +97,25 @@ def pose_error(pose, target) -> np.ndarray:
         raise InvalidInputError(
             f"pose and target must be poses of shape (..., 7), got {x.shape} and {xd.shape}"
         )
-    rot = quat_log(quat_multiply(xd[..., 3:], quat_conjugate(x[..., 3:])))
+    try:
+        np.broadcast_shapes(x.shape, xd.shape)
+    except ValueError:
+        raise InvalidInputError(
+            f"pose and target: batch shapes {x.shape[:-1]} and {xd.shape[:-1]} do not broadcast"
+        ) from None
+    quats = []
+    for arr, name in ((x, "pose"), (xd, "target")):
+        quat = arr[..., 3:]
+        norm = np.linalg.norm(quat, axis=-1, keepdims=True)
+        off = np.abs(norm - 1.0)
+        if np.any(off > 1e-2):  # a zero or far from unit quaternion is no orientation
+            worst = float(norm.ravel()[int(np.argmax(off))])
+            raise InvalidInputError(
+                f"{name}: the quaternion ({name}[..., 3:]) must be a unit quaternion "
+                f"(norm within 1e-2 of 1, then normalized), got norm {worst:.6g}"
+            )
+        quats.append(quat / norm)
+    rot = quat_log(quat_multiply(quats[1], quat_conjugate(quats[0])))
     return np.concatenate([xd[..., :3] - x[..., :3], rot], axis=-1)
 
 
@@ -350,10 +370,28 @@ class WDLS:
         if type(q) is not np.ndarray:
             q = np.asarray(q, dtype=float)
         ql = q.tolist()
+        if type(jacobian) is not np.ndarray or jacobian.ndim != 2 or jacobian.shape[0] < m:
+            jacobian = np.asarray(jacobian, dtype=float)
+            if jacobian.ndim != 2 or jacobian.shape[0] not in (m, 6):
+                shapes = f"(6, {self.n})" if m == 6 else f"({m}, {self.n}) or (6, {self.n})"
+                raise InvalidInputError(f"jacobian must have shape {shapes}, got {jacobian.shape}")
         if not self._all_ones:
             jac = jacobian if jacobian.shape[0] == m else jacobian[:m]
             xdot = np.asarray(xdot, dtype=float)
             if self.weights_frame == "tip":
+                if rotation is None:
+                    raise InvalidInputError(
+                        'rotation: weights_frame="tip" needs the tip rotation (3, 3), '
+                        "e.g. kinematics.tip_rotation()"
+                    )
+                if type(rotation) is not np.ndarray or rotation.shape != (3, 3):
+                    rotation = np.asarray(rotation, dtype=float)
+                    if rotation.shape != (3, 3):
+                        raise InvalidInputError(
+                            f"rotation must have shape (3, 3), got {rotation.shape}"
+                        )
+                if xdot.shape != (m,):
+                    raise InvalidInputError(f"xdot must have {m} values, got shape {xdot.shape}")
                 rt = rotation.T
                 jac = np.vstack([rt @ jac[:3], rt @ jac[3:]]) if m == 6 else rt @ jac
                 xdot = np.concatenate([rt @ xdot[:3], rt @ xdot[3:]]) if m == 6 else rt @ xdot
@@ -366,10 +404,13 @@ class WDLS:
             xl = xdot.tolist() if type(xdot) is np.ndarray else list(xdot)
         n = self.n
         if len(xl) != len(jr) or len(jr[0]) != n or len(ql) != n:
-            raise InvalidInputError(
-                f"xdot must have {len(jr)} values and the Jacobian {n} columns, "
-                f"got {len(xl)} and {len(jr[0])}"
-            )
+            if len(ql) != n:
+                raise InvalidInputError(f"q must have {n} values, got {len(ql)}")
+            if len(jr[0]) != n:
+                raise InvalidInputError(
+                    f"jacobian must have {n} columns (one per joint), got {len(jr[0])}"
+                )
+            raise InvalidInputError(f"xdot must have {len(jr)} values, got {len(xl)}")
         if not math.isfinite(sum(ql)):
             raise InvalidInputError("xdot, q or the Jacobian contains NaN or inf values")
         if self.posture_gain > 0.0:  # xdot - J qd0, qd0 = k (q_posture - q)
@@ -588,7 +629,12 @@ def solve_pose(
     restarts = count(restarts, "restarts", minimum=0)
     tol_p = positive(tol_position, "tol_position")
     tol_o = positive(tol_orientation, "tol_orientation")
-    rng = np.random.default_rng(seed)
+    try:
+        rng = np.random.default_rng(seed)
+    except (TypeError, ValueError):
+        raise InvalidInputError(
+            f"seed must be None, an integer or a numpy Generator, got {type(seed).__name__}"
+        ) from None
     lo, hi = ik._lo, ik._hi
     lam0 = ik.lambda_max
     best = None
