@@ -137,3 +137,29 @@ def test_ik_names_bad_arguments():
     near = x.copy()
     near[3:] *= 1.005
     np.testing.assert_allclose(ik.pose_error(near, x), np.zeros(6), atol=1e-12)
+
+
+def test_from_urdf_refuses_reordered_repeated_joints_and_bad_locked_values():
+    from dmpkit.robot import Kinematics
+
+    urdf = models.data_path(models.PANDA_URDF)
+    with pytest.raises(InvalidInputError, match="order|chain"):
+        Kinematics.from_urdf(urdf, "panda_hand", joints=["panda_joint4", "panda_joint1"])
+    with pytest.raises(InvalidInputError, match="twice"):
+        Kinematics.from_urdf(urdf, "panda_hand", joints=["panda_joint1", "panda_joint1"])
+    with pytest.raises(InvalidInputError, match="active"):
+        Kinematics.from_urdf(
+            urdf, "panda_hand", joints=["panda_joint1"], q_fixed={"panda_joint1": 0.3}
+        )
+    with pytest.raises(InvalidInputError, match="limits"):
+        Kinematics.from_urdf(
+            urdf, "panda_hand", joints=["panda_joint1"], q_fixed={"panda_joint4": 1.0}
+        )
+    # the chain order and in-limit locked values are accepted
+    arm = Kinematics.from_urdf(
+        urdf, "panda_hand", joints=["panda_joint1", "panda_joint4"], q_fixed={"panda_joint2": 0.5}
+    )
+    assert arm.joint_names == ["panda_joint1", "panda_joint4"]
+    with pytest.raises(InvalidInputError, match="tip") as info:
+        models.panda(tip="panda_link3")
+    assert "joints:" not in str(info.value)

@@ -202,16 +202,19 @@ class Kinematics(JointSpace):
             A frame upstream of the tip the poses are expressed in (default: the model root).
         joints : sequence of str, optional
             Names of the active joints (default: every 1-DOF joint between base and tip).
-            Each must move the tip and lie downstream of ``base``.
+            Each must move the tip and lie downstream of ``base``, listed once, in the order of
+            the chain from the base to the tip (the order of ``q``).
         q_fixed : dict or array_like, optional
-            Positions of the locked joints: ``{name: value}``, or a vector over all the
-            model's joints (Pinocchio's ``nq``). Default: 0 (clipped into the joint's limits).
+            Positions of the locked joints: ``{name: value}`` (locked joints only), or a vector
+            over all the model's joints (Pinocchio's ``nq``), within the joints' limits.
+            Default: 0 (clipped into the joint's limits).
 
         Raises
         ------
         InvalidInputError
             A missing or malformed URDF, an unknown frame or joint name, a joint that does not
-            move the tip, a locked-joint value of the wrong shape.
+            move the tip, joints repeated or out of chain order, a locked-joint value of the
+            wrong shape, outside its limits or given for an active joint.
         """
         full, source = _load_model(urdf, "urdf")
         for name, what in ((tip, "tip"), (base, "base")):
@@ -247,11 +250,18 @@ class Kinematics(JointSpace):
                     raise InvalidInputError(
                         f"joints: {name!r} is not a revolute or prismatic joint (nq={full.nqs[j]})"
                     )
+                if j in active:
+                    raise InvalidInputError(f"joints: {name!r} is listed twice")
                 active.append(j)
-            active = sorted(set(active))
+            if active != sorted(active):
+                order = [full.names[j] for j in sorted(active)]
+                raise InvalidInputError(
+                    f"joints must follow the chain from the base to the tip: {order}, "
+                    f"got {list(joints)}"
+                )
         if not active:
             raise InvalidInputError(f"tip: no movable joint between the base and {tip!r}")
-        q_ref = _fixed_configuration(full, q_fixed)
+        q_ref = _fixed_configuration(full, q_fixed, active)
         locked = [j for j in range(1, full.njoints) if j not in active]
         model = pin.buildReducedModel(full, locked, q_ref) if locked else full
         return cls(model, tip, base=base, source=source)
@@ -434,8 +444,8 @@ def _xyzquat(m: pin.SE3) -> list[float]:
     return [x, y, z, qw, qx, qy, qz]
 
 
-def _fixed_configuration(full: pin.Model, q_fixed) -> np.ndarray:
-    """The full configuration the locked joints are frozen at."""
+def _fixed_configuration(full: pin.Model, q_fixed, active=()) -> np.ndarray:
+    """The full configuration the locked joints are frozen at (within their limits)."""
     lo = np.asarray(full.lowerPositionLimit, dtype=float)
     hi = np.asarray(full.upperPositionLimit, dtype=float)
     q = pin.neutral(full).copy()
@@ -443,19 +453,39 @@ def _fixed_configuration(full: pin.Model, q_fixed) -> np.ndarray:
     q[finite] = np.clip(q[finite], lo[finite], hi[finite])
     if q_fixed is None:
         return q
+
+    def check_limits(j, v, label):
+        a, b = full.idx_qs[j], full.idx_qs[j] + full.nqs[j]
+        f = finite[a:b]
+        if np.any((v[f] < lo[a:b][f]) | (v[f] > hi[a:b][f])):
+            raise InvalidInputError(
+                f"{label} = {v.tolist()} lies outside the joint's limits "
+                f"[{lo[a:b].tolist()}, {hi[a:b].tolist()}]"
+            )
+
     if isinstance(q_fixed, dict):
         for name, value in q_fixed.items():
             if not isinstance(name, str) or not full.existJointName(name):
                 raise InvalidInputError(f"q_fixed: unknown joint {name!r}")
             j = full.getJointId(name)
-            v = as_array(value, f"q_fixed[{name!r}]")
+            if j in active:
+                raise InvalidInputError(
+                    f"q_fixed: {name!r} is an active joint (only locked joints take a value)"
+                )
+            v = as_array(value, f"q_fixed[{name!r}]").ravel()
             if v.size != full.nqs[j]:
                 raise InvalidInputError(
                     f"q_fixed[{name!r}] must have {full.nqs[j]} value(s), got {v.size}"
                 )
-            q[full.idx_qs[j] : full.idx_qs[j] + full.nqs[j]] = v.ravel()
+            check_limits(j, v, f"q_fixed[{name!r}]")
+            q[full.idx_qs[j] : full.idx_qs[j] + full.nqs[j]] = v
         return q
     v = as_array(q_fixed, "q_fixed")
     if v.shape != (full.nq,):
         raise InvalidInputError(f"q_fixed must have shape ({full.nq},), got {v.shape}")
+    for j in range(1, full.njoints):
+        if j not in active:
+            check_limits(
+                j, v[full.idx_qs[j] : full.idx_qs[j] + full.nqs[j]], f"q_fixed of {full.names[j]!r}"
+            )
     return v.copy()

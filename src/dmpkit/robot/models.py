@@ -67,15 +67,24 @@ def panda(tip: str = "panda_hand", *, finger_opening: float = 0.04) -> Kinematic
     """
     if not 0.0 <= float(finger_opening) <= 0.04:
         raise InvalidInputError(f"finger_opening must lie in [0, 0.04] m, got {finger_opening}")
-    arm = Kinematics.from_urdf(
-        data_path(PANDA_URDF),
-        tip,
-        joints=[f"panda_joint{i}" for i in range(1, 8)],
-        q_fixed={
-            "panda_finger_joint1": float(finger_opening),
-            "panda_finger_joint2": float(finger_opening),
-        },
-    )
+    try:
+        arm = Kinematics.from_urdf(
+            data_path(PANDA_URDF),
+            tip,
+            joints=[f"panda_joint{i}" for i in range(1, 8)],
+            q_fixed={
+                "panda_finger_joint1": float(finger_opening),
+                "panda_finger_joint2": float(finger_opening),
+            },
+        )
+    except InvalidInputError as exc:
+        if "does not move the tip" not in str(exc):
+            raise
+        raise InvalidInputError(
+            f"tip: {tip!r} is not moved by all 7 arm joints; models.panda needs a tip at or "
+            "past panda_link7 (e.g. 'panda_hand', 'panda_link8', 'panda_grasptarget'); for a "
+            "shorter chain use Kinematics.from_urdf(models.data_path(models.PANDA_URDF), tip)"
+        ) from None
     arm.home = PANDA_READY.copy()
     return arm
 
