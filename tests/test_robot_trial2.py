@@ -163,3 +163,38 @@ def test_from_urdf_refuses_reordered_repeated_joints_and_bad_locked_values():
     with pytest.raises(InvalidInputError, match="tip") as info:
         models.panda(tip="panda_link3")
     assert "joints:" not in str(info.value)
+
+
+def test_simulation_and_pybullet_arm_refuse_bad_settings():
+    pytest.importorskip("pybullet")
+    from dmpkit.robot.sim import PybulletArm, Simulation
+
+    for kwargs, name in (
+        ({"gravity": np.nan}, "gravity"),
+        ({"solver_iterations": 0}, "solver_iterations"),
+        ({"solver_iterations": -5}, "solver_iterations"),
+        ({"camera": {"width": -1}}, "width"),
+        ({"camera": {"fov": np.nan}}, "fov"),
+    ):
+        with pytest.raises(InvalidInputError, match=name):
+            Simulation(table=False, robot=False, **kwargs)
+    sim = Simulation(table=False)
+    try:
+        with pytest.raises(InvalidInputError, match="forces"):
+            PybulletArm(sim, forces=-np.ones(7))
+        arm = PybulletArm(sim)
+        q = arm.joint_positions()
+        for width in (np.nan, 1.0, -0.01):
+            with pytest.raises(InvalidInputError, match="width"):
+                arm.open_gripper(width)
+        with pytest.raises(InvalidInputError, match="dt"):
+            arm.command(q, np.zeros(7), 1e9)  # used to step the world for 1e9 s
+        t0 = sim.time
+        arm.command(q, np.zeros(7), 0.01)
+        assert sim.time > t0
+    finally:
+        sim.close()
+    with pytest.raises(InvalidInputError, match="closed"):
+        arm.joint_positions()
+    with pytest.raises(InvalidInputError, match="closed"):
+        arm.command(q, np.zeros(7), 0.01)

@@ -27,7 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .._checks import as_array, as_vector, positive
+from .._checks import as_array, as_vector, count, positive
 from ..errors import InvalidInputError
 
 try:
@@ -101,14 +101,43 @@ class Simulation:
             raise InvalidInputError(
                 f"time_step must be at most 1/240 s (physics at 240 Hz or faster), got {time_step}"
             )
+        gravity = float(as_array(gravity, "gravity", ndim=0))
+        solver_iterations = count(solver_iterations, "solver_iterations")
+        cam = {
+            "target": (0.35, 0.0, 0.25),
+            "distance": 1.6,
+            "yaw": 40.0,
+            "pitch": -30.0,
+            "fov": 50.0,
+            "width": 320,
+            "height": 240,
+        }
+        if camera:
+            if not isinstance(camera, dict):
+                raise InvalidInputError(f"camera must be a dict, got {type(camera).__name__}")
+            unknown = set(camera) - set(cam)
+            if unknown:
+                raise InvalidInputError(f"camera has unknown keys {sorted(unknown)}")
+            cam.update(camera)
+            cam["target"] = tuple(as_vector(cam["target"], "camera['target']", 3).tolist())
+            for key in ("width", "height"):
+                cam[key] = count(cam[key], f"camera[{key!r}]")
+            cam["distance"] = positive(cam["distance"], "camera['distance']")
+            for key in ("yaw", "pitch"):
+                cam[key] = float(as_array(cam[key], f"camera[{key!r}]", ndim=0))
+            cam["fov"] = positive(cam["fov"], "camera['fov']")
+            if cam["fov"] >= 180.0:
+                raise InvalidInputError(
+                    f"camera['fov'] must be below 180 degrees, got {cam['fov']}"
+                )
         self.client = _pb.connect(_pb.DIRECT)
         self._p = _pb
         c = self.client
         _pb.setAdditionalSearchPath(_pbd.getDataPath(), physicsClientId=c)
-        _pb.setGravity(0.0, 0.0, float(gravity), physicsClientId=c)
+        _pb.setGravity(0.0, 0.0, gravity, physicsClientId=c)
         _pb.setPhysicsEngineParameter(
             fixedTimeStep=self.time_step,
-            numSolverIterations=int(solver_iterations),
+            numSolverIterations=solver_iterations,
             physicsClientId=c,
         )
         self.time = 0.0
@@ -134,20 +163,6 @@ class Simulation:
                 flags=_pb.URDF_USE_INERTIA_FROM_FILE,
                 physicsClientId=c,
             )
-        cam = {
-            "target": (0.35, 0.0, 0.25),
-            "distance": 1.6,
-            "yaw": 40.0,
-            "pitch": -30.0,
-            "fov": 50.0,
-            "width": 320,
-            "height": 240,
-        }
-        if camera:
-            unknown = set(camera) - set(cam)
-            if unknown:
-                raise InvalidInputError(f"camera has unknown keys {sorted(unknown)}")
-            cam.update(camera)
         self.camera = cam
         self._recording = None  # (period, next time, frames)
         self._hooks = []
@@ -378,9 +393,18 @@ class Simulation:
         )
 
     # -- time -------------------------------------------------------------------------------
+    def _client(self) -> int:
+        """The physics client, or InvalidInputError once :meth:`close` has run."""
+        c = self.client
+        if c is None:
+            raise InvalidInputError("the simulation is closed (Simulation.close() was called)")
+        return c
+
     def step(self, n: int = 1) -> None:
         """Advance the physics by ``n`` steps of ``time_step`` (recording frames if asked)."""
         c = self.client
+        if c is None:
+            c = self._client()
         for _ in range(int(n)):
             _pb.stepSimulation(physicsClientId=c)
             self.time += self.time_step
@@ -585,6 +609,8 @@ class PybulletArm:
         )
         limits = np.array([self._info[j][10] for j in self.arm_joints])
         self.forces = limits if forces is None else as_vector(forces, "forces", n)
+        if np.any(self.forces < 0.0):
+            raise InvalidInputError(f"forces must be non-negative (N m), got {self.forces}")
         self.velocity_limit = np.array([self._info[j][11] for j in self.arm_joints])
         self._forces_list = self.forces.tolist()
         self._vmax_list = self.velocity_limit.tolist()
@@ -650,12 +676,15 @@ class PybulletArm:
 
     def joint_positions(self) -> np.ndarray:
         """Measured joint positions (7,)."""
-        states = _pb.getJointStates(self.body, self.arm_joints, physicsClientId=self.sim.client)
+        c = self.sim.client
+        if c is None:
+            c = self.sim._client()
+        states = _pb.getJointStates(self.body, self.arm_joints, physicsClientId=c)
         return np.array([s[0] for s in states])
 
     def joint_velocities(self) -> np.ndarray:
         """Measured joint velocities (7,)."""
-        states = _pb.getJointStates(self.body, self.arm_joints, physicsClientId=self.sim.client)
+        states = _pb.getJointStates(self.body, self.arm_joints, physicsClientId=self.sim._client())
         return np.array([s[1] for s in states])
 
     def command(self, q_ref, qd_ref=None, dt: float | None = None) -> None:
@@ -663,7 +692,13 @@ class PybulletArm:
         n = self.n_joints
         q_ref = as_vector(q_ref, "q_ref", n)
         qd_ref = np.zeros(n) if qd_ref is None else as_vector(qd_ref, "qd_ref", n)
-        c = self.sim.client
+        if dt is not None:
+            dt = positive(dt, "dt")
+            if dt > 1.0:
+                raise InvalidInputError(
+                    f"dt is one control tick, at most 1 s, got {dt} (sim.wait() for longer)"
+                )
+        c = self.sim._client()
         if self.control == "position":
             body, mode, kp, kd = (
                 self.body,
@@ -704,7 +739,7 @@ class PybulletArm:
                 physicsClientId=c,
             )
         self._last_q_ref = q_ref
-        steps = 1 if dt is None else max(1, round(positive(dt, "dt") / self.sim.time_step))
+        steps = 1 if dt is None else max(1, round(dt / self.sim.time_step))
         self.sim.step(steps)
 
     def wrench(self) -> np.ndarray:
@@ -767,9 +802,12 @@ class PybulletArm:
         return _from_pb_pose(ls[4], ls[5])
 
     def open_gripper(self, width: float = 0.08, force: float = 40.0) -> None:
-        """Drive the fingers apart to ``width`` (m, at most 0.08); takes effect as the world
+        """Drive the fingers apart to ``width`` (m, in [0, 0.08]); takes effect as the world
         is stepped."""
-        half = min(max(float(width) / 2.0, 0.0), 0.04)
+        width = positive(width, "width", allow_zero=True)
+        if width > 0.08 + 1e-12:
+            raise InvalidInputError(f"width must lie in [0, 0.08] m, got {width}")
+        half = min(width / 2.0, 0.04)
         _pb.setJointMotorControlArray(
             self.body,
             self.finger_joints,
