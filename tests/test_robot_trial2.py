@@ -198,3 +198,10 @@ def test_simulation_and_pybullet_arm_refuse_bad_settings():
         arm.joint_positions()
     with pytest.raises(InvalidInputError, match="closed"):
         arm.command(q, np.zeros(7), 0.01)
+
+
+def test_solve_pose_names_an_unknown_option():
+    x = PANDA.forward(PANDA.home)
+    with pytest.raises(InvalidInputError, match="bogus"):
+        ik.solve_pose(PANDA, x, bogus=1)
+    assert ik.solve_pose(PANDA, x, damping=0.05).success

@@ -68,6 +68,7 @@ error as the task velocity (damped Gauss-Newton, Levenberg-Marquardt style), the
 
 from __future__ import annotations
 
+import inspect
 import math
 from operator import mul
 from typing import NamedTuple
@@ -617,6 +618,12 @@ def solve_pose(
     """
     if "velocity_limit" in wdls_options:
         raise InvalidInputError("solve_pose bounds its steps by max_step, not velocity_limit")
+    known = set(inspect.signature(WDLS).parameters) - {"kinematics", "task", "velocity_limit"}
+    unknown = sorted(set(wdls_options) - known)
+    if unknown:
+        raise InvalidInputError(
+            f"solve_pose: unknown option(s) {unknown}; WDLS options are {sorted(known)}"
+        )
     max_step = positive(max_step, "max_step")
     ik = WDLS(
         kinematics, task=task, velocity_limit=np.full(kinematics.n_joints, max_step), **wdls_options
