@@ -80,6 +80,7 @@ class KinematicRobot:
         self._lo = np.asarray(kinematics.lower, dtype=float)
         self._hi = np.asarray(kinematics.upper, dtype=float)
         self._lol, self._hil = self._lo.tolist(), self._hi.tolist()
+        self._n = (kinematics.n_joints,)
         self._q = np.clip(q.astype(float), self._lo, self._hi)
         self._qd = np.zeros_like(self._q)
         self.t = 0.0
@@ -114,11 +115,18 @@ class KinematicRobot:
 
         ``q_ref`` and ``qd_ref``: finite, shape (n,); ``dt`` finite and positive, else
         InvalidInputError naming the argument."""
-        q = self._vector(q_ref, "q_ref")
+        n = self._n
+        if type(q_ref) is np.ndarray and q_ref.shape == n and q_ref.dtype == np.float64:
+            q = q_ref.copy()  # a copy: the caller may reuse its array
+        else:
+            q = self._vector(q_ref, "q_ref")
         ql = q.tolist()
         if not math.isfinite(sum(ql)):
             raise InvalidInputError("q_ref contains NaN or inf values")
-        qd = self._vector(qd_ref, "qd_ref")
+        if type(qd_ref) is np.ndarray and qd_ref.shape == n and qd_ref.dtype == np.float64:
+            qd = qd_ref.copy()
+        else:
+            qd = self._vector(qd_ref, "qd_ref")
         if not math.isfinite(sum(qd.tolist())):
             raise InvalidInputError("qd_ref contains NaN or inf values")
         if type(dt) is not float or not 0.0 < dt < math.inf:
