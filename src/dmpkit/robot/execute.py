@@ -27,7 +27,11 @@ Three kinds of DMP run this way (``mode``):
 * ``"position"``: a Euclidean DMP on the tip position (3-D, or 2-D for a planar arm); the
   orientation is left free (the IK solves the position rows only);
 * ``"joints"``: a DMP learned on joint trajectories, executed directly (``q_r = y``,
-  ``qd_r = yd``, clipped into the joint limits) and fed back with the measured joints.
+  ``qd_r = yd``, clipped into the joint limits) and fed back with the measured joints. The
+  step ``q_r - q_k`` and ``yd`` are scaled together (one factor, the direction kept) to the
+  joint speed limits, flagged in ``log.velocity_scaled``: a runner that starts away from the
+  robot's joints (``log.info["start_offset"]``, the largest joint offset at the start, in rad)
+  is approached at the speed limits, never jumped to.
 
 A robot backend is any object with ``kinematics`` (a :class:`~dmpkit.robot.kinematics.Kinematics`
 or :class:`~dmpkit.robot.planar.PlanarArm`), ``joint_positions() -> (n,)`` (a new array each
@@ -39,6 +43,7 @@ ideal one (the command is followed exactly); ``dmpkit.robot.sim.PybulletArm`` is
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from operator import gt, lt
 
@@ -75,6 +80,7 @@ class KinematicRobot:
         self._lo = np.asarray(kinematics.lower, dtype=float)
         self._hi = np.asarray(kinematics.upper, dtype=float)
         self._lol, self._hil = self._lo.tolist(), self._hi.tolist()
+        self._n = (kinematics.n_joints,)
         self._q = np.clip(q.astype(float), self._lo, self._hi)
         self._qd = np.zeros_like(self._q)
         self.t = 0.0
@@ -86,19 +92,50 @@ class KinematicRobot:
     def joint_velocities(self) -> np.ndarray:
         return self._qd.copy()
 
+    def _vector(self, value, name: str) -> np.ndarray:
+        """``value`` as a new float array of shape (n,), or InvalidInputError naming it."""
+        try:
+            arr = np.array(value, dtype=float)  # a copy: the caller may reuse its array
+        except (TypeError, ValueError):
+            raise InvalidInputError(
+                f"{name} must be {self.kinematics.n_joints} numbers, got {type(value).__name__}"
+            ) from None
+        if arr.shape != (self.kinematics.n_joints,):
+            raise InvalidInputError(
+                f"{name} must have shape ({self.kinematics.n_joints},), got {arr.shape}"
+            )
+        return arr
+
     def set_joint_positions(self, q) -> None:
-        """Teleport (for tests: a perturbation, a NaN sensor)."""
-        self._q = np.array(q, dtype=float)
+        """Teleport (for tests: a perturbation, a NaN sensor): shape (n,), NaN allowed."""
+        self._q = self._vector(q, "q")
 
     def command(self, q_ref, qd_ref, dt: float) -> None:
-        """Follow ``q_ref`` exactly (clipped into the limits) unless held; time advances by dt."""
+        """Follow ``q_ref`` exactly (clipped into the limits) unless held; time advances by dt.
+
+        ``q_ref`` and ``qd_ref``: finite, shape (n,); ``dt`` finite and positive, else
+        InvalidInputError naming the argument."""
+        n = self._n
+        if type(q_ref) is np.ndarray and q_ref.shape == n and q_ref.dtype == np.float64:
+            q = q_ref.copy()  # a copy: the caller may reuse its array
+        else:
+            q = self._vector(q_ref, "q_ref")
+        ql = q.tolist()
+        if not math.isfinite(sum(ql)):
+            raise InvalidInputError("q_ref contains NaN or inf values")
+        if type(qd_ref) is np.ndarray and qd_ref.shape == n and qd_ref.dtype == np.float64:
+            qd = qd_ref.copy()
+        else:
+            qd = self._vector(qd_ref, "qd_ref")
+        if not math.isfinite(sum(qd.tolist())):
+            raise InvalidInputError("qd_ref contains NaN or inf values")
+        if type(dt) is not float or not 0.0 < dt < math.inf:
+            dt = positive(dt, "dt")
         if not self.held:
-            q = np.array(q_ref, dtype=float)  # a copy: the caller may reuse its array
-            ql = q.tolist()
             if any(map(lt, ql, self._lol)) or any(map(gt, ql, self._hil)):
                 q = np.minimum(np.maximum(q, self._lo), self._hi)
             self._q = q
-            self._qd = qd_ref
+            self._qd = qd
         else:
             self._qd = np.zeros_like(self._q)
         self.t += dt
@@ -284,6 +321,17 @@ def execute(
             raise InvalidInputError(
                 f"robot must have {attr!r} (a backend: see dmpkit.robot.execute)"
             )
+    if not (callable(getattr(runner, "step", None)) and hasattr(runner, "state")):
+        hint = " (pass dmp.runner(), not the DMP)" if hasattr(runner, "runner") else ""
+        raise InvalidInputError(
+            f"runner must be a DMP runner, e.g. dmp.runner(), got {type(runner).__name__}{hint}"
+        )
+    if callback is not None and not callable(callback):
+        raise InvalidInputError(f"callback must be callable, got {type(callback).__name__}")
+    if measurements is not None and not callable(measurements):
+        raise InvalidInputError(
+            f"measurements must be callable (robot -> dict), got {type(measurements).__name__}"
+        )
     kin = robot.kinematics
     dt = seconds(dt, "dt")
     mode = (
@@ -307,6 +355,10 @@ def execute(
     if couplings is not None:
         if not hasattr(type(runner), "couplings"):
             raise InvalidInputError("couplings: this runner takes its couplings at construction")
+        if isinstance(couplings, str) or not hasattr(couplings, "__iter__"):
+            raise InvalidInputError(
+                f"couplings must be a list of Coupling objects, got {type(couplings).__name__}"
+            )
         runner.couplings = couplings
     duration = float(getattr(runner, "duration", 1.0))
     if end_time is not None:
@@ -335,6 +387,9 @@ def execute(
 
     lo = np.asarray(kin.lower, dtype=float)
     hi = np.asarray(kin.upper, dtype=float)
+    ivl = 1.0 / np.asarray(kin.velocity_limit, dtype=float)  # joints mode's speed limits
+    ivl_dt = ivl / dt
+    start_offset = None  # joints mode: max |y0 - q0| (rad)
     step = runner.step
     t = 0.0
     k = 0
@@ -360,6 +415,8 @@ def execute(
         # measured point and Jacobian in one pass; the tracking error at t_k in plain floats
         yd_prev = state.y
         if joint_mode:
+            if start_offset is None:
+                start_offset = float(np.max(np.abs(yd_prev - q)))
             x = q
             el = (yd_prev - q).tolist()
         elif planar:
@@ -398,14 +455,30 @@ def execute(
         feed = feedback and (ep > fb_tol or eo > fb_tol)
         if measurements is not None:
             extra = measurements(robot)
+            if type(extra) is not dict and not isinstance(extra, Mapping):
+                raise InvalidInputError(
+                    f"measurements(robot) must return a dict of keyword arguments of "
+                    f"run.step, got {type(extra).__name__} at t={t:.6g} s"
+                )
             new = step(dt, y=x, **extra) if feed else step(dt, **extra)
         else:
             new = step(dt, y=x) if feed else step(dt)
         if joint_mode:
+            # the same limits as the IK: positions clipped into [lower, upper], then the step
+            # from the measured joints (and the DMP's velocity) scaled to the speed limits,
+            # keeping its direction: a runner starting away from the robot is approached at
+            # the joint speed limits, never jumped to (phase stopping makes the DMP wait)
             q_ref = np.minimum(np.maximum(new.y, lo), hi)
             qd = new.yd
             log_clamped.append(bool((q_ref != new.y).any()))
-            log_scaled.append(False)
+            step_q = q_ref - q
+            ratio = max(float(np.max(np.abs(step_q) * ivl_dt)), float(np.max(np.abs(qd) * ivl)))
+            if ratio > 1.0:
+                q_ref = q + step_q / ratio
+                qd = step_q / (ratio * dt)
+                log_scaled.append(True)
+            else:
+                log_scaled.append(False)
             log_damped.append(False)
         else:
             # xdot_r = (xdot_d(t_k) + xdot_d(t_k+1)) / 2 + K_p e, as floats (the IK takes them)
@@ -451,5 +524,11 @@ def execute(
         mode=mode,
         done=bool(runner.done),
         reached=final_err <= positive(tolerance, "tolerance"),
-        info={"dt": dt, "gain": kp, "feedback": feedback, "feedback_tolerance": fb_tol},
+        info={
+            "dt": dt,
+            "gain": kp,
+            "feedback": feedback,
+            "feedback_tolerance": fb_tol,
+            "start_offset": start_offset,
+        },
     )
