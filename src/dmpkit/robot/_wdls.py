@@ -50,6 +50,25 @@ from functools import lru_cache
 __all__ = ["solve_kernel", "limit_kernel"]
 
 
+def _cholesky(put, m: int, name: str, shift: str, keep, fail: str) -> None:
+    """Emit the Cholesky factorization of ``A - shift`` (lower half ``a{i}_{j}``) into the
+    factor ``{name}{i}_{j}``, returning ``fail`` at the first pivot that is not positive.
+    ``keep``: prefix of the stored reciprocal pivots (``{keep}{j} = 1 / L_jj``); None keeps
+    none (a scratch ``r``, not needed for the last row)."""
+    for j in range(m):
+        piv = f"a{j}_{j}{shift}" + "".join(f" - {name}{j}_{k} * {name}{j}_{k}" for k in range(j))
+        put(f"    s = {piv}")
+        put("    if not s > 0.0:")
+        put(fail)
+        if keep is None and j == m - 1:
+            continue
+        recip = "r" if keep is None else f"{keep}{j}"
+        put(f"    {recip} = 1.0 / sqrt(s)")
+        for i in range(j + 1, m):
+            e = f"a{i}_{j}" + "".join(f" - {name}{i}_{k} * {name}{j}_{k}" for k in range(j))
+            put(f"    {name}{i}_{j} = ({e}) * {recip}")
+
+
 def _solve_source(m: int, n: int, joints) -> str:
     """Source of ``kernel(ql, vl, jr, b, shift, rel) -> (qd | None, A rows, W^-1)``."""
     out = [f"def kernel(ql, vl, jr, b, shift, rel):  # m={m}, n={n}"]
@@ -96,26 +115,9 @@ def _solve_source(m: int, n: int, joints) -> str:
     fail = f"        return None, {a_rows}, {winv}"
     # the exact test lambda_min(A) > shift + rel tr(A): the Cholesky pivots of A - shift I
     put("    shift = shift + rel * (" + " + ".join(f"a{k}_{k}" for k in range(m)) + ")")
-    for j in range(m):
-        piv = f"a{j}_{j} - shift" + "".join(f" - c{j}_{k} * c{j}_{k}" for k in range(j))
-        put(f"    s = {piv}")
-        put("    if not s > 0.0:")
-        put(fail)
-        if j < m - 1:
-            put("    r = 1.0 / sqrt(s)")
-            for i in range(j + 1, m):
-                e = f"a{i}_{j}" + "".join(f" - c{i}_{k} * c{j}_{k}" for k in range(j))
-                put(f"    c{i}_{j} = ({e}) * r")
+    _cholesky(put, m, "c", " - shift", None, fail)  # only its pivots' signs are needed
     # A = L L^T (d_j = 1 / L_jj), L z = b, L^T y = z
-    for j in range(m):
-        piv = f"a{j}_{j}" + "".join(f" - l{j}_{k} * l{j}_{k}" for k in range(j))
-        put(f"    s = {piv}")
-        put("    if not s > 0.0:")
-        put(fail)
-        put(f"    d{j} = 1.0 / sqrt(s)")
-        for i in range(j + 1, m):
-            e = f"a{i}_{j}" + "".join(f" - l{i}_{k} * l{j}_{k}" for k in range(j))
-            put(f"    l{i}_{j} = ({e}) * d{j}")
+    _cholesky(put, m, "l", "", "d", fail)
     for i in range(m):
         e = f"b{i}" + "".join(f" - l{i}_{k} * z{k}" for k in range(i))
         put(f"    z{i} = ({e}) * d{i}")
