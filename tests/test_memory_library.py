@@ -559,6 +559,17 @@ def test_import_names_a_damaged_file_and_imports_nothing(tmp_path):
     assert len(lib2) == 0
 
 
+def _run_processes(target, args_list):
+    """Run ``target(*args)`` in one forked process per ``args``; all must exit cleanly."""
+    ctx = mp.get_context("fork")
+    procs = [ctx.Process(target=target, args=args) for args in args_list]
+    for p in procs:
+        p.start()
+    for p in procs:
+        p.join(60)
+    assert [p.exitcode for p in procs] == [0] * len(procs)
+
+
 def _writer(path, worker, n):
     lib = Library(path, timeout=0.05, retries=50)  # short busy timeout: exercise the retries
     for j in range(n):
@@ -575,13 +586,7 @@ def test_four_processes_writing_at_once_lose_nothing(tmp_path):
     path = tmp_path / "lib.db"
     Library(path).close()
     n = 40
-    ctx = mp.get_context("fork")
-    procs = [ctx.Process(target=_writer, args=(path, w, n)) for w in range(4)]
-    for p in procs:
-        p.start()
-    for p in procs:
-        p.join(60)
-    assert [p.exitcode for p in procs] == [0, 0, 0, 0]
+    _run_processes(_writer, [(path, w, n) for w in range(4)])
     lib = Library(path)
     shared = [e for e in lib.list() if e.name == "shared"]
     assert sorted(e.version for e in shared) == list(range(1, 4 * n + 1))  # no gap, no clash
@@ -887,14 +892,8 @@ def test_processes_creating_one_library_at_once_share_it(tmp_path):
     """A new library appears complete (written beside it, hard-linked into place): a process
     opening it meanwhile never meets an empty file, which is refused."""
     path = tmp_path / "new.db"
-    ctx = mp.get_context("fork")
-    barrier = ctx.Barrier(4)
-    procs = [ctx.Process(target=_create_and_add, args=(path, w, barrier)) for w in range(4)]
-    for p in procs:
-        p.start()
-    for p in procs:
-        p.join(60)
-    assert [p.exitcode for p in procs] == [0, 0, 0, 0]
+    barrier = mp.get_context("fork").Barrier(4)
+    _run_processes(_create_and_add, [(path, w, barrier) for w in range(4)])
     lib = Library(path)
     assert sorted(e.label for e in lib.list()) == [
         f"w{w}@{v}" for w in range(4) for v in range(1, 6)
