@@ -148,3 +148,22 @@ def test_cli_sim_runs_a_scene_and_writes_its_pictures(tmp_path, capsys):
     with pytest.raises(InvalidInputError, match="trials"):
         args = parser.parse_args(["sim", "reach", "--trials", "0"])
         args.func(args)
+
+
+def test_cli_sim_never_writes_into_a_folder_with_files_unless_asked(tmp_path):
+    import argparse
+
+    from dmpkit.robot.cli import add_parser
+
+    parser = argparse.ArgumentParser(prog="dmpkit")
+    add_parser(parser.add_subparsers(dest="command", required=True))
+    (tmp_path / "robot_drawing.png").write_bytes(b"the user's own picture")
+    args = parser.parse_args(["sim", "drawing", "-o", str(tmp_path)])
+    with pytest.raises(InvalidInputError, match="--overwrite"):
+        args.func(args)
+    assert (tmp_path / "robot_drawing.png").read_bytes() == b"the user's own picture"
+    afile = tmp_path / "afile"
+    afile.write_text("x")
+    with pytest.raises(InvalidInputError, match="is a file"):
+        args = parser.parse_args(["sim", "drawing", "-o", str(afile)])
+        args.func(args)

@@ -205,3 +205,16 @@ def test_solve_pose_names_an_unknown_option():
     with pytest.raises(InvalidInputError, match="bogus"):
         ik.solve_pose(PANDA, x, bogus=1)
     assert ik.solve_pose(PANDA, x, damping=0.05).success
+
+
+def test_xdot_of_strings_and_a_missing_search_state_name_the_problem(tmp_path):
+    from dmpkit.learning.optimizers import load_optimizer
+
+    arm = models.panda()
+    _, jac = arm.tip_state(arm.home)
+    with pytest.raises(InvalidInputError, match="xdot must be a sequence of numbers"):
+        ik.WDLS(arm).velocity(arm.home, ["a"] * 6, jac)
+    with pytest.raises(InvalidInputError, match="does not exist"):
+        load_optimizer(tmp_path / "no_such_state.json")
+    with pytest.raises(InvalidInputError, match="is a folder"):
+        load_optimizer(tmp_path)

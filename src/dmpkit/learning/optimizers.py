@@ -613,8 +613,12 @@ def optimizer_from_state(state: dict) -> Optimizer:
 
 def load_optimizer(path) -> Optimizer:
     """Read a search state written by :meth:`Optimizer.save`."""
+    path = Path(path)
+    if not path.is_file():
+        what = "is a folder" if path.is_dir() else "does not exist"
+        raise InvalidInputError(f"search state {str(path)!r} {what}")
     try:
-        state = json.loads(Path(path).read_text(encoding="utf-8"))
-    except json.JSONDecodeError as exc:
+        state = json.loads(path.read_text(encoding="utf-8"))
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
         raise ModelFormatError(f"{str(path)!r} is not valid JSON: {exc}") from None
     return optimizer_from_state(state)

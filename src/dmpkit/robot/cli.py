@@ -46,6 +46,11 @@ def add_parser(subparsers):
         help="folder for the PNG (and GIF) of the scene (default: no files)",
     )
     s.add_argument(
+        "--overwrite",
+        action="store_true",
+        help="write into an output folder that already holds files (they may be replaced)",
+    )
+    s.add_argument(
         "--trials",
         type=int,
         default=None,
@@ -69,6 +74,13 @@ def cmd_sim(args) -> int:
     out = None if args.output is None else Path(args.output)
     if out is None and args.gif:
         out = Path("sim-output")
+    if out is not None and out.exists():
+        if not out.is_dir():
+            raise InvalidInputError(f"--output {str(out)!r} is a file, not a folder")
+        if any(out.iterdir()) and not getattr(args, "overwrite", False):
+            raise InvalidInputError(
+                f"--output {str(out)!r} is not empty; pass --overwrite to write into it"
+            )
     for name in names:
         kwargs = {"output_dir": out, "gif": args.gif}
         if name in _TRIALS:

@@ -402,7 +402,15 @@ class WDLS:
             jr = jacobian.tolist()
             if len(jr) != m:
                 jr = jr[:m]
-            xl = xdot.tolist() if type(xdot) is np.ndarray else list(xdot)
+            if type(xdot) is np.ndarray:
+                xl = xdot.tolist()
+            else:
+                try:
+                    xl = [float(v) for v in xdot]
+                except (TypeError, ValueError):
+                    raise InvalidInputError(
+                        f"xdot must be a sequence of numbers, got {xdot!r:.80}"
+                    ) from None
         n = self.n
         if len(xl) != len(jr) or len(jr[0]) != n or len(ql) != n:
             if len(ql) != n:
