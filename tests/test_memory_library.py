@@ -118,6 +118,12 @@ def test_transaction_rolls_back_on_error(tmp_path):
     assert len(lib) == 0
 
 
+def _edit_body(c, old, new):
+    """Replace ``old`` by ``new`` in m2's record body, the digest made to match."""
+    body, blob = _row(c, "m2")
+    _set(c, "m2", body.replace(old, new), blob, digest=True)
+
+
 def _row(conn, name):
     return conn.execute(
         "SELECT body, arrays FROM primitives WHERE name = ? AND codec = 'record'", (name,)
@@ -168,23 +174,11 @@ DAMAGE = {  # name -> (damage(conn), what the error says)
         "damaged record body",
     ),
     "body_field_edited": (
-        lambda c: _set(
-            c,
-            "m2",
-            _row(c, "m2")[0].replace('"n_dims":2', '"n_dims":"two"'),
-            _row(c, "m2")[1],
-            digest=True,
-        ),
+        lambda c: _edit_body(c, '"n_dims":2', '"n_dims":"two"'),
         "n_dims",
     ),
     "body_path_edited": (
-        lambda c: _set(
-            c,
-            "m2",
-            _row(c, "m2")[0].replace('[["weights"]', '[["nothing"]'),
-            _row(c, "m2")[1],
-            digest=True,
-        ),
+        lambda c: _edit_body(c, '[["weights"]', '[["nothing"]'),
         "damaged record body",
     ),
     "unknown_codec": (

@@ -40,27 +40,8 @@ def reference_velocity(ik, q, xdot, jac, qd_prev, dt=None, rotation=None):
     clamped)."""
     kin = ik.kinematics
     lo, hi = np.asarray(kin.lower, float), np.asarray(kin.upper, float)
-    m = ik.m
-    xdot = np.asarray(xdot, dtype=float)
-    jac = jac[:m]
-    w = ik.weights
-    if not (np.all(w == 1.0) and ik.weights_frame == "world"):
-        if ik.weights_frame == "tip":
-            rt = rotation.T
-            jac = np.vstack([rt @ jac[:3], rt @ jac[3:]]) if m == 6 else rt @ jac
-            xdot = np.concatenate([rt @ xdot[:3], rt @ xdot[3:]]) if m == 6 else rt @ xdot
-        keep = np.flatnonzero(w > 0)
-        jac = jac[keep] * np.sqrt(w[keep])[:, None]
-        xdot = xdot[keep] * np.sqrt(w[keep])
-    if ik.joint_limit_weighting:
-        mid, h2 = 0.5 * (hi + lo), (0.5 * (hi - lo)) ** 2
-        u = q - mid
-        d = np.maximum(h2 - u * u, 1e-6 * h2)
-        d2 = d * d
-        winv = d2 / (d2 + 2.0 * h2 * np.maximum(u * np.sign(qd_prev), 0.0))
-        jw = jac * winv
-    else:
-        jw = jac
+    jac, xdot = _weighted_task(ik, jac, np.asarray(xdot, dtype=float), rotation)
+    jw = jac * _inverse_joint_weights(ik, q, qd_prev)
     a = jw @ jac.T
     e, _, _ = dsyevd(a, compute_v=0)
     e0 = float(e[0])
@@ -106,10 +87,9 @@ def reference_velocity(ik, q, xdot, jac, qd_prev, dt=None, rotation=None):
     return qd, q_next, math.sqrt(smin2), math.sqrt(lam2), scale, clamped
 
 
-def reference_gram(ik, q, jac, qd_prev, rotation=None):
-    """The reference's A = J W^-1 J^T (weighted rows), for the rounding allowance of sigma_min."""
-    kin = ik.kinematics
-    lo, hi = np.asarray(kin.lower, float), np.asarray(kin.upper, float)
+def _weighted_task(ik, jac, xdot, rotation):
+    """The task rows the WDLS solves: the first ``m`` rows, in the tip frame if asked, rows of
+    weight 0 dropped and the rest scaled by sqrt(weight); ``xdot`` alike (None: rows only)."""
     m = ik.m
     jac = jac[:m]
     w = ik.weights
@@ -117,15 +97,32 @@ def reference_gram(ik, q, jac, qd_prev, rotation=None):
         if ik.weights_frame == "tip":
             rt = rotation.T
             jac = np.vstack([rt @ jac[:3], rt @ jac[3:]]) if m == 6 else rt @ jac
+            if xdot is not None:
+                xdot = np.concatenate([rt @ xdot[:3], rt @ xdot[3:]]) if m == 6 else rt @ xdot
         keep = np.flatnonzero(w > 0)
         jac = jac[keep] * np.sqrt(w[keep])[:, None]
-    winv = np.ones(q.size)
-    if ik.joint_limit_weighting:
-        mid, h2 = 0.5 * (hi + lo), (0.5 * (hi - lo)) ** 2
-        u = q - mid
-        d = np.maximum(h2 - u * u, 1e-6 * h2)
-        winv = d * d / (d * d + 2.0 * h2 * np.maximum(u * np.sign(qd_prev), 0.0))
-    return (jac * winv) @ jac.T
+        if xdot is not None:
+            xdot = xdot[keep] * np.sqrt(w[keep])
+    return jac, xdot
+
+
+def _inverse_joint_weights(ik, q, qd_prev):
+    """Chan & Lawrence's inverse joint weights W^-1 (ones without joint-limit weighting)."""
+    if not ik.joint_limit_weighting:
+        return np.ones(q.size)
+    kin = ik.kinematics
+    lo, hi = np.asarray(kin.lower, float), np.asarray(kin.upper, float)
+    mid, h2 = 0.5 * (hi + lo), (0.5 * (hi - lo)) ** 2
+    u = q - mid
+    d = np.maximum(h2 - u * u, 1e-6 * h2)
+    d2 = d * d
+    return d2 / (d2 + 2.0 * h2 * np.maximum(u * np.sign(qd_prev), 0.0))
+
+
+def reference_gram(ik, q, jac, qd_prev, rotation=None):
+    """The reference's A = J W^-1 J^T (weighted rows), for the rounding allowance of sigma_min."""
+    jac, _ = _weighted_task(ik, jac, None, rotation)
+    return (jac * _inverse_joint_weights(ik, q, qd_prev)) @ jac.T
 
 
 def compare(ik, q, xdot, jac, qd_prev, dt=None, rotation=None, as_list=False):

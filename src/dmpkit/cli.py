@@ -24,11 +24,13 @@ PLUGIN_COMMANDS = ("dmpkit.robot.cli", "dmpkit.memory.cli", "dmpkit.study_cli", 
 
 
 def _floats(text, option):
-    try:
-        return [float(v) for v in text]
-    except ValueError:
-        bad = next(v for v in text if not _is_float(v))
-        raise InvalidInputError(f"{option}: {bad!r} is not a number") from None
+    values = []
+    for v in text:
+        try:
+            values.append(float(v))
+        except ValueError:
+            raise InvalidInputError(f"{option}: {v!r} is not a number") from None
+    return values
 
 
 def _amplitude(text):
@@ -37,14 +39,6 @@ def _amplitude(text):
         return 1.0
     values = _floats(text, "--amplitude")
     return values[0] if len(values) == 1 else values
-
-
-def _is_float(text) -> bool:
-    try:
-        float(text)
-    except ValueError:
-        return False
-    return True
 
 
 def cmd_demo(args) -> int:

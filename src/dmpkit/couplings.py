@@ -117,21 +117,28 @@ class Coupling:
         """Raise InvalidInputError if the coupling cannot act on ``n_dims`` dimensions."""
 
 
-def check_measurements(couplings, measurements) -> None:
-    """Raise InvalidInputError for a measurement that none of ``couplings`` reads, when all of
-    them say what they read (:attr:`Coupling.reads`)."""
+def measurements_read(couplings) -> frozenset | None:
+    """The names of the measurements ``couplings`` read, or None when one of them does not
+    say (:attr:`Coupling.reads`)."""
     known = set()
     for c in couplings:
         reads = getattr(c, "reads", None)
         if reads is None:
-            return
+            return None
         known.update(reads)
+    return frozenset(known)
+
+
+def check_measurements(known, measurements) -> None:
+    """Raise InvalidInputError for a measurement not in ``known`` (from
+    :func:`measurements_read`; None accepts any)."""
+    if known is None or known.issuperset(measurements):
+        return
     unknown = sorted(set(measurements) - known)
-    if unknown:
-        names = ", ".join(sorted(known)) if known else "none"
-        raise InvalidInputError(
-            f"measurement {unknown[0]!r} is read by no coupling of this runner (they read: {names})"
-        )
+    names = ", ".join(sorted(known)) if known else "none"
+    raise InvalidInputError(
+        f"measurement {unknown[0]!r} is read by no coupling of this runner (they read: {names})"
+    )
 
 
 def _points(value, name, n_dims=None):

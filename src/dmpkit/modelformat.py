@@ -102,7 +102,10 @@ def from_dict(data):
     if isinstance(kind, str) and kind not in _KINDS:
         for package in _PLUGIN_PACKAGES:
             if kind.startswith(package + "."):
-                importlib.import_module(package)
+                try:
+                    importlib.import_module(package)
+                except ImportError as exc:  # the package's extra is not installed
+                    raise ModelFormatError(f"model format {kind!r} needs {exc}") from None
     cls = _KINDS.get(kind) if isinstance(kind, str) else None
     if cls is None:
         known = ", ".join(repr(k) for k in kinds())
@@ -117,15 +120,20 @@ def dumps(model) -> str:
 
 def loads(text: str, source: str = "the model"):
     """Parse file text written by :func:`dumps` and rebuild the model (any registered kind)."""
+    return from_dict(parse(text, source))
+
+
+def parse(text: str, source: str = "the model"):
+    """The JSON document of a model's text, strictly: no NaN or Infinity, every failure a
+    ModelFormatError naming ``source``."""
     try:
-        data = json.loads(text, parse_constant=_reject_constant)
+        return json.loads(text, parse_constant=_reject_constant)
     except json.JSONDecodeError as exc:
         raise ModelFormatError(f"{source} is not valid JSON: {exc}") from None
     except ValueError as exc:  # an integer of more than 4300 digits (Python's limit)
         raise ModelFormatError(f"{source} holds a number that cannot be read: {exc}") from None
     except RecursionError:
         raise ModelFormatError(f"{source} is nested too deeply") from None
-    return from_dict(data)
 
 
 def _reject_constant(name):

@@ -24,7 +24,7 @@ import numpy as np
 from . import modelformat as mf
 from . import regression
 from ._checks import as_array, as_vector, count, gain, positive, seconds, weights_like
-from .couplings import Context, Coupling, check_measurements
+from .couplings import Context, Coupling, check_measurements, measurements_read
 from .dynamics import (
     Gains,
     ResponseTable,
@@ -856,7 +856,7 @@ class RhythmicRunner:
             e = y - y_k
         if self.couplings:
             if measurements:
-                check_measurements(self.couplings, measurements)
+                check_measurements(measurements_read(self.couplings), measurements)
             if y is not None:
                 measurements = dict(measurements, y=y)
             ctx = Context(

@@ -68,7 +68,7 @@ from typing import NamedTuple
 import numpy as np
 
 from ._checks import as_array, as_vector, positive, seconds
-from .couplings import Context, Coupling, check_measurements
+from .couplings import Context, Coupling, check_measurements, measurements_read
 from .dynamics import polynomial_input_matrices, transition
 from .errors import InvalidInputError
 
@@ -296,6 +296,7 @@ class Runner:
                 raise InvalidInputError(f"couplings[{k}] is a {type(c).__name__}, not a Coupling")
             c.check(self._n)
         self._couplings = items
+        self._reads = measurements_read(items)  # measurement names they read (None: any)
         # dmpkit's own couplings return valid arrays; only user code is checked every step
         self._trusted = all(getattr(type(c), "_trusted", False) for c in items)
         # couplings with a position/velocity shortcut (lists of floats in, D floats out) and
@@ -777,7 +778,7 @@ class Runner:
         """Sum of the couplings' acceleration terms and product of their phase rates."""
         out = self._out
         if measurements:
-            check_measurements(self._couplings, measurements)
+            check_measurements(self._reads, measurements)
         if y_meas is not None:
             measurements = dict(measurements, y=y_meas)
         ctx = Context(

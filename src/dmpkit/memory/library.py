@@ -35,7 +35,6 @@ from __future__ import annotations
 
 import datetime as _dt
 import hashlib
-import importlib
 import itertools
 import json
 import math
@@ -49,6 +48,7 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from .. import modelformat as mf
 from ..errors import InvalidInputError, ModelFormatError
 
 __all__ = [
@@ -406,29 +406,15 @@ def _decode_record(body, arrays, where):
 def _decode_text(text, where):
     if not isinstance(text, str):
         raise ModelFormatError(f"{where} holds no model text")
-    try:
-        return json.loads(text, parse_constant=_reject_constant)
-    except json.JSONDecodeError as exc:
-        raise ModelFormatError(f"{where} is not valid JSON: {exc}") from None
-    except RecursionError:
-        raise ModelFormatError(f"{where} is nested too deeply") from None
+    return mf.parse(text, where)
 
 
-def _reject_constant(name):
-    raise ModelFormatError(f"the model holds {name}, which is not a finite number")
+_reject_constant = mf._reject_constant
 
 
 def _from_dict(data, where):
     """The model of a ``to_dict()`` document, of any kind registered in
     :mod:`dmpkit.modelformat` (the learning kinds are registered on first need)."""
-    from .. import modelformat as mf
-
-    fmt = data.get("format") if isinstance(data, dict) else None
-    if isinstance(fmt, str) and fmt.startswith("dmpkit.learning.") and fmt not in mf.kinds():
-        try:  # a sibling subpackage, looked up by name (docs/architecture.md)
-            importlib.import_module("dmpkit.learning")
-        except ImportError as exc:
-            raise ModelFormatError(f"{where} is a {fmt!r}, which needs {exc}") from None
     try:
         return mf.from_dict(data)
     except (ModelFormatError, InvalidInputError, TypeError, ValueError, KeyError, IndexError) as e:
