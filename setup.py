@@ -1,0 +1,24 @@
+"""Build of dmpkit's optional compiled kernels; everything else is in pyproject.toml.
+
+The extension is optional: without a C compiler dmpkit installs and runs its plain-Python
+twins of the same kernels (``dmpkit.kernels_built()`` tells which).
+"""
+
+import sys
+
+from setuptools import Extension, setup
+
+# the kernels repeat the Python code's floating-point operations one for one: no fused
+# multiply-adds, which the Python code does not make either
+flags = [] if sys.platform == "win32" else ["-O2", "-ffp-contract=off"]
+
+setup(
+    ext_modules=[
+        Extension(
+            "dmpkit._kernels",
+            ["src/dmpkit/_kernels.c"],
+            extra_compile_args=flags,
+            optional=True,
+        )
+    ]
+)
