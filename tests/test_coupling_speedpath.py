@@ -114,9 +114,8 @@ def test_potential_field_many_obstacles_with_low_beta_ignore_spheres_moved_away_
     assert np.allclose(got, np.sum(parts, axis=0), rtol=1e-12, atol=0)
 
 
-@pytest.mark.parametrize("kind", ["steering", "potential field"])
-def test_runner_with_20_obstacles_is_unchanged_by_the_float_path(kind, monkeypatch):
-    # the same coupled rollout with the float loop (20 <= _FEW) and the vectorized path
+def _obstacle_runs(kind, moving=False):
+    """A coupled rollout among 20 obstacles near the path (moving ones if asked)."""
     demo = smooth_demo()
     dmp = dk.DMP(30).fit(demo)
     ext = dmp.extent
@@ -124,15 +123,101 @@ def test_runner_with_20_obstacles_is_unchanged_by_the_float_path(kind, monkeypat
 
     def make():
         if kind == "steering":
-            return ObstacleAvoidance(obs, 0.02 * ext, gamma=3000.0, distance_scale=0.1 * ext)
+            vel = 0.05 * ext * np.ones_like(obs) if moving else None
+            return ObstacleAvoidance(
+                obs, 0.02 * ext, gamma=3000.0, distance_scale=0.1 * ext, velocities=vel
+            )
         return PotentialField(obs, 0.02 * ext, strength=ext**2)
 
+    return dmp, ext, (lambda: dmp.runner(couplings=[make()]).run(0.002))
+
+
+@pytest.mark.parametrize(
+    "kind, moving", [("steering", False), ("steering", True), ("potential field", False)]
+)
+def test_runner_with_20_obstacles_is_the_same_on_every_path(kind, moving, monkeypatch):
+    # the same coupled rollout with the compiled kernel, the float loop (20 <= _FEW) and the
+    # vectorized path
+    dmp, ext, run = _obstacle_runs(kind, moving)
     assert couplings._FEW >= 20
-    fast = dmp.runner(couplings=[make()]).run(0.002)
+    runs = {"compiled": run()} if couplings._kernels is not None else {}
+    monkeypatch.setattr(couplings, "_kernels", None)
+    runs["float"] = run()
     monkeypatch.setattr(couplings, "_FEW", 0)
-    vectorized = dmp.runner(couplings=[make()]).run(0.002)
-    assert np.max(np.abs(fast.y - vectorized.y)) < 1e-9 * ext
-    assert np.max(np.abs(fast.y - dmp.rollout(dt=0.002).y)) > 1e-3 * ext  # it does act
+    runs["vectorized"] = run()
+    for name, out in runs.items():
+        assert np.max(np.abs(out.y - runs["float"].y)) < 1e-9 * ext, name
+    assert np.max(np.abs(runs["float"].y - dmp.rollout(dt=0.002).y)) > 1e-3 * ext  # it acts
+
+
+def test_compiled_kernels_are_built():
+    # make test installs with a C compiler: the control step must run the compiled terms
+    assert couplings._kernels is not None, (
+        "dmpkit._kernels was not built (pip install -e . needs a C compiler and Python.h)"
+    )
+
+
+@pytest.mark.skipif(couplings._kernels is None, reason="dmpkit._kernels not built")
+@settings(max_examples=200, deadline=None)
+@given(
+    dims=st.sampled_from([2, 3]),
+    m=st.integers(0, 40),
+    seed=st.integers(0, 2**32 - 1),
+    scale=st.sampled_from([None, 0.5]),
+    tau=st.sampled_from([1.0, 0.7]),
+    beta=st.sampled_from([2.0, 3.0, 1.5, 1.0, 0.5]),
+    moving=st.booleans(),
+    edge=EDGES,
+)
+def test_compiled_obstacle_terms_are_the_float_loops(dims, m, seed, scale, tau, beta, moving, edge):
+    # the C kernels repeat the float loops operation for operation: the same numbers
+    obs, radius, y, yd = _state(seed, dims, max(m, 1), edge)
+    obs, radius = obs[:m], radius[:m]
+    if m == 0:
+        obs = np.zeros((0, dims))
+    yl, ydl = y.tolist(), yd.tolist()
+    steer = ObstacleAvoidance(np.zeros(dims), gamma=3000.0, beta=beta, distance_scale=scale)
+    steer._obstacles = obs  # no obstacle at all is allowed here (the constructor needs one)
+    steer.radius = radius
+    field = PotentialField(np.zeros(dims), strength=2.0, beta=beta)
+    field._obstacles = obs
+    field.radius = radius
+    if moving and m:
+        vel = np.random.default_rng(seed + 1).standard_normal((m, dims))
+        steer.velocities = vel
+        ref = [0.0] * dims
+        for j in range(m):
+            rel = [a - b for a, b in zip(ydl, vel[j].tolist(), strict=True)]
+            term = steer._few(yl, rel, tau, (steer._flat[j],))
+            ref = [a + b for a, b in zip(ref, term, strict=True)] if j else list(term)
+    else:
+        ref = steer._few(yl, ydl, tau)
+    got = steer._fast_lists(yl, ydl, tau)
+    assert type(got) is tuple and len(got) == dims
+    np.testing.assert_allclose(got, ref, rtol=1e-14, atol=1e-300)
+    np.testing.assert_allclose(
+        field._fast_lists(yl, ydl, tau), field._few(yl, ydl, tau), rtol=1e-14, atol=1e-300
+    )
+
+
+@pytest.mark.skipif(couplings._kernels is None, reason="dmpkit._kernels not built")
+def test_compiled_kernels_refuse_what_the_couplings_never_pass():
+    k = couplings._kernels
+    rows = np.array([[1.0, 0.0, 0.1]]).tobytes()
+    with pytest.raises(ValueError, match="2 or 3"):
+        k.steering([0.0] * 4, [1.0] * 4, 1.0, rows, 1.0, 1.0, 0.0)
+    with pytest.raises(ValueError, match="whole obstacles"):
+        k.potential([0.0, 0.0], [1.0, 0.0], 1.0, rows[:-8], 1.0, 2.0)
+    with pytest.raises(TypeError):
+        k.steering([0.0, "x"], [1.0, 0.0], 1.0, rows, 1.0, 1.0, 0.0)
+    with pytest.raises(ValueError, match="one velocity"):
+        k.steering([0.0, 0.0], [1.0, 0.0], 1.0, rows, 1.0, 1.0, 0.0, b"")
+    # a moving obstacle whose velocities no longer match a new set of obstacles
+    c = ObstacleAvoidance([[1.0, 0.0]], velocities=[0.1, 0.0])
+    c._obstacles = np.array([[1.0, 0.0], [2.0, 0.0]])
+    c.radius = 0.0
+    with pytest.raises(dk.InvalidInputError, match="set both together"):
+        c._fast_lists([0.0, 0.0], [1.0, 0.0], 1.0)
 
 
 @settings(max_examples=80, deadline=None)

@@ -14,7 +14,7 @@ PACKAGE = Path(__file__).resolve().parent.parent / "src" / "dmpkit"
 
 # bottom to top; a module may import only modules of lower layers (see docs/architecture.md)
 LAYERS = [
-    ["errors"],
+    ["errors", "_kernels"],
     ["_checks", "modelformat", "regression", "plotting", "progress"],
     ["phase", "spaces", "trajectory"],
     ["basis", "io", "datasets"],
@@ -73,7 +73,10 @@ def _exists(parts) -> bool:
     if not parts:
         return False
     base = PACKAGE.joinpath(*parts)
-    return base.with_suffix(".py").exists() or (base / "__init__.py").exists()
+    # a compiled module (setup.py) is a module too: its C source is beside the Python ones
+    return any(base.with_suffix(s).exists() for s in (".py", ".c")) or (
+        base / "__init__.py"
+    ).exists()
 
 
 def _layer(name: str) -> int:
@@ -87,7 +90,7 @@ CORE = sorted(p for p in PACKAGE.glob("*.py"))
 
 
 def test_every_core_module_has_a_layer():
-    names = {p.stem for p in CORE}
+    names = {p.stem for p in CORE} | {p.stem for p in PACKAGE.glob("*.c")}
     assert names == set(LAYER), (
         "place new modules in LAYERS and docs/architecture.md: "
         f"{sorted(names - set(LAYER))} unplaced, {sorted(set(LAYER) - names)} gone"

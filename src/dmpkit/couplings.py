@@ -26,14 +26,17 @@ Couplings are held constant over one control step.
 Evaluation of the obstacle couplings (:class:`ObstacleAvoidance`, :class:`PotentialField`):
 the runner's nominal step passes its position and velocity once as lists of floats, without
 a :class:`Context`, takes back D floats and holds their sum over the step in the same matrix
-product that propagates its state (``[m3 | h] [state; c]``). Up to 32 obstacles the term is computed in one loop of plain Python floats (``math.acos``,
-``math.sqrt``, ...): on 2-3 coordinates a numpy call costs as much as 20-40 float operations,
-so the loop is the cheaper evaluation up to about 40 obstacles on the machine it was measured
-on (``bench/obstacles.py``). Above that a vectorized pass over the obstacles is used. Both
-compute the same equations (tests/test_coupling_speedpath.py checks them against each other
-and against independent vectorized code to rounding); the potential field's loop skips,
-before computing its distance, a sphere (``r > 0``) the velocity moves away from (``(y -
-o)^T v / |v| >= r``, that is ``psi >= pi/2``), where its term is zero.
+product that propagates its state (``[m3 | h] [state; c]``). The term itself is one compiled
+loop over the obstacles (``dmpkit._kernels``, built by ``pip install`` where a C compiler is
+found; ``make test`` checks that it is): it repeats the plain-float loop below operation for
+operation, compiled without fused multiply-adds, so both give the same floats. Where the
+extension is not built, the plain-float loop runs in Python (``math.acos``, ``math.sqrt``,
+...) up to 32 obstacles (on 2-3 coordinates a numpy call costs as much as 20-40 float
+operations) and a vectorized pass over the obstacles above that. All paths compute the same
+equations (tests/test_coupling_speedpath.py checks them against each other and against
+independent vectorized code to rounding); the potential field's loop skips, before computing
+its distance, a sphere (``r > 0``) the velocity moves away from (``(y - o)^T v / |v| >= r``,
+that is ``psi >= pi/2``), where its term is zero.
 """
 
 from __future__ import annotations
@@ -44,6 +47,11 @@ import numpy as np
 
 from ._checks import as_array, positive
 from .errors import InvalidInputError
+
+try:  # the obstacle terms compiled (setup.py); without a compiler the plain-float loops below
+    from . import _kernels
+except ImportError:  # pragma: no cover - exercised where the extension is not built
+    _kernels = None
 
 __all__ = [
     "Context",
@@ -206,6 +214,8 @@ class _Obstacles(Coupling):
         self._flat = [
             (*o, r) for o, r in zip(self._obstacles.tolist(), self._radius.tolist(), strict=True)
         ]
+        # the same rows packed as doubles for the compiled kernels
+        self._packed = np.array(self._flat, dtype=float).tobytes()
 
     def check(self, n_dims: int) -> None:
         if self._obstacles.shape[1] != n_dims:
@@ -286,6 +296,7 @@ class ObstacleAvoidance(_Obstacles):
     def velocities(self, value) -> None:
         if value is None:
             self._velocities = None
+            self._packed_vel = None
             return
         vel = as_array(value, "velocities")
         if vel.ndim == 1:
@@ -296,13 +307,35 @@ class ObstacleAvoidance(_Obstacles):
                 f"got {vel.shape}"
             )
         self._velocities = np.array(vel, dtype=float)
+        self._packed_vel = self._velocities.tobytes()
 
     def acceleration(self, ctx: Context):
         return np.array(self._fast(ctx.y, ctx.yd, ctx.duration), dtype=float)
 
+    def _check_velocities(self):
+        if self._velocities.shape != self._obstacles.shape:
+            raise InvalidInputError(
+                f"velocities have shape {self._velocities.shape}, the obstacles "
+                f"{self._obstacles.shape}: set both together"
+            )
+
     def _fast_lists(self, y, yd, tau):
         """:meth:`_fast` for ``y`` and ``yd`` given as lists of floats (the runner's nominal
         step converts its state once for all its couplings)."""
+        if _kernels is not None:
+            if self._velocities is not None:
+                self._check_velocities()
+            scale = self.distance_scale
+            return _kernels.steering(
+                y,
+                yd,
+                tau,
+                self._packed,
+                self.gamma,
+                self.beta,
+                0.0 if scale is None else 1.0 / scale,
+                self._packed_vel,
+            )
         if self._velocities is None and len(self._flat) <= _FEW:
             return self._few(y, yd, tau)
         return self._fast(np.array(y), np.array(yd), tau)
@@ -310,12 +343,10 @@ class ObstacleAvoidance(_Obstacles):
     def _fast(self, y, yd, tau):
         """The term from position and velocity arrays (the runner's shortcut, no Context):
         a sequence of D floats (few obstacles, no array built) or an array, shape (D,)."""
+        if _kernels is not None:
+            return self._fast_lists(y.tolist(), yd.tolist(), tau)
         if self._velocities is not None:
-            if self._velocities.shape != self._obstacles.shape:
-                raise InvalidInputError(
-                    f"velocities have shape {self._velocities.shape}, the obstacles "
-                    f"{self._obstacles.shape}: set both together"
-                )
+            self._check_velocities()
             if len(self._flat) <= _FEW:  # each obstacle in floats with its relative velocity
                 yl, ydl = y.tolist(), yd.tolist()
                 acc = None
@@ -524,6 +555,8 @@ class PotentialField(_Obstacles):
 
     def _fast_lists(self, y, yd, tau):
         """:meth:`_fast` for ``y`` and ``yd`` given as lists of floats."""
+        if _kernels is not None:
+            return _kernels.potential(y, yd, tau, self._packed, self.strength, self.beta)
         if len(self._flat) <= _FEW:
             return self._few(y, yd, tau)
         return self._fast(np.array(y), np.array(yd), tau)
@@ -531,6 +564,10 @@ class PotentialField(_Obstacles):
     def _fast(self, y, yd, tau):
         """The term from position and velocity arrays (the runner's shortcut, no Context):
         a sequence of D floats (few obstacles, no array built) or an array, shape (D,)."""
+        if _kernels is not None:
+            return _kernels.potential(
+                y.tolist(), yd.tolist(), tau, self._packed, self.strength, self.beta
+            )
         if len(self._flat) <= _FEW:
             return self._few(y.tolist(), yd.tolist(), tau)
         return self._many(y, tau * yd)
