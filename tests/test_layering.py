@@ -74,9 +74,9 @@ def _exists(parts) -> bool:
         return False
     base = PACKAGE.joinpath(*parts)
     # a compiled module (setup.py) is a module too: its C source is beside the Python ones
-    return any(base.with_suffix(s).exists() for s in (".py", ".c")) or (
-        base / "__init__.py"
-    ).exists()
+    return (
+        any(base.with_suffix(s).exists() for s in (".py", ".c")) or (base / "__init__.py").exists()
+    )
 
 
 def _layer(name: str) -> int:

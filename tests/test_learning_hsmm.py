@@ -119,3 +119,26 @@ def test_bad_reproduction_input_names_the_argument(hsmm):
     hsmm.reset()
     x, _ = reproduce(hsmm, 20, hold=(2, 5, (0.5, 0.25)))
     assert np.array_equal(x[2:5], [[0.5, 0.25]] * 3)
+
+
+def test_targets_are_checked_when_assigned_and_before_a_reproduction(hsmm):
+    from dmpkit.errors import InvalidInputError
+
+    original = hsmm.targets.copy()
+    try:
+        moved = original.copy()
+        moved[-1] += [0.3, -0.2]  # a new goal: the reproduction ends there
+        hsmm.targets = moved
+        x, _ = reproduce(hsmm, 400)
+        assert np.linalg.norm(x[-1] - moved[-1]) < 1e-2
+        with pytest.raises(InvalidInputError, match=r"targets must have shape \(8, 2\)"):
+            hsmm.targets = moved[:, :1]
+        with pytest.raises(InvalidInputError, match="targets must be finite"):
+            hsmm.targets = np.full_like(moved, np.nan)
+        with pytest.raises(InvalidInputError, match="targets must be numbers"):
+            hsmm.targets = [["a", "b"]] * 8
+        hsmm.targets[2] = np.nan  # a row changed in place escapes the setter
+        with pytest.raises(InvalidInputError, match="targets must be finite"):
+            reproduce(hsmm, 10)
+    finally:
+        hsmm.targets = original

@@ -836,6 +836,42 @@ def test_export_overwrite_removes_only_files_of_the_previous_export(tmp_path):
     assert Library(tmp_path / "back.db").import_folder(out).models.keys() == {("keep", 1)}
 
 
+def test_an_export_that_fails_midway_leaves_the_folder_as_it_was(tmp_path, monkeypatch):
+    lib = Library(tmp_path / "lib.db")
+    lib.add("a", reach([1, 1]), skills={"s": skill()})
+    lib.add("b", reach([2, 2]))
+    out = tmp_path / "out"
+    lib.export(out)
+    (out / "library.json.tmp").write_text("a file of mine")  # the old temporary name
+    before = {f: (out / f).read_bytes() for f in os.listdir(out)}
+    lib.add("a", reach([3, 1]))  # the next export writes more and other files
+    calls = []
+
+    def fsync_fails_on_the_third_file(fd):
+        calls.append(fd)
+        if len(calls) == 3:
+            raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(libmod.os, "fsync", fsync_fails_on_the_third_file)
+    with pytest.raises(OSError, match="No space left"):
+        lib.export(out, overwrite=True)
+    assert {f: (out / f).read_bytes() for f in os.listdir(out)} == before  # no temp left
+    monkeypatch.undo()
+    lib.export(out, overwrite=True)
+    assert (out / "library.json.tmp").read_text() == "a file of mine"
+    assert not [f for f in os.listdir(out) if f.startswith(".")]
+    mode = (out / "library.json").stat().st_mode & 0o777
+    assert mode == 0o666 & ~_umask()  # as an ordinary open() would create it
+    back = Library(tmp_path / "back.db").import_folder(out)
+    assert set(back.models) == {("a", 1), ("a", 2), ("b", 1)}
+
+
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
 def test_an_empty_file_is_not_a_library_and_is_left_untouched(tmp_path):
     path = tmp_path / "empty.db"
     path.write_bytes(b"")

@@ -191,3 +191,19 @@ def test_detect_names_the_argument_whose_length_is_wrong(memory):
     with pytest.raises(InvalidInputError, match="phase"):
         memory.detect(t, np.full(4, 0.5), np.zeros((5, 3)))
     assert memory.detect(t, phase, memory.mean(phase)) is None
+
+
+@pytest.mark.parametrize("bad", [0.0, -0.2, 1.5])
+def test_a_phase_outside_the_unit_interval_is_refused(memory, bad):
+    """A DMP's phase lies in (0, 1]: outside it the basis is extrapolated (at 0 and below,
+    the normalized features divide by the phase), so the expectation would be made up."""
+    assert np.all(np.isfinite(memory.mean(np.array([1.0, 0.5, 1e-6]))))
+    for call in (
+        lambda: memory.mean(bad),
+        lambda: memory.std(np.array([0.5, bad])),
+        lambda: memory.zscore(bad, [1.0, 2.0, 3.0]),
+        lambda: memory.detect(np.arange(3.0), np.array([0.9, 0.5, bad]), np.zeros((3, 3))),
+        lambda: memory.monitor().update(0.0, bad, [1.0, 2.0, 3.0]),
+    ):
+        with pytest.raises(InvalidInputError, match=r"phase must lie in \(0, 1\]"):
+            call()

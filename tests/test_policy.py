@@ -190,7 +190,16 @@ def test_learning_curve_figure(tmp_path):
     plt = require_matplotlib()
     results = {m: optimize(MAKERS[m](0), TASK.costs, 40, batched=True) for m in MAKERS}
     results["pibb"].plot(tmp_path / "one.png")
-    assert (tmp_path / "one.png").stat().st_size > 1000
+    size = (tmp_path / "one.png").stat().st_size
+    assert size > 1000
+    # an existing file is kept unless the caller says to replace it
+    with pytest.raises(InvalidInputError, match="exists; pass overwrite=True"):
+        results["cmaes"].plot(tmp_path / "one.png")
+    assert (tmp_path / "one.png").stat().st_size == size
+    with pytest.raises(InvalidInputError, match="folder"):
+        results["cmaes"].plot(tmp_path)
+    results["cmaes"].plot(tmp_path / "one.png", overwrite=True)
+    assert (tmp_path / "one.png").read_bytes() != b"" and plt.get_fignums() == []
     fig, ax = plt.subplots()
     for name, r in results.items():
         plot_learning_curve(r, ax=ax, label=name)

@@ -179,6 +179,18 @@ class HSMM(ModelFile):
             self._cum.pop(0)
         return self.h
 
+    @property
+    def targets(self) -> np.ndarray:
+        """The attractor points ``mu_i`` of :meth:`attractor`, shape (K, D): the states'
+        spatial means, the last replaced by the demonstrations' mean goal. Assign a new (K, D)
+        array (or change rows in place, e.g. ``hsmm.targets[-1] = new_goal``) to move them;
+        :func:`reproduce` checks them again before it starts."""
+        return self._targets
+
+    @targets.setter
+    def targets(self, value) -> None:
+        self._targets = _targets(value, self.means.shape)
+
     def attractor(self, h=None) -> np.ndarray:
         """``mu_hat = sum_i h_i mu_i`` (D,), with :attr:`targets` as the ``mu_i``."""
         return (self.h if h is None else h) @ self.targets
@@ -274,6 +286,7 @@ def reproduce(
         raise InvalidInputError(f"hsmm must be an HSMM, got {type(hsmm).__name__}")
     n_steps = count(n_steps, "n_steps", minimum=1)
     n_dims = hsmm.means.shape[1]
+    targets = _targets(hsmm.targets, hsmm.means.shape)  # rows may have changed in place
     if hold is not None:
         hold = _hold(hold, n_dims)
     if weighting not in ("hsmm", "time"):
@@ -291,7 +304,7 @@ def reproduce(
             h = hsmm.step(x)
         else:
             h = hsmm.gmr.activations(min(n * hsmm.dt / tau, 1.0))[0, order]
-        acc = kp * (h @ hsmm.targets - x) - kv * v
+        acc = kp * (h @ targets - x) - kv * v
         v = v + hsmm.dt * acc
         x = x + hsmm.dt * v
         if hold is not None and hold[0] <= n < hold[1]:
@@ -300,6 +313,21 @@ def reproduce(
         xs.append(x.copy())
         hs.append(h.copy())
     return np.array(xs), np.array(hs)
+
+
+def _targets(value, shape) -> np.ndarray:
+    """Attractor points checked: an array of ``shape`` (K, D), finite."""
+    try:
+        targets = np.array(value, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise InvalidInputError(f"targets must be numbers of shape {shape}: {exc}") from None
+    if targets.shape != shape:
+        raise InvalidInputError(
+            f"targets must have shape {shape} (one point per state), got {targets.shape}"
+        )
+    if not np.all(np.isfinite(targets)):
+        raise InvalidInputError("targets must be finite")
+    return targets
 
 
 def _hold(hold, n_dims: int):

@@ -7,7 +7,7 @@ import numpy as np
 __all__ = ["plot_learning_curve"]
 
 
-def plot_learning_curve(result, path=None, ax=None, label=None):
+def plot_learning_curve(result, path=None, ax=None, label=None, *, overwrite=False):
     """Cost against update: the mean's cost (line) over the samples' costs (grey dots).
 
     Parameters
@@ -19,13 +19,27 @@ def plot_learning_curve(result, path=None, ax=None, label=None):
         Draw into it (several searches on one axis); a new figure otherwise.
     label : str, optional
         Legend label (default: the method's name).
+    overwrite : bool, default False
+        Replace an existing file at ``path``; without it an existing file is refused before
+        anything is drawn.
 
     Returns
     -------
     matplotlib Axes
     """
+    from pathlib import Path
+
+    from ..errors import InvalidInputError
     from ..plotting import require_matplotlib, save_figure
 
+    if path is not None:
+        target = Path(path)
+        if target.is_dir():
+            raise InvalidInputError(f"path {str(target)!r} is a folder, not a figure file")
+        if target.exists() and not overwrite:
+            raise InvalidInputError(
+                f"path {str(target)!r} exists; pass overwrite=True to replace it"
+            )
     plt = require_matplotlib()
     fig = None
     if ax is None:

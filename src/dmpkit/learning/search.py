@@ -238,11 +238,12 @@ class SearchResult:
     def mean(self) -> np.ndarray:
         return self.optimizer.mean
 
-    def plot(self, path=None, ax=None, label=None):
-        """The learning curve (see :func:`~dmpkit.learning.plot_learning_curve`)."""
+    def plot(self, path=None, ax=None, label=None, *, overwrite=False):
+        """The learning curve (see :func:`~dmpkit.learning.plot_learning_curve`); an existing
+        file at ``path`` is replaced only with ``overwrite=True``."""
         from .plot import plot_learning_curve
 
-        return plot_learning_curve(self, path=path, ax=ax, label=label)
+        return plot_learning_curve(self, path=path, ax=ax, label=label, overwrite=overwrite)
 
 
 def _progress(progress, total):

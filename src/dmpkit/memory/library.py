@@ -1697,10 +1697,21 @@ class Library:
                     f"would write ({present[0]!r}, ...); {hint} to replace them"
                 )
         folder.mkdir(parents=True, exist_ok=True)
+        # every file is written in full to a temporary file of its own first; only when all
+        # are written are they renamed into place, library.json last, so a failed write
+        # (disk full, a kill) leaves the folder as it was and no temporary file behind
+        staged = []
+        try:
+            for fname, text in outputs:
+                staged.append((_staged_text(folder, fname, text), folder / fname))
+        except BaseException:
+            for tmp, _ in staged:
+                tmp.unlink(missing_ok=True)
+            raise
         written = []
-        for fname, text in outputs:
-            _write_text(folder / fname, text)
-            written.append(folder / fname)
+        for tmp, path in staged:
+            os.replace(tmp, path)
+            written.append(path)
         new = {f.casefold() for f, _ in outputs}
         for fname in previous or ():
             path = folder / fname
@@ -2020,8 +2031,19 @@ def _inside(folder: Path, name, where) -> Path:
     return path
 
 
-def _write_text(path: Path, text: str) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    with open(tmp, "w", encoding="utf-8", newline="\n") as f:
-        f.write(text)
-    os.replace(tmp, path)
+def _staged_text(folder: Path, name: str, text: str) -> Path:
+    """Write ``text`` to a new hidden temporary file in ``folder`` (a unique name, so no
+    file of the user's is ever replaced by it), flushed to disk; returns its path. The file
+    is removed again if the write fails."""
+    tmp = folder / f".{name[:40]}.{os.getpid()}.{random.getrandbits(48):x}.tmp"
+    # O_EXCL: never an existing file; mode 0o666 less the umask, as open() would give
+    fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666)
+    try:
+        with os.fdopen(fd, "w", encoding="utf-8", newline="\n") as f:
+            f.write(text)
+            f.flush()
+            os.fsync(f.fileno())
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+    return tmp

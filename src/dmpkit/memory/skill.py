@@ -171,14 +171,15 @@ class SkillMemory(ExpectedSignal):
         """Expected readings ``mu(x)``: shape (..., S) for phases of shape (...).
 
         A phase that is NaN or infinite raises InvalidInputError (it would give NaN, which
-        compares False with every threshold)."""
+        compares False with every threshold), and so does one outside (0, 1], where the
+        phase of a DMP never is (the basis would be extrapolated there)."""
         self._require_fitted()
-        return self._design(as_array(phase, "phase")) @ self.mean_weights
+        return self._design(_phase(phase)) @ self.mean_weights
 
     def std(self, phase) -> np.ndarray:
         """Standard deviation ``sigma(x)`` (at least ``min_std``): shape (..., S)."""
         self._require_fitted()
-        var = self._design(as_array(phase, "phase")) @ self.var_weights
+        var = self._design(_phase(phase)) @ self.var_weights
         return np.maximum(np.sqrt(np.maximum(var, 0.0)), self.min_std)
 
     def zscore(self, phase, readings) -> np.ndarray:
@@ -187,7 +188,7 @@ class SkillMemory(ExpectedSignal):
         Phase and readings must be finite (InvalidInputError naming the argument): a NaN
         z-score never exceeds a threshold, so it would silently switch detection off."""
         self._require_fitted()
-        phase = as_array(phase, "phase")
+        phase = _phase(phase)
         f = as_array(readings, "readings")
         if f.shape[-1:] != (self.n_signals,):
             raise InvalidInputError(
@@ -419,3 +420,13 @@ class Monitor:
     def failed(self) -> bool:
         """True once any event was raised since the last :meth:`reset`."""
         return bool(self.events)
+
+
+def _phase(phase) -> np.ndarray:
+    """Phases as an array, finite and in (0, 1] (InvalidInputError naming the first outside)."""
+    x = as_array(phase, "phase")
+    bad = (x <= 0) | (x > 1)
+    if np.any(bad):
+        value = float(x[bad].flat[0])
+        raise InvalidInputError(f"phase must lie in (0, 1], got {value!r}")
+    return x
