@@ -55,6 +55,53 @@ def test_save_never_overwrites_without_asking(model, tmp_path):
     assert dk.load(path).n_basis == 20
 
 
+def test_saving_touches_no_other_file(model, tmp_path, monkeypatch):
+    # the temporary file of a save has a unique hidden name: a user's m.json.tmp survives
+    (tmp_path / "m.json.tmp").write_text("my notes")
+    model.save(tmp_path / "m.json")
+    trajectory = model.rollout()
+    (tmp_path / "out.csv.tmp").write_text("mine too")
+    dk.io.write_trajectory_csv(trajectory, tmp_path / "out.csv")
+    assert (tmp_path / "m.json.tmp").read_text() == "my notes"
+    assert (tmp_path / "out.csv.tmp").read_text() == "mine too"
+    assert sorted(p.name for p in tmp_path.iterdir()) == [
+        "m.json",
+        "m.json.tmp",
+        "out.csv",
+        "out.csv.tmp",
+    ]
+    assert np.loadtxt(tmp_path / "out.csv", delimiter=",", skiprows=1).shape == (
+        trajectory.t.size,
+        1 + 3 * trajectory.y.shape[1],
+    )
+    # a write that fails leaves the old file and no temporary file
+    before = (tmp_path / "m.json").read_bytes()
+
+    def disk_full(fd):
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(dk._atomic.os, "fsync", disk_full)
+    with pytest.raises(OSError, match="No space"):
+        model.save(tmp_path / "m.json", overwrite=True)
+    monkeypatch.undo()
+    assert (tmp_path / "m.json").read_bytes() == before
+    assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")]
+
+
+def test_save_names_the_path_not_a_temporary_file(model, tmp_path):
+    (tmp_path / "adir").mkdir()
+    with pytest.raises(dk.InvalidInputError, match="'.*adir' is a folder"):
+        model.save(tmp_path / "adir", overwrite=True)
+    with pytest.raises(dk.InvalidInputError, match=r"folder '.*nodir' does not exist"):
+        model.save(tmp_path / "nodir" / "x.json")
+    for flag in ("no", 0, None):  # only a bool says yes or no
+        (tmp_path / "m.json").write_text("precious")
+        with pytest.raises(dk.InvalidInputError, match="overwrite must be True or False"):
+            model.save(tmp_path / "m.json", overwrite=flag)
+        assert (tmp_path / "m.json").read_text() == "precious"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["adir", "m.json"]
+
+
 def _mutated(model, path, value):
     data = copy.deepcopy(model.to_dict())
     node = data

@@ -64,7 +64,9 @@ def test_saved_state_resumes_the_same_search(tmp_path, method):
     assert resumed.n_updates == 15
     rest = optimize(resumed, TASK.costs, 15, batched=True)
     np.testing.assert_array_equal(rest.mean, full.mean)
-    np.testing.assert_array_equal(rest.costs, full.costs)  # the curve survives the resume
+    # the curve survives the resume (the costs to rounding: numpy's sums may round in another
+    # order when their arrays sit at other addresses, as in a test run alone)
+    np.testing.assert_allclose(rest.costs, full.costs, rtol=1e-12, atol=1e-15)
 
 
 def test_state_rejects_other_json():
@@ -228,6 +230,14 @@ def test_state_path_refuses_to_overwrite_another_file(tmp_path):
     assert load_optimizer(path).n_updates == 2
     MAKERS["power"](1).save(other, overwrite=True)
     assert load_optimizer(other).method == "power"
+
+
+def test_state_checkpoints_touch_no_other_file(tmp_path):
+    # the checkpoint goes through a temporary file of a unique hidden name
+    (tmp_path / "search.json.tmp").write_text("my notes")
+    optimize(MAKERS["pibb"](0), TASK.costs, 3, batched=True, state_path=tmp_path / "search.json")
+    assert (tmp_path / "search.json.tmp").read_text() == "my notes"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["search.json", "search.json.tmp"]
 
 
 @pytest.mark.parametrize("method", sorted(MAKERS))

@@ -17,14 +17,15 @@ Demonstrations are read from CSV (a header line is optional; the first column is
 
 from __future__ import annotations
 
+import io
 import json
-import os
 import warnings
 from pathlib import Path
 
 import numpy as np
 
 from . import modelformat
+from ._atomic import write_text
 from .errors import InvalidInputError, ModelFormatError
 from .modelformat import VERSION, dumps, loads
 from .trajectory import Trajectory
@@ -41,10 +42,12 @@ __all__ = [
 def save(model, path, *, overwrite: bool = False) -> None:
     """Write ``model`` (anything with ``to_dict``) to ``path`` as JSON.
 
-    An existing file is never replaced unless ``overwrite=True``; the file is written to a
-    temporary name first and moved into place, so a crash leaves no half-written model.
+    An existing file is never replaced unless ``overwrite=True`` (a bool); the file is
+    written to a new temporary file beside it first and moved into place, so a crash leaves
+    no half-written model and no other file is touched (:mod:`dmpkit._atomic`).
     """
     path = Path(path)
+    overwrite = _flag(overwrite, "overwrite")
     if not callable(getattr(model, "to_dict", None)):
         raise InvalidInputError(
             f"model must be a dmpkit model (DMP, RhythmicDMP, a dmpkit.learning model, ...), "
@@ -52,10 +55,7 @@ def save(model, path, *, overwrite: bool = False) -> None:
         )
     if path.exists() and not overwrite:
         raise InvalidInputError(f"path {str(path)!r} exists; pass overwrite=True to replace it")
-    text = dumps(model)
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(text, encoding="utf-8")
-    os.replace(tmp, path)
+    write_text(path, dumps(model))
 
 
 def load(path):
@@ -163,8 +163,9 @@ def read_demonstration(path, *, columns: int | None = None) -> Trajectory:
 
 
 def write_trajectory_csv(traj: Trajectory, path, *, overwrite: bool = False) -> None:
-    """Write ``t, y, yd, ydd`` columns with a header line."""
+    """Write ``t, y, yd, ydd`` columns with a header line (atomically, as :func:`save`)."""
     path = Path(path)
+    overwrite = _flag(overwrite, "overwrite")
     if path.exists() and not overwrite:
         raise InvalidInputError(f"path {str(path)!r} exists; pass overwrite=True to replace it")
     n = traj.t.shape[0]
@@ -174,6 +175,15 @@ def write_trajectory_csv(traj: Trajectory, path, *, overwrite: bool = False) -> 
         flat = np.asarray(arr).reshape(n, -1)
         cols.append(flat)
         names += [f"{prefix}{i}" for i in range(flat.shape[1])]
+    buffer = io.StringIO()
     np.savetxt(
-        path, np.hstack(cols), delimiter=",", header=",".join(names), comments="", fmt="%.17g"
+        buffer, np.hstack(cols), delimiter=",", header=",".join(names), comments="", fmt="%.17g"
     )
+    write_text(path, buffer.getvalue())
+
+
+def _flag(value, name: str) -> bool:
+    """A bool argument: ``overwrite="no"`` must not mean yes."""
+    if not isinstance(value, bool | np.bool_):
+        raise InvalidInputError(f"{name} must be True or False, got {value!r}")
+    return bool(value)

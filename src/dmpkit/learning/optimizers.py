@@ -24,11 +24,11 @@ from __future__ import annotations
 
 import json
 import math
-import os
 from pathlib import Path
 
 import numpy as np
 
+from .._atomic import write_text
 from .._checks import as_array, count, positive
 from ..errors import InvalidInputError, ModelFormatError
 
@@ -201,9 +201,7 @@ class Optimizer:
                 f"{str(path)!r} exists and is not an earlier state of this search: pass "
                 "overwrite=True to replace it"
             )
-        tmp = path.with_name(path.name + ".tmp")
-        tmp.write_text(json.dumps(self.state_dict()) + "\n", encoding="utf-8")
-        os.replace(tmp, path)
+        write_text(path, json.dumps(self.state_dict()) + "\n", what="state path")
 
     def _extends(self, path) -> bool:
         """True if ``path`` holds an earlier state of this search (replacing it loses nothing)."""

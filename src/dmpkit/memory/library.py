@@ -49,6 +49,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from .. import modelformat as mf
+from .._atomic import stage_text
 from ..errors import InvalidInputError, ModelFormatError
 
 __all__ = [
@@ -1703,7 +1704,7 @@ class Library:
         staged = []
         try:
             for fname, text in outputs:
-                staged.append((_staged_text(folder, fname, text), folder / fname))
+                staged.append((stage_text(folder, fname, text), folder / fname))
         except BaseException:
             for tmp, _ in staged:
                 tmp.unlink(missing_ok=True)
@@ -2029,21 +2030,3 @@ def _inside(folder: Path, name, where) -> Path:
     if not path.is_file():
         raise ModelFormatError(f"{where}: {str(path)!r} does not exist")
     return path
-
-
-def _staged_text(folder: Path, name: str, text: str) -> Path:
-    """Write ``text`` to a new hidden temporary file in ``folder`` (a unique name, so no
-    file of the user's is ever replaced by it), flushed to disk; returns its path. The file
-    is removed again if the write fails."""
-    tmp = folder / f".{name[:40]}.{os.getpid()}.{random.getrandbits(48):x}.tmp"
-    # O_EXCL: never an existing file; mode 0o666 less the umask, as open() would give
-    fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8", newline="\n") as f:
-            f.write(text)
-            f.flush()
-            os.fsync(f.fileno())
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
-    return tmp
