@@ -234,3 +234,12 @@ def test_fit_with_nan_names_the_file(tmp_path, capsys):
     assert main(["fit", str(csv), "-o", str(tmp_path / "m.json")]) == 2
     err = capsys.readouterr().err
     assert "bad.csv" in err and "NaN" in err
+
+
+@pytest.mark.parametrize("bad", [["--shapes", "NoSuchShape"], ["--n-basis", "0"]])
+def test_demo_with_a_bad_argument_leaves_no_folder_behind(tmp_path, capsys, bad):
+    # the folder it made blocked the corrected run ("exists and is not empty")
+    out = tmp_path / "newdemo"
+    assert main(["demo", "-o", str(out), *bad]) == 2
+    err = capsys.readouterr().err
+    assert ("NoSuchShape" in err or "n_basis" in err) and not out.exists()

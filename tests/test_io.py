@@ -226,6 +226,34 @@ def test_read_demonstration_formats(tmp_path):
         read_demonstration(tmp_path / "missing.csv")
 
 
+def test_read_demonstration_rows_and_damaged_files_name_the_file(tmp_path):
+    demo = smooth_demo(100)
+    rows = np.column_stack([demo.t, demo.y])
+    (tmp_path / "rows.json").write_text(json.dumps(rows.tolist()))  # README: "time first"
+    np.save(tmp_path / "rows.npy", rows)
+    for name in ("rows.json", "rows.npy"):
+        got = read_demonstration(tmp_path / name)
+        assert np.allclose(got.y, demo.y) and np.allclose(got.t, demo.t)
+    np.savez(tmp_path / "good.npz", t=demo.t, y=demo.y)
+    damaged = (tmp_path / "good.npz").read_bytes()
+    cases = {
+        "cut.npz": damaged[: len(damaged) // 2],
+        "text.npz": b"not a zip at all",
+        "text.npy": b"not an array",
+        "binary.csv": bytes(range(256)),
+        "flat.npy": None,
+        "object.json": b'{"x": 1}',
+        "ragged.json": b"[[0, 1], [1]]",
+        "column.json": b"[[0], [1], [2]]",
+    }
+    np.save(tmp_path / "flat.npy", demo.t)
+    for name, blob in cases.items():
+        if blob is not None:
+            (tmp_path / name).write_bytes(blob)
+        with pytest.raises(dk.InvalidInputError, match=name):
+            read_demonstration(tmp_path / name)
+
+
 def _fuzz_models():
     from test_manifold import T, orientation_demo
 
@@ -382,3 +410,42 @@ def test_an_integer_of_too_many_digits_is_a_model_format_error():
     text = '{"format": "dmpkit.dmp", "version": ' + "9" * 5000 + "}"
     with pytest.raises(dk.ModelFormatError, match="cannot be read"):
         dk.modelformat.loads(text)
+
+
+def test_numbers_too_large_for_the_arithmetic_are_refused(model, tmp_path):
+    # 1e308 is finite, but the rollout through it overflowed into NaN without a word
+    from dmpkit import _checks
+
+    assert modelformat.MAX_MAGNITUDE == _checks.MAX_MAGNITUDE
+    data = model.to_dict()
+    data["weights"][0][0] = 1e308
+    with pytest.raises(dk.ModelFormatError, match="weights holds a number of magnitude 1e"):
+        dk.DMP.from_dict(data)
+    data = model.to_dict()
+    data["defaults"]["goal"][0] = -1e301
+    with pytest.raises(dk.ModelFormatError, match="magnitude"):
+        dk.DMP.from_dict(data)
+    for call in (
+        lambda: model.rollout(goal=[1e308, 0.0, 0.0]),
+        lambda: model.rollout(start=[0.0, -1e301, 0.0]),
+        lambda: setattr(model.runner(), "goal", [1e308, 0.0, 0.0]),
+        lambda: model.runner().step(1e-3, y=[1e305, 0.0, 0.0]),
+    ):
+        with pytest.raises(dk.InvalidInputError, match="magnitude 1e.*more than dmpkit accepts"):
+            call()
+    for form in ("pastor", "ijspeert", "final_velocity"):  # within the limit: finite
+        dmp = dk.DMP(20, form).fit(smooth_demo(300))
+        big = dmp.rollout(goal=[1e300, 0.0, 0.0])
+        assert np.all(np.isfinite(big.y)) and abs(big.y[-1, 0] - 1e300) < 0.05 * 1e300
+        run = dmp.runner()
+        run.goal = [1e300, 0.0, 0.0]
+        assert all(np.all(np.isfinite(run.step(1e-3).y)) for _ in range(50))
+
+
+def test_complex_and_string_arrays_are_refused():
+    t = np.linspace(0.0, 1.0, 50)
+    with pytest.raises(dk.InvalidInputError, match="y must be real numbers, got an array complex"):
+        dk.Trajectory(t, np.stack([t, t], 1) + 1j)
+    dmp = dk.DMP(10).fit(dk.Trajectory(t, np.stack([t, t**2], 1)))
+    with pytest.raises(dk.InvalidInputError, match="goal must be real numbers"):
+        dmp.rollout(goal=np.array(["1", "2"]))

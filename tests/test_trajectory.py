@@ -124,3 +124,27 @@ def test_local_cubic_with_three_samples_is_the_parabola():
     y = (t**2 - t + 2)[:, None]
     x = np.linspace(0, 1, 11)
     assert np.allclose(local_cubic(t, y, x)[:, 0], x**2 - x + 2, atol=1e-14)
+
+
+def test_a_window_beyond_the_recording_or_below_a_cubic_is_refused():
+    # a window of more samples than the recording was cut to T: one cubic through the whole
+    # movement, velocities 27 % off at the start, without a word
+    t = np.linspace(0.0, 1.5, 200)
+    y = np.stack([np.sin(2 * t), t**2], 1)
+    for bad in (1000, 201, 3, 2):
+        with pytest.raises(dk.InvalidInputError, match="window"):
+            dk.Trajectory(t, y, window=bad)
+    exact = dk.Trajectory(t, y, window=4).yd[0]
+    assert abs(exact[0] - 2.0) < 1e-3  # d/dt sin(2t) at 0
+    assert abs(dk.Trajectory(t, y, window=200).yd[0, 0] - 2.0) > 0.1  # allowed: T itself
+    short = dk.Trajectory(t[:3], y[:3])  # the default fits a short recording
+    assert short.yd.shape == (3, 2)
+    assert dk.Trajectory(t[:3], y[:3], window=3).yd.shape == (3, 2)
+
+
+@pytest.mark.parametrize("bad", ["a", np.nan, np.inf, None, 1e301])
+def test_shifted_needs_a_finite_start_time(bad):
+    traj = dk.Trajectory(np.linspace(0.0, 1.0, 10), np.linspace(0.0, 1.0, 10))
+    with pytest.raises(dk.InvalidInputError, match="t0"):
+        traj.shifted(bad)
+    assert traj.shifted(2.0).t[0] == 2.0

@@ -9,11 +9,21 @@ import numpy as np
 
 from .errors import InvalidInputError
 
+#: largest magnitude of a number dmpkit accepts in an array (positions, weights, ...): the
+#: transformation systems scale by gains of up to 1e6 and by times; from 1e300 on, a rollout
+#: of the core formulations stays finite (tests/test_io.py), while at 1e305 it overflowed
+#: into NaN without a word
+MAX_MAGNITUDE = 1e300
+
 
 def as_array(value, name: str, *, ndim: int | tuple[int, ...] | None = None) -> np.ndarray:
-    """Convert ``value`` to a finite float64 array, naming ``name`` in any error."""
+    """Convert ``value`` to a finite float64 array of numbers at most :data:`MAX_MAGNITUDE` in
+    magnitude, naming ``name`` in any error."""
     if isinstance(value, str | bytes):
         raise InvalidInputError(f"{name} must be numeric, got a string")
+    if isinstance(value, np.ndarray) and value.dtype.kind not in "biuf":
+        kind = "complex" if value.dtype.kind == "c" else f"of dtype {value.dtype}"
+        raise InvalidInputError(f"{name} must be real numbers, got an array {kind}")
     try:
         arr = np.asarray(value, dtype=float)
     except (TypeError, ValueError) as exc:
@@ -23,8 +33,14 @@ def as_array(value, name: str, *, ndim: int | tuple[int, ...] | None = None) -> 
         if arr.ndim not in allowed:
             want = " or ".join(str(a) for a in allowed)
             raise InvalidInputError(f"{name} must have {want} dimension(s), got shape {arr.shape}")
-    if not np.all(np.isfinite(arr)):
-        raise InvalidInputError(f"{name} contains NaN or infinite values")
+    if not np.all(np.abs(arr) <= MAX_MAGNITUDE):  # also False for NaN
+        if not np.all(np.isfinite(arr)):
+            raise InvalidInputError(f"{name} contains NaN or infinite values")
+        big = float(np.max(np.abs(arr)))
+        raise InvalidInputError(
+            f"{name} holds a number of magnitude {big:.3g}, more than dmpkit accepts "
+            f"({MAX_MAGNITUDE:g}; results would overflow)"
+        )
     return arr
 
 
@@ -38,6 +54,16 @@ def as_vector(value, name: str, length: int) -> np.ndarray:
             f"{name} must have length {length} (one per dimension), got shape {arr.shape}"
         )
     return arr
+
+
+def real(value, name: str) -> float:
+    """A finite real number (not a bool), at most :data:`MAX_MAGNITUDE` in magnitude."""
+    if isinstance(value, bool) or not isinstance(value, numbers.Real | np.floating | np.integer):
+        raise InvalidInputError(f"{name} must be a number, got {type(value).__name__}")
+    v = float(value)
+    if not math.isfinite(v) or abs(v) > MAX_MAGNITUDE:
+        raise InvalidInputError(f"{name} must be a finite number, got {v}")
+    return v
 
 
 def positive(value, name: str, *, allow_zero: bool = False) -> float:
@@ -78,6 +104,23 @@ def seconds(value, name: str) -> float:
             f"{name} must lie between {MIN_SECONDS:g} and {MAX_SECONDS:g} s, got {v:g}"
         )
     return v
+
+
+#: most samples of a time grid dmpkit builds (a rollout, a resampling): 5e7 samples of y, yd
+#: and ydd in 3-D are 3.6 GB; longer movements are stepped with a runner, which keeps nothing
+MAX_SAMPLES = 50_000_000
+
+
+def samples(n: int, what: str) -> int:
+    """``n`` samples for ``what`` (a sentence naming the arguments that set it), at most
+    :data:`MAX_SAMPLES`: a grid that would not fit in memory is an error, not a MemoryError
+    (or the machine swapping) deep inside numpy."""
+    if n > MAX_SAMPLES:
+        raise InvalidInputError(
+            f"{what} gives {n:.3g} samples, more than dmpkit builds at once ({MAX_SAMPLES:.0e}): "
+            "choose a larger dt or a shorter time, or step a runner"
+        )
+    return n
 
 
 def count(value, name: str, *, minimum: int = 1) -> int:

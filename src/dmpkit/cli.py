@@ -215,7 +215,9 @@ def build_parser() -> argparse.ArgumentParser:
     f.add_argument("demo", nargs="+", help="demonstration file(s)")
     f.add_argument("-o", "--output", required=True, help="model file to write (JSON)")
     f.add_argument("--n-basis", type=int, default=50)
-    f.add_argument("--formulation", default="pastor", choices=["pastor", "ijspeert"])
+    f.add_argument(
+        "--formulation", default="pastor", choices=["pastor", "ijspeert", "final_velocity"]
+    )
     f.add_argument("--method", default="trajectory", choices=["trajectory", "ridge", "lwr"])
     f.add_argument(
         "--space",

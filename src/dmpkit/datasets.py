@@ -104,7 +104,10 @@ def ude_experiment_1(n_samples: int = 700):
     quaternions : ndarray, shape (n_samples, 4)
     start, goal : ndarray, shape (4,)
     """
+    from ._checks import count, samples
     from .spaces import UnitQuaternion, quat_exp, quat_multiply
+
+    n_samples = samples(count(n_samples, "n_samples", minimum=3), f"n_samples={n_samples!r}")
 
     q0 = np.array(UDE_EXPERIMENT_1["start"])
     g = np.array(UDE_EXPERIMENT_1["goal"])

@@ -21,7 +21,17 @@ import numpy as np
 
 from . import fitting, regression
 from . import modelformat as mf
-from ._checks import as_array, as_vector, choice, count, gain, positive, seconds, weights_like
+from ._checks import (
+    as_array,
+    as_vector,
+    choice,
+    count,
+    gain,
+    positive,
+    samples,
+    seconds,
+    weights_like,
+)
 from .basis import GaussianBasis
 from .dynamics import FORMULATIONS, Gains, linear_map, response_table, rollout_response
 from .errors import DmpkitWarning, InvalidInputError
@@ -47,10 +57,12 @@ class DMP(Gains):
     ----------
     n_basis : int, default 50
         Number of Gaussian basis functions per dimension.
-    formulation : {"pastor", "ijspeert"}, default "pastor"
+    formulation : {"pastor", "ijspeert", "final_velocity"}, default "pastor"
         Transformation system. ``"pastor"`` (Pastor et al. 2009) has weights in position units
         and generalizes to any new start and goal (translation invariant, works when start
         equals goal). ``"ijspeert"`` (Ijspeert et al. 2013) scales the forcing by ``g - y0``.
+        ``"final_velocity"`` (Muelling et al. 2013) arrives at the goal with a given velocity
+        (see the notes below; fitted with ``method="trajectory"``).
     alpha : float, default 25
         ``alpha_z``; the stiffness is ``K = alpha * beta``, the damping ``D = alpha``.
     beta : float, default ``alpha / 4`` (critical damping)
@@ -73,9 +85,10 @@ class DMP(Gains):
         demonstration's end in which the fit takes the demonstration to rest at its goal (see
         :mod:`dmpkit.fitting`). Without it (0) a recording cut while still moving leaves the
         last weights free to drive the movement far past its goal after ``t = duration``
-        (7-50 % of the extent on LASA shapes) before it settles; with the default the
-        excursion after the end stays within 1.5 % of the extent while the reproduction
-        error grows by a few 1e-4 of the extent near the end. Used by
+        (on the 30 LASA shapes' first demonstrations: 17 % of the extent median, 1-54 %)
+        before it settles; with the default the distance from the goal after the end falls
+        to 1.2 % of the extent (median; at most 5.0 %, JShape) while the reproduction error
+        grows by a few 1e-4 of the extent near the end (README, "The end of a recording"). Used by
         ``method="trajectory"`` only: ``"ridge"`` and ``"lwr"`` regress the recording's
         forcing target as published, and ``formulation="final_velocity"`` ends moving by
         design.
@@ -389,6 +402,7 @@ class DMP(Gains):
         n = int(math.floor(end / dt + 1e-7)) + 1
         if n < 2:
             raise InvalidInputError(f"dt={dt} is longer than the rollout ({end} s)")
+        samples(n, f"a rollout of {end:g} s at dt={dt:g}")
         return dt * np.arange(n)
 
     def _repeat(self, key) -> bool:

@@ -11,8 +11,9 @@ The envelope, the strict field checks and the registry of model kinds are in
 :mod:`dmpkit.modelformat`; each model class writes and reads its own fields (``to_dict`` /
 ``from_dict``), so this module knows no model class. Floats are written with ``repr``
 precision, so a save/load round trip is exact.
-Demonstrations are read from CSV (a header line is optional; the first column is time), NPZ
-(arrays ``t`` and ``y``) or JSON (``{"t": [...], "y": [[...], ...]}``).
+Demonstrations are read from CSV (a header line is optional; the first column is time), NPY
+(a table of rows ``[t, y_1, ..., y_D]``), NPZ (arrays ``t`` and ``y``) or JSON (``{"t": [...],
+"y": [[...], ...]}`` or a list of rows).
 """
 
 from __future__ import annotations
@@ -20,6 +21,7 @@ from __future__ import annotations
 import io
 import json
 import warnings
+import zipfile
 from pathlib import Path
 
 import numpy as np
@@ -107,7 +109,9 @@ manifold_from_dict = _loader_of(MANIFOLD_FORMAT)
 
 
 def read_demonstration(path, *, columns: int | None = None) -> Trajectory:
-    """Read one demonstration: CSV/TXT (first column time), NPZ (``t``, ``y``) or JSON.
+    """Read one demonstration: CSV/TXT or NPY (rows ``[t, y_1, ..., y_D]``, first column
+    time), NPZ (arrays ``t``, ``y``) or JSON (``{"t": [...], "y": [[...], ...]}`` or a list
+    of rows).
 
     Parameters
     ----------
@@ -119,19 +123,50 @@ def read_demonstration(path, *, columns: int | None = None) -> Trajectory:
     if not path.exists():
         raise InvalidInputError(f"demonstration file {str(path)!r} does not exist")
     suffix = path.suffix.lower()
-    if suffix == ".npz":
-        with np.load(path, allow_pickle=False) as f:
-            if "t" not in f or "y" not in f:
-                raise InvalidInputError(f"{str(path)!r} must hold arrays 't' and 'y'")
-            t, y = f["t"], f["y"]
+    name = repr(str(path))
+    if suffix in (".npz", ".npy"):
+        try:
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                data = np.load(path, allow_pickle=False)
+        except (OSError, ValueError, EOFError, zipfile.BadZipFile) as exc:
+            raise InvalidInputError(f"{name} is not a readable {suffix} file: {exc}") from None
+        if suffix == ".npz":
+            with data as f:
+                if "t" not in f or "y" not in f:
+                    raise InvalidInputError(f"{name} must hold arrays 't' and 'y'")
+                try:
+                    t, y = f["t"], f["y"]
+                except (OSError, ValueError, EOFError, zipfile.BadZipFile) as exc:
+                    raise InvalidInputError(f"{name}: its arrays cannot be read: {exc}") from None
+        else:
+            t, y = _rows(data, name)
     elif suffix == ".json":
         try:
             data = json.loads(path.read_text(encoding="utf-8"))
+        except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+            raise InvalidInputError(f"{name} is not JSON: {exc}") from None
+        if isinstance(data, dict) and "t" in data and "y" in data:
             t, y = data["t"], data["y"]
-        except (json.JSONDecodeError, KeyError, TypeError) as exc:
-            raise InvalidInputError(f"{str(path)!r} must be JSON with 't' and 'y': {exc}") from None
+        elif isinstance(data, list):
+            try:
+                rows = np.array(data, dtype=float)
+            except (TypeError, ValueError) as exc:
+                raise InvalidInputError(f"{name}: rows must be lists of numbers: {exc}") from None
+            t, y = _rows(rows, name)
+        else:
+            raise InvalidInputError(
+                f"{name} must be JSON {{'t': [...], 'y': [[...], ...]}} or a list of rows "
+                "[t, y_1, ..., y_D]"
+            )
     else:
-        text = path.read_text(encoding="utf-8").strip().splitlines()
+        try:
+            text = path.read_text(encoding="utf-8").strip().splitlines()
+        except UnicodeDecodeError:
+            raise InvalidInputError(
+                f"{name} is not a text table (CSV/TXT); NPZ, NPY and JSON files are read by "
+                "their suffix"
+            ) from None
         if not text:
             raise InvalidInputError(f"{str(path)!r} is empty")
         delim = "," if "," in text[0] else None
@@ -160,6 +195,17 @@ def read_demonstration(path, *, columns: int | None = None) -> Trajectory:
         return Trajectory(t, y)
     except (InvalidInputError, ValueError, TypeError) as exc:  # name the file, not only t/y
         raise InvalidInputError(f"demonstration file {str(path)!r}: {exc}") from None
+
+
+def _rows(arr, name):
+    """Time and positions from a table of rows ``[t, y_1, ..., y_D]``."""
+    arr = np.asarray(arr)
+    if arr.ndim != 2 or arr.shape[1] < 2:
+        raise InvalidInputError(
+            f"{name} must be a table of rows [t, y_1, ..., y_D] (a time column and at least "
+            f"one position column), got shape {arr.shape}"
+        )
+    return arr[:, 0], arr[:, 1:]
 
 
 def write_trajectory_csv(traj: Trajectory, path, *, overwrite: bool = False) -> None:

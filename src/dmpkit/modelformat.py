@@ -18,6 +18,7 @@ produces NaN later.
 
 from __future__ import annotations
 
+import functools
 import importlib
 import json
 import math
@@ -54,18 +55,49 @@ def register(kind: str):
     """Class decorator: files whose ``format`` is ``kind`` are loaded by ``cls.from_dict``.
 
     The class gets ``model_format = kind`` (for its ``to_dict``). A kind is registered once.
+    Its ``from_dict`` is made strict about unknown fields: a field the model does not write
+    again (``to_dict``) is one it did not read, a typo or a field of another kind, and is a
+    ModelFormatError naming it (:func:`unknown_fields`).
     """
 
     def decorate(cls):
         if kind in _KINDS and _KINDS[kind] is not cls:
             raise ValueError(f"model format {kind!r} is already registered by {_KINDS[kind]}")
-        if not callable(getattr(cls, "from_dict", None)):
-            raise TypeError(f"{cls.__name__} has no from_dict")
+        original = cls.__dict__.get("from_dict")
+        if not isinstance(original, classmethod):
+            raise TypeError(f"{cls.__name__} has no from_dict classmethod")
+        read = original.__func__
+
+        @functools.wraps(read)
+        def from_dict(klass, data, *args, **kwargs):
+            model = read(klass, data, *args, **kwargs)
+            if isinstance(data, dict) and isinstance(model, cls):
+                unknown = unknown_fields(data, model.to_dict())
+                if unknown:
+                    raise ModelFormatError(
+                        f"model of format {kind!r} holds the unknown field {unknown[0]!r}"
+                        + (f" (and {len(unknown) - 1} more)" if len(unknown) > 1 else "")
+                    )
+            return model
+
+        cls.from_dict = classmethod(from_dict)
         _KINDS[kind] = cls
         cls.model_format = kind
         return cls
 
     return decorate
+
+
+def unknown_fields(data: dict, written: dict, prefix: str = "") -> list[str]:
+    """The keys of ``data`` (recursively through objects) that ``written`` lacks, as dotted
+    paths: what a model read from ``data`` but would not write again was not read."""
+    found = []
+    for key, value in data.items():
+        if key not in written:
+            found.append(prefix + str(key))
+        elif isinstance(value, dict) and isinstance(written[key], dict):
+            found += unknown_fields(value, written[key], f"{prefix}{key}.")
+    return found
 
 
 def kinds() -> tuple[str, ...]:
@@ -152,6 +184,11 @@ def field(data, key: str, where: str):
     return data[key]
 
 
+#: largest magnitude of a number in a model file: the same limit as for arrays passed to dmpkit
+#: (``_checks.MAX_MAGNITUDE``), so that a file cannot hold what the API refuses
+MAX_MAGNITUDE = 1e300
+
+
 def number(value, name: str, kind: str = "any") -> float:
     """A finite real (not a bool). ``kind``: ``"pos"``, ``"nonneg"``, ``"time"`` (1e-9..1e9 s)."""
     if isinstance(value, bool) or not isinstance(value, numbers.Real):
@@ -164,6 +201,8 @@ def number(value, name: str, kind: str = "any") -> float:
         ) from None
     if not math.isfinite(v):
         raise ModelFormatError(f"{name} must be finite, got {value!r}")
+    if abs(v) > MAX_MAGNITUDE:
+        raise ModelFormatError(f"{name} must be at most {MAX_MAGNITUDE:g} in magnitude, got {v:g}")
     if kind == "time" and not 1e-9 <= v <= 1e9:
         raise ModelFormatError(f"{name} must lie between 1e-9 and 1e9 s, got {v!r}")
     if kind == "pos" and v <= 0:
@@ -188,7 +227,8 @@ def string(value, name: str) -> str:
 
 
 def array(value, name: str, shape: tuple) -> np.ndarray:
-    """Nested lists of finite numbers of exactly ``shape``, as a float array."""
+    """Nested lists of finite numbers of exactly ``shape`` (each at most
+    :data:`MAX_MAGNITUDE` in magnitude), as a float array."""
     if not isinstance(value, list):
         raise ModelFormatError(f"{name} must be a list, got {type(value).__name__}")
 
@@ -209,6 +249,11 @@ def array(value, name: str, shape: tuple) -> np.ndarray:
         raise ModelFormatError(f"{name} contains a number too large for a float") from None
     if not np.all(np.isfinite(arr)):
         raise ModelFormatError(f"{name} contains NaN or infinite values")
+    if arr.size and float(np.max(np.abs(arr))) > MAX_MAGNITUDE:
+        raise ModelFormatError(
+            f"{name} holds a number of magnitude {float(np.max(np.abs(arr))):.3g}, more than "
+            f"dmpkit accepts ({MAX_MAGNITUDE:g})"
+        )
     return arr
 
 

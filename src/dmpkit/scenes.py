@@ -23,8 +23,9 @@ import numpy as np
 
 from .couplings import ObstacleAvoidance, PotentialField
 from .datasets import UDE_EXPERIMENT_1 as UDE
-from .datasets import lasa, ude_experiment_1
+from .datasets import lasa, lasa_names, ude_experiment_1
 from .dmp import DMP
+from .errors import InvalidInputError
 from .plotting import plot_paths, require_matplotlib, save_figure
 from .progress import Progress
 from .rhythmic import RhythmicDMP
@@ -70,9 +71,17 @@ def run_demo(output, shapes=None, n_basis: int = 50, *, echo=print) -> dict:
     """
     plt = require_matplotlib()
     out = Path(output)
+    shapes = list(shapes or DEMO_SHAPES)
+    # the arguments are checked before the folder is made: a typo leaves nothing behind
+    DMP(n_basis=n_basis)
+    known = lasa_names()
+    for name in shapes:
+        if name not in known:
+            raise InvalidInputError(
+                f"shapes: {name!r} is not a LASA shape (one of {', '.join(known)})"
+            )
     out.mkdir(parents=True, exist_ok=True)
     (out / "models").mkdir(exist_ok=True)
-    shapes = list(shapes or DEMO_SHAPES)
     rows = lasa_scene(plt, out, shapes, n_basis)
     obstacle_rows = obstacle_scene(plt, out, n_basis)
     extra_rows = rhythmic_sequence_scene(plt, out, n_basis)

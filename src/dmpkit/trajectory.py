@@ -13,7 +13,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from ._checks import as_array, count, seconds
+from ._checks import as_array, count, real, samples, seconds
 from .errors import InvalidInputError
 
 __all__ = ["Trajectory", "as_trajectory_list", "differentiate", "local_cubic"]
@@ -123,8 +123,10 @@ class Trajectory:
     yd, ydd : array_like, optional, same shape as ``y``
         Velocities and accelerations. Estimated with :func:`differentiate` when absent.
     window : int, optional
-        Samples per local fit when derivatives are estimated (default 5: a local cubic,
-        accurate on clean recordings). Raise it (e.g. 15-31) for noisy recordings.
+        Samples per local fit when derivatives are estimated (default 5, or ``T`` for a
+        shorter recording: a local cubic, accurate on clean recordings). Raise it (e.g.
+        15-31) for noisy recordings. A window given must lie between 4 (a cubic needs 4
+        samples) and ``T``: a larger one would fit one cubic to the whole recording.
 
     Raises
     ------
@@ -135,7 +137,7 @@ class Trajectory:
 
     __slots__ = ("t", "y", "_yd", "_ydd", "_window", "_v0")
 
-    def __init__(self, t, y, yd=None, ydd=None, *, window: int = 5):
+    def __init__(self, t, y, yd=None, ydd=None, *, window: int | None = None):
         t = as_array(t, "t", ndim=1)
         y = as_array(y, "y")
         if y.ndim == 1:
@@ -156,7 +158,15 @@ class Trajectory:
             raise InvalidInputError(
                 f"t must be strictly increasing; t[{k + 1}] = {t[k + 1]} follows t[{k}] = {t[k]}"
             )
-        self._window = count(window, "window", minimum=2)
+        if window is None:
+            self._window = 5
+        else:
+            window = count(window, "window", minimum=min(4, t.shape[0]))
+            if window > t.shape[0]:
+                raise InvalidInputError(
+                    f"window must be at most the number of samples ({t.shape[0]}), got {window}"
+                )
+            self._window = window
         self.t, self.y = t, y
         self._yd = None if yd is None else self._same_shape(yd, "yd", y.shape)
         self._ydd = None if ydd is None else self._same_shape(ydd, "ydd", y.shape)
@@ -306,9 +316,11 @@ class Trajectory:
         if dt is not None:
             dt = seconds(dt, "dt")
             n = int(np.floor(self.duration / dt + 1e-9)) + 1
+            samples(n, f"resampling {self.duration:g} s at dt={dt:g}")
             t_new = self.t[0] + dt * np.arange(n)
         else:
             n = count(self.n_samples if n_samples is None else n_samples, "n_samples", minimum=3)
+            samples(n, f"n_samples={n}")
             t_new = np.linspace(self.t[0], self.t[-1], n)
         if t_new.shape[0] < 3:
             raise InvalidInputError(f"dt={dt} leaves fewer than 3 samples")
@@ -316,7 +328,9 @@ class Trajectory:
         return Trajectory._trusted(t_new, spline(t_new), spline(t_new, 1), spline(t_new, 2))
 
     def shifted(self, t0: float = 0.0) -> Trajectory:
-        """The same movement with times shifted so that it starts at ``t0``."""
+        """The same movement with times shifted so that it starts at ``t0`` (a finite number
+        of seconds)."""
+        t0 = real(t0, "t0")
         return Trajectory._trusted(self.t - self.t[0] + t0, self.y, self.yd, self.ydd)
 
     def to_array(self) -> np.ndarray:
