@@ -449,3 +449,26 @@ def test_complex_and_string_arrays_are_refused():
     dmp = dk.DMP(10).fit(dk.Trajectory(t, np.stack([t, t**2], 1)))
     with pytest.raises(dk.InvalidInputError, match="goal must be real numbers"):
         dmp.rollout(goal=np.array(["1", "2"]))
+
+
+@pytest.mark.parametrize(
+    "path", sorted((ROOT / "tests" / "data" / "models").glob("*.json")), ids=lambda p: p.name
+)
+def test_a_field_the_model_does_not_read_is_an_error(path):
+    # the loader is strict: a typo ("alhpa") or a field of another kind was silently ignored
+    data = json.loads(path.read_text())
+    assert modelformat.from_dict(copy.deepcopy(data)).to_dict() == data  # every field is read
+    extra = copy.deepcopy(data)
+    extra["typo_field"] = 1
+    with pytest.raises(dk.ModelFormatError, match="unknown field 'typo_field'"):
+        modelformat.from_dict(extra)
+    nested = next((k for k, v in data.items() if isinstance(v, dict)), None)
+    if nested is not None:
+        extra = copy.deepcopy(data)
+        extra[nested]["alhpa"] = 1.0
+        # a nested model (a GMR in an HSMM) names the field within itself
+        with pytest.raises(dk.ModelFormatError, match=f"unknown field '({nested}.)?alhpa'"):
+            modelformat.from_dict(extra)
+        cls = type(modelformat.from_dict(data))
+        with pytest.raises(dk.ModelFormatError, match="unknown field"):
+            cls.from_dict(extra)  # the class's own loader is strict as well
