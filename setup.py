@@ -19,6 +19,12 @@ setup(
             ["src/dmpkit/_kernels.c"],
             extra_compile_args=flags,
             optional=True,
-        )
+        ),
+        Extension(
+            "dmpkit.robot._wdls_kernel",
+            ["src/dmpkit/robot/_wdls_kernel.c"],
+            extra_compile_args=flags,
+            optional=True,
+        ),
     ]
 )

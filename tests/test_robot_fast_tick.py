@@ -1,5 +1,8 @@
 """The lean control tick (issue 10) against the implementation it replaced.
 
+Every solve test runs on both kernels of ``WDLS.velocity``: the C kernel
+(``dmpkit.robot._wdls_kernel``, when built) and the generated float kernel with LAPACK.
+
 ``reference_velocity`` is the WDLS solve as it was before it was rewritten for speed: the
 Chan & Lawrence weights as numpy vectors, ``dsyevd`` for sigma_min every call, ``dposv``
 for the solve. The fast path (plain-float weights, one Cholesky factor, the certified bound
@@ -20,6 +23,7 @@ from hypothesis import strategies as st  # noqa: E402
 from scipy.linalg.lapack import dposv, dsyevd  # noqa: E402
 
 import dmpkit as dk  # noqa: E402
+from dmpkit.robot import ik as ik_module  # noqa: E402
 from dmpkit.robot import models  # noqa: E402
 from dmpkit.robot.execute import KinematicRobot, execute  # noqa: E402
 from dmpkit.robot.ik import WDLS, _rotation_error  # noqa: E402
@@ -33,6 +37,19 @@ ARM5 = Kinematics.from_urdf(
     joints=[f"panda_joint{i}" for i in range(1, 6)],
     q_fixed={"panda_joint6": 1.6, "panda_joint7": 0.8},
 )
+
+# the kernels of WDLS.velocity under test: the C kernel when it is built, the float kernel
+KERNELS = ["c", "float"] if ik_module._ckernel is not None else ["float"]
+
+
+def make_ik(arm, kernel, **kw):
+    """A WDLS on ``kernel``: "c" (the C kernel, which WDLS picks when built) or "float"."""
+    ik = WDLS(arm, **kw)
+    if kernel == "float":
+        ik._use_float_kernel()
+    else:
+        assert ik._fast
+    return ik
 
 
 def reference_velocity(ik, q, xdot, jac, qd_prev, dt=None, rotation=None):
@@ -152,7 +169,7 @@ def compare(ik, q, xdot, jac, qd_prev, dt=None, rotation=None, as_list=False):
 unit = st.floats(0.0, 1.0)
 
 
-@settings(max_examples=300, deadline=None)
+@settings(max_examples=400, deadline=None)
 @given(
     st.lists(unit, min_size=7, max_size=7),
     st.lists(st.sampled_from([-1.0, 0.0, 1.0, 0.3, -2.0]), min_size=7, max_size=7),
@@ -161,8 +178,9 @@ unit = st.floats(0.0, 1.0)
     st.sampled_from(["plain", "posture", "position", "no_weighting", "tip", "world_drop"]),
     st.sampled_from([1.0, 0.2, 0.05, 0.01, 0.0]),
     st.booleans(),
+    st.sampled_from(KERNELS),
 )
-def test_fast_wdls_equals_the_reference(frac, prev, xdot, dt, option, shrink, as_list):
+def test_fast_wdls_equals_the_reference(frac, prev, xdot, dt, option, shrink, as_list, kernel):
     """Random configurations (also at and near the limits), previous velocities (signs and
     zeros), task velocities, ticks, task options; ``shrink`` scales the Jacobian's weakest
     direction towards a singularity so that both the certified and the damped paths run."""
@@ -185,18 +203,19 @@ def test_fast_wdls_equals_the_reference(frac, prev, xdot, dt, option, shrink, as
         kw = {"weights": [1, 1, 1, 0.5, 0.5, 0], "weights_frame": "tip"}
     elif option == "world_drop":
         kw = {"weights": [1, 2, 1, 0, 1, 1]}
-    ik = WDLS(PANDA, **kw)
+    ik = make_ik(PANDA, kernel, **kw)
     x = np.array(xdot)[: ik.m]
     rot = PANDA.forward_matrix(q)[:3, :3]
     compare(ik, q, x, jac, prev, dt=dt, rotation=rot, as_list=as_list)
 
 
-def test_both_paths_are_taken_and_damping_rises_near_the_singularity():
+@pytest.mark.parametrize("kernel", KERNELS)
+def test_both_paths_are_taken_and_damping_rises_near_the_singularity(kernel):
     """Stretch the Panda towards its straight-arm singularity: far from it the damping is 0
     and sigma_min is not computed in the solve (the certified bound suffices; it is computed
     when read); as sigma_min falls below the threshold the damping rises monotonically, as
     ``lambda^2 = (1 - (sigma/eps)^2) lambda_max^2`` says, equal to the reference."""
-    ik = WDLS(PANDA, joint_limit_weighting=False, damping=0.05, threshold=0.1)
+    ik = make_ik(PANDA, kernel, joint_limit_weighting=False, damping=0.05, threshold=0.1)
     xdot = np.array([0.1, 0.0, -0.05, 0.0, 0.1, 0.0])
     q0 = PANDA.home.copy()
     q0[3] = -2.4  # elbow bent
@@ -225,19 +244,21 @@ def test_both_paths_are_taken_and_damping_rises_near_the_singularity():
     assert np.all(sigmas[certified] >= 0.1)
 
 
-def test_exactly_singular_jacobian_is_finite_with_and_without_damping():
+@pytest.mark.parametrize("kernel", KERNELS)
+def test_exactly_singular_jacobian_is_finite_with_and_without_damping(kernel):
     jac = PANDA.jacobian(PANDA.home)
     jac[5] = jac[4]  # rank 5
     for lam in (0.04, 0.0):
-        ik = WDLS(PANDA, damping=lam)
+        ik = make_ik(PANDA, kernel, damping=lam)
         qd = compare(ik, PANDA.home, np.ones(6) * 0.1, jac, np.ones(7), dt=1e-3)
         assert np.all(np.isfinite(qd))
         assert ik.sigma_min < 1e-7
 
 
-def test_five_dof_arm_with_a_dropped_tip_axis_equals_the_reference():
+@pytest.mark.parametrize("kernel", KERNELS)
+def test_five_dof_arm_with_a_dropped_tip_axis_equals_the_reference(kernel):
     rng = np.random.default_rng(3)
-    ik = WDLS(ARM5, weights=[1, 1, 1, 1, 1, 0], weights_frame="tip")
+    ik = make_ik(ARM5, kernel, weights=[1, 1, 1, 1, 1, 0], weights_frame="tip")
     for _ in range(20):
         q = ARM5.random_configuration(rng)
         pose_jac = ARM5.jacobian(q)
@@ -289,7 +310,8 @@ def reference_execute(runner, arm, ik, dt, end_time):
     return np.array(sent)
 
 
-def test_execute_sends_the_reference_loops_commands():
+@pytest.mark.parametrize("kernel", KERNELS)
+def test_execute_sends_the_reference_loops_commands(kernel):
     """The whole loop (lean kinematics, float error and reference velocity, fast solve) sends
     the same joint references as the loop it replaced, tick by tick, on a Pose DMP."""
     x0 = PANDA.forward(PANDA.home)
@@ -300,7 +322,7 @@ def test_execute_sends_the_reference_loops_commands():
     dmp = dk.DMP(n_basis=20, space=Pose()).fit(dk.Trajectory(t, np.concatenate([pos, quat], 1)))
     dt, end = 0.002, 1.2
     want = reference_execute(dmp.runner(), PANDA, WDLS(PANDA), dt, end)
-    log = execute(dmp.runner(), KinematicRobot(PANDA), WDLS(PANDA), dt, end_time=end)
+    log = execute(dmp.runner(), KinematicRobot(PANDA), make_ik(PANDA, kernel), dt, end_time=end)
     np.testing.assert_allclose(log.joints[1:], want, rtol=0, atol=1e-10)
     assert log.position_error.max() < 1e-4
 
@@ -326,15 +348,16 @@ def _jacobian(rng, m, n, singular):
     return (u[:, :k] * np.asarray(singular[:k])) @ v[:, :k].T
 
 
-@settings(max_examples=300, deadline=None)
+@settings(max_examples=400, deadline=None)
 @given(
     st.integers(0, 2**32 - 1),
     st.sampled_from([PANDA, ARM5]),
     st.sampled_from(["plain", "posture", "position", "no_weighting", "tip", "world_drop"]),
     st.sampled_from(["spread", "near_threshold", "tiny", "rank_deficient", "large"]),
     st.sampled_from([None, 1e-3]),
+    st.sampled_from(KERNELS),
 )
-def test_fast_wdls_equals_the_reference_on_random_jacobians(seed, arm, option, kind, dt):
+def test_fast_wdls_equals_the_reference_on_random_jacobians(seed, arm, option, kind, dt, kernel):
     """Random Jacobians (not the arm's: random singular vectors, chosen singular values) from
     well conditioned to exactly singular, with the smallest singular value on either side of
     and within 1e-12..1e-3 of the threshold, at random joints (also at their limits) and
@@ -350,7 +373,7 @@ def test_fast_wdls_equals_the_reference_on_random_jacobians(seed, arm, option, k
         "world_drop": {"weights": [1, 2, 1, 0, 1, 1]},
     }[option]
     threshold = float(rng.choice([0.04, 0.1, 0.3]))
-    ik = WDLS(arm, threshold=threshold, **kw)
+    ik = make_ik(arm, kernel, threshold=threshold, **kw)
     n = arm.n_joints
     if kind == "spread":
         sv = np.sort(rng.uniform(0.05, 2.0, 6))[::-1]
@@ -374,13 +397,14 @@ def test_fast_wdls_equals_the_reference_on_random_jacobians(seed, arm, option, k
     compare(ik, q, x, jac, prev, dt=dt, rotation=rot, as_list=bool(seed % 2))
 
 
-def test_the_damping_decision_is_exact_at_the_threshold():
+@pytest.mark.parametrize("kernel", KERNELS)
+def test_the_damping_decision_is_exact_at_the_threshold(kernel):
     """W = I and sigma_min(J) = eps (1 + delta): the solve is undamped (no eigenvalues
     computed) exactly when sigma_min >= eps beyond the rounding allowance, and damped with the
     formula's lambda below; the certificate never passes a sigma_min below the threshold."""
     rng = np.random.default_rng(11)
     eps = 0.05
-    ik = WDLS(PANDA, joint_limit_weighting=False, threshold=eps)
+    ik = make_ik(PANDA, kernel, joint_limit_weighting=False, threshold=eps)
     xdot = np.array([0.1, -0.2, 0.05, 0.3, 0.0, -0.1])
     for delta in (-1e-3, -1e-9, -1e-12, 1e-9, 1e-6, 1e-3):
         jac = _jacobian(rng, 6, 7, [1.4, 1.1, 0.8, 0.6, 0.3, eps * (1.0 + delta)])

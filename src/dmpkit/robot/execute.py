@@ -52,9 +52,11 @@ import numpy as np
 from .._checks import choice, positive, seconds
 from ..errors import InvalidInputError
 from ..spaces import Pose, quat_log_of_product
-from .ik import WDLS
+from .ik import WDLS, _ckernel
 
 __all__ = ["KinematicRobot", "ExecutionLog", "execute"]
+
+_check_joints = None if _ckernel is None else _ckernel.check_joints
 
 
 class KinematicRobot:
@@ -80,6 +82,12 @@ class KinematicRobot:
         self._lo = np.asarray(kinematics.lower, dtype=float)
         self._hi = np.asarray(kinematics.upper, dtype=float)
         self._lol, self._hil = self._lo.tolist(), self._hi.tolist()
+        # the limits as the C kernel's check reads them (bytearrays of doubles)
+        self._lo_b, self._hi_b = bytearray(self._lo.tobytes()), bytearray(self._hi.tobytes())
+        self._inf_b = (
+            bytearray(np.full(self._lo.size, -np.inf).tobytes()),
+            bytearray(np.full(self._lo.size, np.inf).tobytes()),
+        )
         self._n = (kinematics.n_joints,)
         self._q = np.clip(q.astype(float), self._lo, self._hi)
         self._qd = np.zeros_like(self._q)
@@ -115,6 +123,25 @@ class KinematicRobot:
 
         ``q_ref`` and ``qd_ref``: finite, shape (n,); ``dt`` finite and positive, else
         InvalidInputError naming the argument."""
+        if (
+            _check_joints is not None
+            and type(q_ref) is np.ndarray
+            and type(qd_ref) is np.ndarray
+            and type(dt) is float
+            and 0.0 < dt < math.inf
+        ):  # the common case in one C check each: (n,) float vectors, finite, q_ref in limits
+            within = _check_joints(q_ref, self._lo_b, self._hi_b)
+            if within >= 0 and _check_joints(qd_ref, *self._inf_b) == 0:
+                if not self.held:
+                    if within == 0:
+                        self._q = q_ref.copy()  # a copy: the caller may reuse its array
+                    else:
+                        self._q = np.minimum(np.maximum(q_ref, self._lo), self._hi)
+                    self._qd = qd_ref.copy()
+                else:
+                    self._qd = np.zeros_like(self._q)
+                self.t += dt
+                return
         n = self._n
         if type(q_ref) is np.ndarray and q_ref.shape == n and q_ref.dtype == np.float64:
             q = q_ref.copy()  # a copy: the caller may reuse its array
@@ -400,21 +427,48 @@ def execute(
     velocity = None if ik is None else ik.velocity
     tip_state = None if (joint_mode or planar) else kin.tip_state
     jac = rot = None
+    # the C kernel's tick (dmpkit.robot._wdls_kernel): one call for the measured point and
+    # the tracking error, one for the reference velocity, the WDLS solve and the limits; the
+    # measured points, joint velocities and joint references are rows of arrays made once
+    fast = ik is not None and ik._fast and (planar or hasattr(kin, "_tick_state"))
+    if fast:
+        c_measure, c_tick, c_check = _ckernel.measure, _ckernel.tick, _ckernel.check_joints
+        ctx, cstate, posture = ik._ctx, ik._state, ik.posture
+        c_mode = 2 if planar else (0 if pose_mode else 1)
+        tick_state = None if planar else kin._tick_state
+        meas_rows = None if planar else np.empty((ticks + 1, 7 if pose_mode else 3))
+        qd_rows = np.zeros((ticks + 1, n))
+        qr_rows = np.empty((max(ticks, 1), n))
+        log_flags = []
+        no_lo = bytearray(np.full(n, -np.inf).tobytes())
+        no_hi = bytearray(np.full(n, np.inf).tobytes())
     while True:
         q = robot.joint_positions()  # a new array each call (the log keeps it)
-        if type(q) is not np.ndarray or q.dtype != np.float64:
-            q = np.array(q, dtype=float)
-        if q.shape != (n,) or not math.isfinite(sum(q.tolist())):
-            if q.shape != (n,):
+        if not fast or type(q) is not np.ndarray or c_check(q, no_lo, no_hi) != 0:
+            if type(q) is not np.ndarray or q.dtype != np.float64:
+                q = np.array(q, dtype=float)
+            if q.shape != (n,) or not math.isfinite(sum(q.tolist())):
+                if q.shape != (n,):
+                    raise InvalidInputError(
+                        f"robot.joint_positions() must return shape ({n},), got {q.shape}"
+                    )
                 raise InvalidInputError(
-                    f"robot.joint_positions() must return shape ({n},), got {q.shape}"
+                    "measured joint positions (robot.joint_positions()) contain NaN or inf "
+                    f"at t={t:.6g} s"
                 )
-            raise InvalidInputError(
-                f"measured joint positions (robot.joint_positions()) contain NaN or inf at t={t:.6g} s"
-            )
         # measured point and Jacobian in one pass; the tracking error at t_k in plain floats
         yd_prev = state.y
-        if joint_mode:
+        if fast:
+            if planar:
+                x, jac = kin.position_and_jacobian(q)
+                ep, eo = c_measure(ctx, cstate, yd_prev, x, None, 2)
+            else:
+                xq, jac = tick_state(q)
+                if tip_weights:  # R is read before any measurement callback moves the data
+                    rot = kin.tip_rotation()
+                x = meas_rows[k]
+                ep, eo = c_measure(ctx, cstate, yd_prev, xq, x, c_mode)
+        elif joint_mode:
             if start_offset is None:
                 start_offset = float(np.max(np.abs(yd_prev - q)))
             x = q
@@ -435,7 +489,9 @@ def execute(
             else:
                 x = np.array(xl[:3])
                 el = [c - p for c, p in zip(yd_prev.tolist(), xl, strict=False)]
-        if pose_mode:
+        if fast:
+            pass
+        elif pose_mode:
             dx, dy, dz, ex, ey, ez = el
             ep = math.sqrt(dx * dx + dy * dy + dz * dz)
             eo = math.sqrt(ex * ex + ey * ey + ez * ez)
@@ -480,6 +536,24 @@ def execute(
             else:
                 log_scaled.append(False)
             log_damped.append(False)
+        elif fast:
+            # xdot_r = (xdot_d(t_k) + xdot_d(t_k+1)) / 2 + K_p e, the WDLS solve and the limits
+            qd = qd_rows[k]
+            q_ref = qr_rows[k]
+            f = c_tick(ctx, cstate, q, jac, state.yd, new.yd, kp, dt, rot, posture, qd, q_ref)
+            if f < 0:  # an input the kernel does not read: velocity() converts it or says why
+                o = ik._o + 41
+                el = ik._sv[o : o + ik.m].tolist()
+                xdot_r = [
+                    0.5 * (a + b) + kp * c
+                    for a, b, c in zip(state.yd.tolist(), new.yd.tolist(), el, strict=True)
+                ]
+                qd[:] = velocity(q, xdot_r, jac, dt=dt, rotation=rot)
+                q_ref[:] = ik.q_next
+                f = ik._flags
+            ik._flags = f
+            ik.q_next = q_ref
+            log_flags.append(f)
         else:
             # xdot_r = (xdot_d(t_k) + xdot_d(t_k+1)) / 2 + K_p e, as floats (the IK takes them)
             xdot_r = [
@@ -491,7 +565,8 @@ def execute(
             log_scaled.append(ik.scale < 1.0)
             log_clamped.append(ik.clamped)
             log_damped.append(ik.damping_used > 0.0)
-        log_qd.append(qd)
+        if not fast:
+            log_qd.append(qd)
         robot.command(q_ref, qd, dt)
         state = new
         t = (k + 1) * dt
@@ -500,27 +575,40 @@ def execute(
             stopped = True
         elif end_time is None and t >= duration and runner.done:  # done needs t >= duration
             stopped = True
-    log_qd.append(zeros_n)
-    for flags in (log_scaled, log_clamped, log_damped):
-        flags.append(False)
+    rows = len(log_t)
+    if fast:
+        qd_log = qd_rows if rows == qd_rows.shape[0] else qd_rows[:rows].copy()
+        if planar:
+            measured = np.array(log_meas)
+        else:  # log_meas holds the rows of meas_rows
+            measured = meas_rows if rows == meas_rows.shape[0] else meas_rows[:rows].copy()
+        fl = np.array(log_flags + [0], dtype=np.int64)
+        scaled, clamped, damped = (fl & 1) != 0, (fl & 2) != 0, (fl & 4) != 0
+    else:
+        log_qd.append(zeros_n)
+        qd_log = np.array(log_qd)
+        measured = np.array(log_meas)
+        scaled, clamped, damped = (
+            np.array([*flags, False], dtype=bool) for flags in (log_scaled, log_clamped, log_damped)
+        )
     final_err = log_ep[-1]
     goal = getattr(runner, "goal", None)  # also off the goal? (phase stopping waits for the arm)
     if goal is not None:
         goal = np.asarray(goal, dtype=float).ravel()
         k = min(goal.size, 3) if not joint_mode else goal.size
-        final_err = max(final_err, float(np.linalg.norm(log_meas[-1][:k] - goal[:k])))
+        final_err = max(final_err, float(np.linalg.norm(measured[-1][:k] - goal[:k])))
     return ExecutionLog(
         t=np.array(log_t),
         commanded=np.array(log_cmd),
-        measured=np.array(log_meas),
+        measured=measured,
         joints=np.array(log_q),
-        joint_velocities=np.array(log_qd),
+        joint_velocities=qd_log,
         phase=np.array(log_phase),
         position_error=np.array(log_ep),
         orientation_error=np.array(log_eo),
-        velocity_scaled=np.array(log_scaled, dtype=bool),
-        limit_clamped=np.array(log_clamped, dtype=bool),
-        damped=np.array(log_damped, dtype=bool),
+        velocity_scaled=scaled,
+        limit_clamped=clamped,
+        damped=damped,
         mode=mode,
         done=bool(runner.done),
         reached=final_err <= positive(tolerance, "tolerance"),

@@ -81,6 +81,12 @@ from ..errors import InvalidInputError
 from ..spaces import quat_conjugate, quat_log, quat_log_of_product, quat_multiply
 from ._wdls import limit_kernel, solve_kernel
 
+try:  # the C kernel (optional: setup.py builds it; the generated float kernel otherwise)
+    from . import _wdls_kernel as _ckernel
+except ImportError:  # pragma: no cover - no compiler at install
+    _ckernel = None
+_c_solve = None if _ckernel is None else _ckernel.solve
+
 __all__ = ["WDLS", "IKResult", "solve_pose", "pose_error"]
 
 
@@ -246,6 +252,7 @@ class WDLS:
         self._keep = keep
         self._sqrt_w = np.sqrt(w[keep])
         self._eye = np.eye(keep.size)
+        self._fast = False  # the C kernel's context is built at the end of __init__
         self.lambda_max = positive(damping, "damping", allow_zero=True)
         self.epsilon = positive(threshold, "threshold")
         self.joint_limit_weighting = bool(joint_limit_weighting)
@@ -292,13 +299,159 @@ class WDLS:
         self._limit = limit_kernel(n, tuple(self._ivl), tuple(self._lo_ml), tuple(self._hi_ml))
         # the rounding allowance of the exact damping test, rho = 2 (m n + m + 1) u
         self._rho = {k: 2.0 * (k * n + k + 1) * 1.1102230246251565e-16 for k in range(1, 7)}
+        self._build_context()
         self.reset()
+
+    # -- the C kernel's context and state (dmpkit.robot._wdls_kernel) --------------------
+    def _build_context(self) -> None:
+        """Pack the constants of the C kernel (layout: the notes of ``_wdls_kernel.c``).
+
+        The kernel is used when it is built and the problem fits it (at most 16 joints);
+        ``lambda_max``, ``epsilon``, ``posture_gain`` and ``joint_limit_weighting`` are
+        written into the context when they are set."""
+        n, k = self.n, int(self._keep.size)
+        self._fast = _ckernel is not None and n <= 16
+        if not self._fast:
+            return
+        keep = np.zeros(6)
+        keep[:k] = self._keep
+        sqw = np.zeros(6)
+        sqw[:k] = self._sqrt_w
+        head = [
+            n,
+            self.m,
+            k,
+            1.0 if self.weights_frame == "tip" else 0.0,
+            1.0 if self._all_ones else 0.0,
+            1.0 if self._joint_limit_weighting else 0.0,
+            self._epsilon,
+            self._lambda_max,
+            self._posture_gain,
+            self._rho[k],
+        ]
+        joints = np.stack([self._mid, self._h2, self._two_h2, self._d_floor], 1).ravel()
+        ivl = np.array(self._ivl)
+        vmax = np.array([1.0 / c if c > 0.0 else math.inf for c in self._ivl])
+        ctx = np.concatenate([head, keep, sqw, joints, ivl, self._lo_m, self._hi_m, vmax])
+        self._ctx = bytearray(ctx.astype(np.float64).tobytes())
+        self._ctxv = memoryview(self._ctx).cast("d")
+        self._state = bytearray(8 * (n + 5 + 36 + 6))
+        self._sv = memoryview(self._state).cast("d")
+        self._o = n  # offset of the outputs in the state
+        self._flags = 0
+
+    def __getstate__(self):
+        state = self.__dict__.copy()  # memoryviews do not pickle: rebuilt on load
+        state.pop("_ctxv", None)
+        state.pop("_sv", None)
+        return state
+
+    def __setstate__(self, state) -> None:
+        self.__dict__.update(state)
+        if self._fast:
+            if _ckernel is None:  # loaded where the C kernel is not built
+                self._use_float_kernel()
+            else:
+                self._ctxv = memoryview(self._ctx).cast("d")
+                self._sv = memoryview(self._state).cast("d")
+
+    def _use_float_kernel(self) -> None:
+        """Solve with the generated float kernel and LAPACK from now on, even when the C
+        kernel is built (for tests and benchmarks that compare the two); resets the IK."""
+        self._fast = False
+        self.reset()
+
+    def _set(self, name: str, slot: int, value) -> None:
+        setattr(self, name, value)
+        if self._fast:
+            self._ctxv[slot] = float(value)
+
+    lambda_max = property(
+        lambda self: self._lambda_max,
+        lambda self, v: self._set("_lambda_max", 7, v),
+        doc="The damping at a singularity, :math:`\\lambda_{max}`.",
+    )
+    epsilon = property(
+        lambda self: self._epsilon,
+        lambda self, v: self._set("_epsilon", 6, v),
+        doc="The threshold :math:`\\varepsilon` of :math:`\\sigma_{min}` where damping starts.",
+    )
+    posture_gain = property(
+        lambda self: self._posture_gain,
+        lambda self, v: self._set("_posture_gain", 8, v),
+        doc="The gain :math:`k` of the null-space posture term (1/s).",
+    )
+    joint_limit_weighting = property(
+        lambda self: self._joint_limit_weighting,
+        lambda self, v: self._set("_joint_limit_weighting", 5, bool(v)),
+        doc="Whether Chan & Lawrence's joint-limit weighting is applied.",
+    )
+
+    @property
+    def damping_used(self) -> float:
+        """:math:`\\lambda` of the last :meth:`velocity` call (0: undamped)."""
+        return self._sv[self._o] if self._fast else self._damping
+
+    @damping_used.setter
+    def damping_used(self, value) -> None:
+        if self._fast:
+            self._sv[self._o] = value
+        else:
+            self._damping = value
+
+    @property
+    def scale(self) -> float:
+        """The joint-velocity scale the speed limits applied in the last call (1: none)."""
+        if not self._fast:
+            return self._scale
+        ratio = self._sv[self._o + 1]
+        return 1.0 / ratio if ratio > 1.0 else 1.0
+
+    @scale.setter
+    def scale(self, value) -> None:
+        if self._fast:
+            self._sv[self._o + 1] = 1.0 / value if value < 1.0 else 0.0
+        else:
+            self._scale = value
+
+    @property
+    def clamped(self) -> bool:
+        """Whether the last call stopped a joint at a position limit."""
+        return self._sv[self._o + 2] != 0.0 if self._fast else self._clamped
+
+    @clamped.setter
+    def clamped(self, value) -> None:
+        if self._fast:
+            self._sv[self._o + 2] = 1.0 if value else 0.0
+        else:
+            self._clamped = value
+
+    @property
+    def _gram(self):
+        """The rows of :math:`A = J W^{-1} J^T` of the last call when its undamped solve was
+        certified (``sigma_min`` not yet computed), else None."""
+        if not self._fast:
+            return self._gram_f
+        if not self._flags & 8:
+            return None
+        o = self._o + 5
+        k = int(self._sv[self._o + 4])
+        flat = self._sv[o : o + k * k].tolist()
+        return tuple(tuple(flat[r * k : (r + 1) * k]) for r in range(k))
+
+    @_gram.setter
+    def _gram(self, value) -> None:
+        self._gram_f = value
 
     def reset(self) -> None:
         """Forget the previous tick (the joint-limit weighting's direction test)."""
         self._qdl = [0.0] * self.n
         self._sigma_min = math.nan
         self._gram = None
+        if self._fast:
+            self._state[:] = bytes(len(self._state))
+            self._sv[self._o + 3] = math.nan
+            self._flags = 0
         self.damping_used = 0.0
         self.scale = 1.0
         self.clamped = False
@@ -366,7 +519,74 @@ class WDLS:
         :math:`(A + \\lambda^2 I) y = \\dot x` solved (``dposv``) with the damping of the
         module notes. Either way the result is the formula's; only the work differs.
         :attr:`sigma_min` is computed on demand from the last :math:`A` when it is read.
+
+        With the C kernel (:mod:`dmpkit.robot._wdls_kernel`, built by ``setup.py``) the whole
+        call is one C function: the same formulas, the same floats on the undamped path, and
+        :math:`\\sigma_{min}` of the damped path by cyclic Jacobi instead of ``dsyevd``.
         """
+        if self._fast:
+            qd = np.empty(self.n)
+            qn = None if dt is None else np.empty(self.n)
+            f = _c_solve(
+                self._ctx, self._state, q, jacobian, xdot, dt, rotation, self.posture, qd, qn
+            )
+            if f < 0:
+                return self._velocity_retry(f, q, xdot, jacobian, dt, rotation)
+            self._flags = f
+            if qn is not None:
+                self.q_next = qn
+            return qd
+        return self._velocity_float(q, xdot, jacobian, dt, rotation)
+
+    def _velocity_retry(self, code, q, xdot, jacobian, dt, rotation):
+        """The C kernel refused an input: convert it (or raise the error naming it) and
+        solve again."""
+        m, n = self.m, self.n
+        if code == -1:
+            raise InvalidInputError("xdot, q or the Jacobian contains NaN or inf values")
+        q = np.asarray(q, dtype=float)
+        if q.shape != (n,):
+            raise InvalidInputError(f"q must have {n} values, got {q.size}")
+        jacobian = np.asarray(jacobian, dtype=float)
+        if jacobian.ndim != 2 or jacobian.shape[0] not in (m, 6):
+            shapes = f"(6, {n})" if m == 6 else f"({m}, {n}) or (6, {n})"
+            raise InvalidInputError(f"jacobian must have shape {shapes}, got {jacobian.shape}")
+        if jacobian.shape[1] != n:
+            raise InvalidInputError(
+                f"jacobian must have {n} columns (one per joint), got {jacobian.shape[1]}"
+            )
+        try:
+            xdot = [float(v) for v in xdot]
+        except (TypeError, ValueError):
+            raise InvalidInputError(
+                f"xdot must be a sequence of numbers, got {xdot!r:.80}"
+            ) from None
+        if len(xdot) != m:
+            raise InvalidInputError(f"xdot must have {m} values, got {len(xdot)}")
+        if self.weights_frame == "tip":
+            if rotation is None:
+                raise InvalidInputError(
+                    'rotation: weights_frame="tip" needs the tip rotation (3, 3), '
+                    "e.g. kinematics.tip_rotation()"
+                )
+            rotation = np.asarray(rotation, dtype=float)
+            if rotation.shape != (3, 3):
+                raise InvalidInputError(f"rotation must have shape (3, 3), got {rotation.shape}")
+        posture = np.asarray(self.posture, dtype=float)
+        qd = np.empty(n)
+        qn = None if dt is None else np.empty(n)
+        f = _c_solve(self._ctx, self._state, q, jacobian, xdot, dt, rotation, posture, qd, qn)
+        if f < 0:
+            if f == -1:
+                raise InvalidInputError("xdot, q or the Jacobian contains NaN or inf values")
+            raise InvalidInputError(f"posture must have shape ({n},), got {posture.shape}")
+        self._flags = f
+        if qn is not None:
+            self.q_next = qn
+        return qd
+
+    def _velocity_float(self, q, xdot, jacobian, dt, rotation):
+        """:meth:`velocity` without the C kernel: the generated float kernel and LAPACK."""
         m = self.m
         if type(q) is not np.ndarray:
             q = np.asarray(q, dtype=float)
@@ -457,11 +677,16 @@ class WDLS:
     @property
     def _qd_prev(self) -> np.ndarray:
         """The previous tick's joint velocity (the joint-limit weighting's direction test)."""
+        if self._fast:
+            return np.array(self._sv[: self.n])
         return np.array(self._qdl)
 
     @_qd_prev.setter
     def _qd_prev(self, value) -> None:
         self._qdl = np.asarray(value, dtype=float).reshape(self.n).tolist()
+        if self._fast:
+            for i, v in enumerate(self._qdl):
+                self._sv[i] = v
 
     def _damped_solve(self, a, rhs):
         """``(A + lambda^2 I)^-1 rhs`` with the damping from the exact sigma_min of ``A``."""
@@ -493,6 +718,11 @@ class WDLS:
     def sigma_min(self) -> float:
         """Smallest singular value of the weighted Jacobian :math:`J W^{-1/2}` of the last
         :meth:`velocity` call (``nan`` before the first)."""
+        if self._fast:
+            s = self._sv[self._o + 3]
+            if s != s and self._sv[self._o + 4] > 0.0:  # certified: computed when read
+                s = self._sv[self._o + 3] = _ckernel.sigma_min(self._state, self.n)
+            return s
         s = self._sigma_min
         if s is None:
             e, _, _ = dsyevd(np.array(self._gram), compute_v=0)

@@ -430,6 +430,18 @@ class Kinematics(JointSpace):
             return [x, y, z, -qw, -qx, -qy, -qz], jac
         return [x, y, z, qw, qx, qy, qz], jac
 
+    def _tick_state(self, q: np.ndarray):
+        """The control tick's kinematics (unchecked, as :meth:`tip_state`): Pinocchio's
+        ``SE3ToXYZQUAT`` array ``(x, y, z, qx, qy, qz, qw)`` of the tip (any sign of the
+        quaternion; the C kernel of :mod:`dmpkit.robot.ik` reorders it) and the world-aligned
+        Jacobian ``(6, n)``, a new array."""
+        jac = pin.computeFrameJacobian(self.model, self.data, q, self._fid, _LWA)
+        if self._identity:
+            self._last = self._oMtip
+            return pin.SE3ToXYZQUAT(self._oMtip), jac
+        m = self._last = self._offset * self._oMtip
+        return pin.SE3ToXYZQUAT(m), self._r6 @ jac
+
     def tip_rotation(self) -> np.ndarray:
         """The tip's rotation matrix ``(3, 3)`` (a copy) of the last :meth:`tip_state`; read it
         before any other kinematics call on this object (which moves Pinocchio's data)."""
