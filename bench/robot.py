@@ -132,7 +132,9 @@ def _replaced_parts(arm):
             self._qd_prev = qd
             return qd
 
-    return fk, Replaced(arm)
+    replaced = Replaced(arm)
+    replaced._use_float_kernel()  # its own Python attributes, as then
+    return fk, replaced
 
 
 def _previous_lapack_wdls(arm):
@@ -187,7 +189,9 @@ def _previous_lapack_wdls(arm):
             self._qdl = qd.tolist()
             return qd
 
-    return Previous(arm)
+    previous = Previous(arm)
+    previous._use_float_kernel()
+    return previous
 
 
 def measure() -> dict:
@@ -232,6 +236,12 @@ def measure() -> dict:
     xdot = [0.1, -0.05, 0.02, 0.1, 0.2, -0.1]
     ik._qd_prev = np.array([0.1, -0.2, 0.3, -0.1, 0.2, -0.3, 0.1])  # weights in play
     res["WDLS velocity (7 x 6)"] = _median(lambda: ik.velocity(q, xdot, jac, dt=DT))
+    float_ik = WDLS(arm)
+    float_ik._use_float_kernel()  # the generated float kernel + LAPACK (the C kernel's twin)
+    float_ik._qd_prev = ik._qd_prev
+    res["previous WDLS velocity (float kernel)"] = _median(
+        lambda: float_ik.velocity(q, xdot, jac, dt=DT)
+    )
     prev_ik = _previous_lapack_wdls(arm)
     prev_ik._qd_prev = ik._qd_prev
     res["previous WDLS velocity (LAPACK dposv + dtrtri bound)"] = _median(
@@ -246,6 +256,13 @@ def measure() -> dict:
     res["WDLS velocity near a singularity (damped: exact sigma_min)"] = _median(
         lambda: ik_str.velocity(q_str, xdot, jac_str, dt=DT)
     )
+    float_str = WDLS(arm, threshold=0.1)
+    float_str._use_float_kernel()
+    float_str.velocity(q_str, xdot, jac_str, dt=DT)
+    assert float_str.damping_used > 0.0
+    res["previous WDLS near a singularity (float kernel, dsyevd + dposv)"] = _median(
+        lambda: float_str.velocity(q_str, xdot, jac_str, dt=DT)
+    )
     target = arm.forward(q + 0.01)
     tq = target[3:].tolist()
     res["pose error (quaternion log)"] = _median(lambda: _quaternion_error(tq, xl[3:]))
@@ -258,10 +275,48 @@ def measure() -> dict:
     )
 
     def bare_tick(feedback, with_runner=True, solver=ik, rounds=False):
-        """execute()'s tick without its log: measure, FK + J, DMP step, error, IK, command."""
+        """execute()'s tick without its log: measure, FK + J, DMP step, error, IK, command
+        (with the C kernel when ``solver`` uses it, as execute() does)."""
         ik = solver
 
+        def prepare_c():
+            from dmpkit.robot import _wdls_kernel as ck
+
+            r = dmp.runner()
+            r.step(DT)
+            r.step(DT)
+            robot = KinematicRobot(arm)
+            ik.reset()
+            ctx, st, posture = ik._ctx, ik._state, ik.posture
+            measure, c_tick, tick_state = ck.measure, ck.tick, arm._tick_state
+            x_rows = np.empty((n_ticks + 1, 7))
+            qd_rows = np.empty((n_ticks + 1, 7))
+            qr_rows = np.empty((n_ticks + 1, 7))
+            box = [r.state, 0]
+            stay = r.state
+
+            def tick():
+                s0, k = box
+                qm = robot.joint_positions()
+                xq, jac = tick_state(qm)
+                x = x_rows[k]
+                measure(ctx, st, s0.y, xq, x, 0)
+                if with_runner:
+                    new = r.step(DT, y=x) if feedback else r.step(DT)
+                else:  # the IK side alone: a runner that stands still
+                    new = stay
+                qd = qd_rows[k]
+                qr = qr_rows[k]
+                c_tick(ctx, st, qm, jac, s0.yd, new.yd, 500.0, DT, None, posture, qd, qr)
+                robot.command(qr, qd, DT)
+                box[0] = new
+                box[1] = k + 1
+
+            return tick
+
         def prepare():
+            if ik._fast:
+                return prepare_c()
             r = dmp.runner()
             r.step(DT)
             r.step(DT)
@@ -297,8 +352,8 @@ def measure() -> dict:
         return _per_step(prepare, n_ticks)
 
     res["IK side of a tick (no runner step)"] = bare_tick(False, with_runner=False)
-    res["IK side of a tick, previous LAPACK solve"] = bare_tick(
-        False, with_runner=False, solver=prev_ik
+    res["IK side of a tick, previous float kernel"] = bare_tick(
+        False, with_runner=False, solver=float_ik
     )
     res["control tick (no feedback)"] = bare_tick(False)
     res["control tick (measured pose fed back)"] = bare_tick(True)
@@ -401,8 +456,13 @@ def run() -> list[str]:
         "runner only on ticks where the tracking error exceeds 10 um (a held robot exceeds it at "
         "once), so a robot that follows runs on the runner's nominal step. The two `replaced` "
         "rows time the kinematics and the WDLS solve as they were before they were rewritten "
-        "for speed (same formulas, more numpy calls), in the same process. Steps 3..N of a "
-        "warmed-up runner are timed (the first steps build its tables).",
+        "for speed (same formulas, more numpy calls), in the same process; the `previous` rows "
+        "time the WDLS solves the C kernel (`dmpkit.robot._wdls_kernel`) replaced: the "
+        "generated plain-float kernel (with `dsyevd` + `dposv` when damped), which dmpkit uses "
+        "when the extension is not built, and before it the LAPACK solve. With the C kernel a "
+        "tick's IK side is two C calls (measured pose and error; reference velocity, WDLS and "
+        "limits) around Pinocchio's. Steps 3..N of a warmed-up runner are timed (the first "
+        "steps build its tables).",
         "",
         "| operation | time | / plain 3-D step |",
         "|---|---|---|",
@@ -422,8 +482,11 @@ def run() -> list[str]:
         f"{res['FK + Jacobian (tip_state: pose and J)'] / res['replaced FK + Jacobian + quaternion (before the rewrite)']:.2f}x, "
         f"WDLS {res['WDLS velocity (7 x 6)'] / res['replaced WDLS velocity (before the rewrite)']:.2f}x; "
         f"float kernel / previous LAPACK solve: WDLS "
-        f"{res['WDLS velocity (7 x 6)'] / res['previous WDLS velocity (LAPACK dposv + dtrtri bound)']:.2f}x, "
-        f"IK side of a tick {ik_side / res['IK side of a tick, previous LAPACK solve']:.2f}x.",
+        f"{res['previous WDLS velocity (float kernel)'] / res['previous WDLS velocity (LAPACK dposv + dtrtri bound)']:.2f}x; "
+        f"C kernel / float kernel: WDLS "
+        f"{res['WDLS velocity (7 x 6)'] / res['previous WDLS velocity (float kernel)']:.2f}x, "
+        f"damped {res['WDLS velocity near a singularity (damped: exact sigma_min)'] / res['previous WDLS near a singularity (float kernel, dsyevd + dposv)']:.2f}x, "
+        f"IK side of a tick {ik_side / res['IK side of a tick, previous float kernel']:.2f}x.",
     ]
     lines += [
         "",

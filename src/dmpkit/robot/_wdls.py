@@ -1,5 +1,7 @@
-r"""The WDLS solve of one control tick in plain Python floats (the kernel of
-:meth:`dmpkit.robot.ik.WDLS.velocity`).
+r"""The WDLS solve of one control tick in plain Python floats: the kernel of
+:meth:`dmpkit.robot.ik.WDLS.velocity` when the C kernel (:mod:`dmpkit.robot._wdls_kernel`,
+``_wdls_kernel.c``) is not built. On the undamped path that kernel does these operations one
+for one, in the same order.
 
 On a 6 x 7 problem a numpy or LAPACK call costs as much as 20-100 float operations in the
 interpreter (more inside a control loop, where every library call runs with cold caches), so

@@ -433,7 +433,7 @@ def execute(
     fast = ik is not None and ik._fast and (planar or hasattr(kin, "_tick_state"))
     if fast:
         c_measure, c_tick, c_check = _ckernel.measure, _ckernel.tick, _ckernel.check_joints
-        ctx, cstate, posture = ik._ctx, ik._state, ik.posture
+        ctx, cstate = ik._ctx, ik._state
         c_mode = 2 if planar else (0 if pose_mode else 1)
         tick_state = None if planar else kin._tick_state
         meas_rows = None if planar else np.empty((ticks + 1, 7 if pose_mode else 3))
@@ -540,7 +540,7 @@ def execute(
             # xdot_r = (xdot_d(t_k) + xdot_d(t_k+1)) / 2 + K_p e, the WDLS solve and the limits
             qd = qd_rows[k]
             q_ref = qr_rows[k]
-            f = c_tick(ctx, cstate, q, jac, state.yd, new.yd, kp, dt, rot, posture, qd, q_ref)
+            f = c_tick(ctx, cstate, q, jac, state.yd, new.yd, kp, dt, rot, ik.posture, qd, q_ref)
             if f < 0:  # an input the kernel does not read: velocity() converts it or says why
                 o = ik._o + 41
                 el = ik._sv[o : o + ik.m].tolist()

@@ -42,11 +42,21 @@ posture term :math:`\dot q_0` moves only in the null space of the task,
   the Cholesky factorization of :math:`A - s I` exists (all its pivots are positive), with
   :math:`s = \varepsilon^2 + \rho\,\mathrm{tr}(A)` and :math:`\rho \approx 10^{-14}` the
   rounding allowance (:mod:`dmpkit.robot._wdls`); a passed test proves
-  :math:`\sigma_{min} \ge \varepsilon`, where the damping is exactly 0. Both factorizations
-  and the solve are plain-float straight-line code. Only when the test fails is
-  :math:`\sigma_{min}` computed (LAPACK ``dsyevd``, eigenvalues only) and the damped system
-  solved (``dposv``): the result is the formula's either way. Only an undamped, exactly
-  singular matrix (``damping=0``) falls back to a truncated eigen-decomposition.
+  :math:`\sigma_{min} \ge \varepsilon`, where the damping is exactly 0. Only when the test
+  fails is :math:`\sigma_{min}` computed and the damped system solved: the result is the
+  formula's either way. Only an undamped, exactly singular matrix (``damping=0``) falls back
+  to a truncated eigen-decomposition.
+
+  Two kernels do this work. The C kernel (:mod:`dmpkit.robot._wdls_kernel`, an optional
+  extension that ``setup.py`` builds) does a whole call in C: task rows, weights, posture term,
+  test, solve and limits. When damping applies it computes :math:`\sigma_{min}^2` as the
+  smallest eigenvalue of the :math:`k \times k` matrix (:math:`k \le 6`) by cyclic Jacobi
+  (Golub & Van Loan, sec. 8.5), to rounding (:math:`|\delta\lambda| \lesssim u\,|A|_2`),
+  and then solves by Cholesky. Without the extension, the generated plain-float kernel of
+  :mod:`dmpkit.robot._wdls` factors and solves on the undamped path, and LAPACK (``dsyevd``
+  for the eigenvalues only, then ``dposv``) takes the damped path. On the undamped path the
+  two kernels make the same floating-point operations in the same order and give the same
+  floats.
 * **Task**: ``"pose"`` (6 rows, ``[v; omega]``, world-aligned) or ``"position"`` (3 rows; 2 for a
   :class:`~dmpkit.robot.planar.PlanarArm`). The pose error is ``[p_d - p; Log(q_d q^*)]``, the
   rotation vector of the quaternion log map of :mod:`dmpkit.spaces` (:func:`pose_error`).
