@@ -343,6 +343,8 @@ def test_kinematic_robot_command_checks_and_clips():
     with pytest.raises(InvalidInputError, match="dt"):
         robot.command(PANDA.home, qd, -1.0)
     robot.hold()
+    with pytest.raises(InvalidInputError, match="q_ref"):
+        robot.command(np.full(7, math.nan), qd, 0.001)  # refused also while held
     robot.command(PANDA.home, np.ones(7), 0.001)
     np.testing.assert_array_equal(robot.joint_positions(), want)
     assert not robot.joint_velocities().any()

@@ -863,7 +863,58 @@ check_joints(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
     return PyLong_FromLong(out);
 }
 
+/* follow(q_ref, qd_ref, lo, hi, q_store, qd_store, held) -> 0, or -1 (q_ref NaN or inf),
+ * -2 (qd_ref NaN or inf), -3 (not n doubles; nothing written): a kinematic robot's command.
+ * Unless held, q_store = q_ref clipped into [lo, hi] and qd_store = qd_ref; held:
+ * qd_store = 0. lo, hi: bytearrays of n doubles; the stores: writable 1-D double buffers. */
+static PyObject *
+follow(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    (void)self;
+    if (nargs != 7 || !PyByteArray_CheckExact(args[2]) || !PyByteArray_CheckExact(args[3])) {
+        PyErr_SetString(PyExc_TypeError, "follow(q_ref, qd_ref, lo, hi, q, qd, held)");
+        return NULL;
+    }
+    Py_ssize_t n = PyByteArray_GET_SIZE(args[2]) / (Py_ssize_t)sizeof(double);
+    if (n > MAXN || PyByteArray_GET_SIZE(args[3]) != n * (Py_ssize_t)sizeof(double)) {
+        PyErr_SetString(PyExc_ValueError, "lo and hi: n <= 16 doubles each");
+        return NULL;
+    }
+    const double *lo = (const double *)PyByteArray_AS_STRING(args[2]);
+    const double *hi = (const double *)PyByteArray_AS_STRING(args[3]);
+    double q[MAXN], qd[MAXN];
+    if (read_vec(args[0], q, n) < 0 || read_vec(args[1], qd, n) < 0)
+        return PyLong_FromLong(-3);
+    double sq = 0.0, sd = 0.0;
+    for (Py_ssize_t i = 0; i < n; i++) {
+        sq += q[i];
+        sd += qd[i];
+    }
+    if (!isfinite(sq))
+        return PyLong_FromLong(-1);
+    if (!isfinite(sd))
+        return PyLong_FromLong(-2);
+    int held = PyObject_IsTrue(args[6]);
+    if (held < 0)
+        return NULL;
+    if (held) {
+        for (Py_ssize_t i = 0; i < n; i++)
+            qd[i] = 0.0;
+    }
+    else {
+        for (Py_ssize_t i = 0; i < n; i++)
+            q[i] = q[i] < lo[i] ? lo[i] : (q[i] > hi[i] ? hi[i] : q[i]);
+        if (write_vec(args[4], q, n) < 0)
+            return PyLong_FromLong(-3);
+    }
+    if (write_vec(args[5], qd, n) < 0)
+        return PyLong_FromLong(-3);
+    return PyLong_FromLong(0);
+}
+
 static PyMethodDef methods[] = {
+    {"follow", (PyCFunction)(void (*)(void))follow, METH_FASTCALL,
+     "follow(q_ref, qd_ref, lo, hi, q, qd, held): a kinematic robot's command in place."},
     {"solve", (PyCFunction)(void (*)(void))solve, METH_FASTCALL,
      "solve(ctx, state, q, jacobian, xdot, dt, rotation, posture, qd_out, qn_out) -> flags: "
      "the WDLS velocity of one tick written into qd_out (and q + qd dt into qn_out)."},

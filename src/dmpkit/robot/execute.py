@@ -56,7 +56,7 @@ from .ik import WDLS, _ckernel
 
 __all__ = ["KinematicRobot", "ExecutionLog", "execute"]
 
-_check_joints = None if _ckernel is None else _ckernel.check_joints
+_follow = None if _ckernel is None else _ckernel.follow
 
 
 class KinematicRobot:
@@ -82,12 +82,8 @@ class KinematicRobot:
         self._lo = np.asarray(kinematics.lower, dtype=float)
         self._hi = np.asarray(kinematics.upper, dtype=float)
         self._lol, self._hil = self._lo.tolist(), self._hi.tolist()
-        # the limits as the C kernel's check reads them (bytearrays of doubles)
+        # the limits as the C kernel's command reads them (bytearrays of doubles)
         self._lo_b, self._hi_b = bytearray(self._lo.tobytes()), bytearray(self._hi.tobytes())
-        self._inf_b = (
-            bytearray(np.full(self._lo.size, -np.inf).tobytes()),
-            bytearray(np.full(self._lo.size, np.inf).tobytes()),
-        )
         self._n = (kinematics.n_joints,)
         self._q = np.clip(q.astype(float), self._lo, self._hi)
         self._qd = np.zeros_like(self._q)
@@ -124,24 +120,16 @@ class KinematicRobot:
         ``q_ref`` and ``qd_ref``: finite, shape (n,); ``dt`` finite and positive, else
         InvalidInputError naming the argument."""
         if (
-            _check_joints is not None
+            _follow is not None
             and type(q_ref) is np.ndarray
             and type(qd_ref) is np.ndarray
             and type(dt) is float
             and 0.0 < dt < math.inf
-        ):  # the common case in one C check each: (n,) float vectors, finite, q_ref in limits
-            within = _check_joints(q_ref, self._lo_b, self._hi_b)
-            if within >= 0 and _check_joints(qd_ref, *self._inf_b) == 0:
-                if not self.held:
-                    if within == 0:
-                        self._q = q_ref.copy()  # a copy: the caller may reuse its array
-                    else:
-                        self._q = np.minimum(np.maximum(q_ref, self._lo), self._hi)
-                    self._qd = qd_ref.copy()
-                else:
-                    self._qd = np.zeros_like(self._q)
-                self.t += dt
-                return
+            and _follow(q_ref, qd_ref, self._lo_b, self._hi_b, self._q, self._qd, self.held) == 0
+        ):  # the common case in one C call: finite (n,) float vectors, copied into the
+            # robot's own arrays (q_ref clipped into the limits; held: qd = 0)
+            self.t += dt
+            return
         n = self._n
         if type(q_ref) is np.ndarray and q_ref.shape == n and q_ref.dtype == np.float64:
             q = q_ref.copy()  # a copy: the caller may reuse its array
