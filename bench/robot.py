@@ -194,6 +194,54 @@ def _previous_lapack_wdls(arm):
     return previous
 
 
+def _split_round(arm, dmp, ik, n_steps):
+    """The fed C tick (as ``bare_tick``) with timers around its parts: seconds per tick of
+    ``(tick, runner step, Pinocchio's two calls, the rest)``, all by ``perf_counter`` (wall
+    time: the caller keeps the round with the fastest tick, the one least disturbed by other
+    processes). The timers (4 calls a tick) are counted in the tick and the rest."""
+    import pinocchio as pin
+
+    from dmpkit.robot import _wdls_kernel as ck
+    from dmpkit.robot.execute import KinematicRobot
+
+    r = dmp.runner()
+    r.step(DT)
+    r.step(DT)
+    robot = KinematicRobot(arm)
+    ik.reset()
+    ctx, st, posture = ik._ctx, ik._state, ik.posture
+    model, data, fid, o_m = arm.model, arm.data, arm._fid, arm._oMtip
+    lwa = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
+    cfj, xyzquat, pc = pin.computeFrameJacobian, pin.SE3ToXYZQUAT, time.perf_counter
+    rows = np.empty((3, n_steps, 7))
+    s0 = r.state
+    t_run = t_pin = 0.0
+    time.sleep(SETTLE)
+    t0 = pc()
+    for k in range(n_steps):
+        qm = robot.joint_positions()
+        a = pc()
+        jac = cfj(model, data, qm, fid, lwa)
+        xq = xyzquat(o_m)
+        b = pc()
+        x = rows[0, k]
+        ck.measure(ctx, st, s0.y, xq, x, 0)
+        c = pc()
+        new = r.step(DT, y=x)
+        d = pc()
+        qd = rows[1, k]
+        qr = rows[2, k]
+        ck.tick(ctx, st, qm, jac, s0.yd, new.yd, 500.0, DT, None, posture, qd, qr)
+        robot.command(qr, qd, DT)
+        s0 = new
+        t_pin += b - a
+        t_run += d - c
+    tick = (pc() - t0) / n_steps
+    t_run /= n_steps
+    t_pin /= n_steps
+    return tick, t_run, t_pin, tick - t_run - t_pin
+
+
 def measure() -> dict:
     from dmpkit.robot import models
     from dmpkit.robot.execute import KinematicRobot, execute
@@ -396,13 +444,18 @@ def measure() -> dict:
             chain.forward(q)
         return (time.process_time() - t0) / number
 
-    t_tick, t_ik, t_mp = [], [], []
+    t_tick, t_ik, t_mp, t_split = [], [], [], []
     for _ in range(5):
         t_tick.append(_round(fed_tick, n_ticks))
         t_mp.append(mp_round())
         t_ik.append(_round(ik_tick, n_ticks))
+        t_split.append(_split_round(arm, dmp, ik, n_ticks))
     res["tick / mp forward (alternating rounds)"] = min(t_tick) / min(t_mp)
     res["IK side / mp forward (alternating rounds)"] = min(t_ik) / min(t_mp)
+    mp_min = min(t_mp)
+    best = min(t_split)  # the round with the fastest tick, its parts
+    for part, v in zip(("tick", "runner step", "Pinocchio", "rest"), best, strict=True):
+        res[f"split: {part} / mp forward"] = v / mp_min
     res["mp forward (alternating rounds)"] = min(t_mp)
     res["ours forward (pose)"] = _median(lambda: arm.forward(q))
     rng = np.random.default_rng(0)
@@ -468,7 +521,10 @@ def run() -> list[str]:
         "|---|---|---|",
     ]
     for key, v in res.items():
-        if key.startswith(("mp ", "ours ", "tick /", "IK side /")) or key == "movement_primitives":
+        if (
+            key.startswith(("mp ", "ours ", "tick /", "IK side /", "split"))
+            or key == "movement_primitives"
+        ):
             continue
         lines.append(f"| {key} | {_us(v)} | {v / unit:.2f}x |")
     fed = res["control tick (measured pose fed back)"]
@@ -521,7 +577,13 @@ def run() -> list[str]:
             f"**control tick / mp forward = {res['tick / mp forward (alternating rounds)']:.2f}x** "
             "(target 0.55x); the IK side of the tick (measure, FK + Jacobian, pose error, WDLS, "
             f"command; no runner step) / mp forward = "
-            f"{res['IK side / mp forward (alternating rounds)']:.2f}x.",
+            f"{res['IK side / mp forward (alternating rounds)']:.2f}x. Inside the fed tick "
+            "(timers around its parts, same rounds, wall time of the fastest round; the timers "
+            f"counted in the tick and the rest): tick {res['split: tick / mp forward']:.2f}x = the Pose runner's step with "
+            f"the measured pose {res['split: runner step / mp forward']:.2f}x + Pinocchio's "
+            f"`computeFrameJacobian` and `SE3ToXYZQUAT` {res['split: Pinocchio / mp forward']:.2f}x"
+            f" + the rest (reading the robot, the two C calls, the command, Python glue) "
+            f"{res['split: rest / mp forward']:.2f}x.",
         ]
     else:
         lines.append(f"| all | {res.get('movement_primitives')} | | |")

@@ -33,6 +33,13 @@ Three kinds of DMP run this way (``mode``):
   robot's joints (``log.info["start_offset"]``, the largest joint offset at the start, in rad)
   is approached at the speed limits, never jumped to.
 
+With the C kernel of the IK built (:mod:`dmpkit.robot._wdls_kernel`), steps 1, 3 and 4 of a
+pose or position tick are two C calls around Pinocchio's: one writes the measured point
+into its row of the log and computes the tracking error and its norms; the other forms
+:math:`\dot x_r`, solves the WDLS and applies the joint limits, writing the joint velocity
+and reference into their rows of the log. Without it the same loop runs in plain Python
+floats with the float kernel; on the undamped path both give the same floats.
+
 A robot backend is any object with ``kinematics`` (a :class:`~dmpkit.robot.kinematics.Kinematics`
 or :class:`~dmpkit.robot.planar.PlanarArm`), ``joint_positions() -> (n,)`` (a new array each
 call),
