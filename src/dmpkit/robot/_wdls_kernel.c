@@ -181,8 +181,11 @@ get_ctx(PyObject *obj)
     if (ctx == NULL)
         return NULL;
     double n = ctx[C_N], m = ctx[C_M], k = ctx[C_K];
-    if (!(n >= 1 && n <= MAXN && m >= 1 && m <= MAXM && k >= 1 && k <= m) ||
-        PyByteArray_GET_SIZE(obj) < C_LEN((int)n) * (Py_ssize_t)sizeof(double)) {
+    int bad = !(n >= 1 && n <= MAXN && m >= 1 && m <= MAXM && k >= 1 && k <= m) ||
+              PyByteArray_GET_SIZE(obj) < C_LEN((int)n) * (Py_ssize_t)sizeof(double);
+    for (int r = 0; !bad && r < (int)k; r++)  /* the rows kept index the task's m rows */
+        bad = !(ctx[C_KEEP + r] >= 0.0 && ctx[C_KEEP + r] < m);
+    if (bad) {
         PyErr_SetString(PyExc_ValueError, "ctx: not a WDLS context");
         return NULL;
     }
