@@ -213,7 +213,9 @@ def _split_round(arm, dmp, ik, n_steps):
     model, data, fid, o_m = arm.model, arm.data, arm._fid, arm._oMtip
     lwa = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
     cfj, xyzquat, pc = pin.computeFrameJacobian, pin.SE3ToXYZQUAT, time.perf_counter
-    rows = np.empty((3, n_steps, 7))
+    bufs = [bytearray(8 * 7 * n_steps) for _ in range(3)]
+    x_rows, qd_rows, qr_rows = (np.frombuffer(b).reshape(-1, 7) for b in bufs)
+    x_buf, qd_buf, qr_buf = bufs
     s0 = r.state
     t_run = t_pin = 0.0
     time.sleep(SETTLE)
@@ -224,15 +226,13 @@ def _split_round(arm, dmp, ik, n_steps):
         jac = cfj(model, data, qm, fid, lwa)
         xq = xyzquat(o_m)
         b = pc()
-        x = rows[0, k]
-        ck.measure(ctx, st, s0.y, xq, x, 0)
+        ck.measure(ctx, st, s0.y, xq, x_buf, 0, k)
+        x = x_rows[k]
         c = pc()
         new = r.step(DT, y=x)
         d = pc()
-        qd = rows[1, k]
-        qr = rows[2, k]
-        ck.tick(ctx, st, qm, jac, s0.yd, new.yd, 500.0, DT, None, posture, qd, qr)
-        robot.command(qr, qd, DT)
+        ck.tick(ctx, st, qm, jac, s0.yd, new.yd, 500.0, DT, None, posture, qd_buf, qr_buf, k)
+        robot.command(qr_rows[k], qd_rows[k], DT)
         s0 = new
         t_pin += b - a
         t_run += d - c
@@ -337,9 +337,10 @@ def measure() -> dict:
             ik.reset()
             ctx, st, posture = ik._ctx, ik._state, ik.posture
             measure, c_tick, tick_state = ck.measure, ck.tick, arm._tick_state
-            x_rows = np.empty((n_ticks + 1, 7))
-            qd_rows = np.empty((n_ticks + 1, 7))
-            qr_rows = np.empty((n_ticks + 1, 7))
+            # the logs as execute() keeps them: bytearrays the kernel writes by row, numpy views
+            bufs = [bytearray(8 * 7 * (n_ticks + 1)) for _ in range(3)]
+            x_rows, qd_rows, qr_rows = (np.frombuffer(b).reshape(-1, 7) for b in bufs)
+            x_buf, qd_buf, qr_buf = bufs
             box = [r.state, 0]
             stay = r.state
 
@@ -347,16 +348,14 @@ def measure() -> dict:
                 s0, k = box
                 qm = robot.joint_positions()
                 xq, jac = tick_state(qm)
+                measure(ctx, st, s0.y, xq, x_buf, 0, k)
                 x = x_rows[k]
-                measure(ctx, st, s0.y, xq, x, 0)
                 if with_runner:
                     new = r.step(DT, y=x) if feedback else r.step(DT)
                 else:  # the IK side alone: a runner that stands still
                     new = stay
-                qd = qd_rows[k]
-                qr = qr_rows[k]
-                c_tick(ctx, st, qm, jac, s0.yd, new.yd, 500.0, DT, None, posture, qd, qr)
-                robot.command(qr, qd, DT)
+                c_tick(ctx, st, qm, jac, s0.yd, new.yd, 500.0, DT, None, posture, qd_buf, qr_buf, k)
+                robot.command(qr_rows[k], qd_rows[k], DT)
                 box[0] = new
                 box[1] = k + 1
 

@@ -349,3 +349,16 @@ def test_kinematic_robot_command_checks_and_clips():
     np.testing.assert_array_equal(robot.joint_positions(), want)
     assert not robot.joint_velocities().any()
     assert robot.t == pytest.approx(0.003)
+    # a copy (or a pickled robot) has its own joints, which its commands move
+    import copy
+    import pickle
+
+    for twin in (copy.deepcopy(robot), pickle.loads(pickle.dumps(robot))):
+        twin.release()
+        twin.command(PANDA.home + 0.02, qd, 0.001)
+        np.testing.assert_array_equal(twin.joint_positions(), PANDA.home + 0.02)
+        np.testing.assert_array_equal(robot.joint_positions(), want)
+    robot.set_joint_positions(PANDA.home)
+    robot.release()
+    robot.command(PANDA.home + 0.03, qd, 0.001)
+    np.testing.assert_array_equal(robot.joint_positions(), PANDA.home + 0.03)

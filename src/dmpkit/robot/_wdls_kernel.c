@@ -147,6 +147,26 @@ write_vec(PyObject *obj, const double *v, Py_ssize_t n)
     return ok ? 0 : -1;
 }
 
+/* row `row` of a bytearray holding rows of n doubles (no buffer export: the cheap path
+ * for the logs execute() makes once per run); 0, or -1 when it has no such row */
+static int
+write_row(PyObject *obj, Py_ssize_t row, const double *v, Py_ssize_t n)
+{
+    if (!PyByteArray_CheckExact(obj) || row < 0 ||
+        (row + 1) * n * (Py_ssize_t)sizeof(double) > PyByteArray_GET_SIZE(obj))
+        return -1;
+    memcpy(PyByteArray_AS_STRING(obj) + row * n * (Py_ssize_t)sizeof(double), v,
+           sizeof(double) * (size_t)n);
+    return 0;
+}
+
+/* out: a writable 1-D buffer of n doubles (row < 0) or row `row` of a bytearray */
+static int
+write_out(PyObject *obj, Py_ssize_t row, const double *v, Py_ssize_t n)
+{
+    return row < 0 ? write_vec(obj, v, n) : write_row(obj, row, v, n);
+}
+
 /* an (r, c) matrix of doubles (any strides) into out[r][MAXN]; the rows kept: the first
  * `want` (the buffer may have more: a pose Jacobian cut to the position rows) */
 static int
@@ -562,7 +582,7 @@ wdls_core(const double *ctx, double *state, const double *q, double jac[][MAXN],
 /* Common argument handling of solve() and tick(): everything but xdot. */
 static int
 run(const double *ctx, double *state, PyObject *qo, PyObject *jo, const double *xdot,
-    PyObject *dto, PyObject *roto, PyObject *po, PyObject *qdo, PyObject *qno)
+    PyObject *dto, PyObject *roto, PyObject *po, PyObject *qdo, PyObject *qno, Py_ssize_t row)
 {
     int n = (int)ctx[C_N], m = (int)ctx[C_M];
     double q[MAXN], jac[MAXM][MAXN], rot[9], posture[MAXN], qd[MAXN], qn[MAXN];
@@ -592,9 +612,9 @@ run(const double *ctx, double *state, PyObject *qo, PyObject *jo, const double *
     int f = wdls_core(ctx, state, q, jac, xdot, dt, have_dt, rot, posture, qd, qn);
     if (f < 0)
         return f;
-    if (write_vec(qdo, qd, n) < 0)
+    if (write_out(qdo, row, qd, n) < 0)
         return E_OUT;
-    if (have_dt && qno != Py_None && write_vec(qno, qn, n) < 0)
+    if (have_dt && qno != Py_None && write_out(qno, row, qn, n) < 0)
         return E_OUT;
     return f;
 }
@@ -618,21 +638,34 @@ solve(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
     double xdot[MAXM];
     if (read_vec(args[4], xdot, (Py_ssize_t)ctx[C_M]) < 0)
         return PyLong_FromLong(E_XDOT);
-    int f = run(ctx, state, args[2], args[3], xdot, args[5], args[6], args[7], args[8], args[9]);
+    int f = run(ctx, state, args[2], args[3], xdot, args[5], args[6], args[7], args[8], args[9],
+                -1);
     if (f == -100)
         return NULL;
     return PyLong_FromLong(f);
 }
 
-/* tick(ctx, state, q, jacobian, yd0, yd1, kp, dt, rotation, posture, qd_out, qn_out) -> int:
- * solve() for xdot_r = (yd0 + yd1) / 2 + kp e, e the error measure() left in the state */
+/* tick(ctx, state, q, jacobian, yd0, yd1, kp, dt, rotation, posture, qd_out, qn_out[, row])
+ * -> int: solve() for xdot_r = (yd0 + yd1) / 2 + kp e, e the error measure() left in the
+ * state; with `row`, qd_out and qn_out are bytearrays of rows of n doubles and row `row` is
+ * written */
 static PyObject *
 tick(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
 {
     (void)self;
-    if (nargs != 12) {
-        PyErr_SetString(PyExc_TypeError, "tick takes 12 arguments");
+    if (nargs != 12 && nargs != 13) {
+        PyErr_SetString(PyExc_TypeError, "tick takes 12 or 13 arguments");
         return NULL;
+    }
+    Py_ssize_t row = -1;
+    if (nargs == 13) {
+        row = PyLong_AsSsize_t(args[12]);
+        if (row == -1 && PyErr_Occurred())
+            return NULL;
+        if (row < 0) {
+            PyErr_SetString(PyExc_ValueError, "row must be >= 0");
+            return NULL;
+        }
     }
     const double *ctx = get_ctx(args[0]);
     if (ctx == NULL)
@@ -651,7 +684,7 @@ tick(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
     for (int r = 0; r < m; r++)
         xdot[r] = 0.5 * (a[r] + b[r]) + kp * err[r];
     int f = run(ctx, state, args[2], args[3], xdot, args[7], args[8], args[9], args[10],
-                args[11]);
+                args[11], row);
     if (f == -100)
         return NULL;
     return PyLong_FromLong(f);
@@ -684,7 +717,8 @@ quat_log_of_product(const double *a, const double *b, double *out)
     out[2] = kk * pz;
 }
 
-/* measure(ctx, state, desired, source, x_out, mode) -> (ep, eo)
+/* measure(ctx, state, desired, source, x_out, mode[, row]) -> (ep, eo); with `row`, x_out is
+ * a bytearray of rows (7 or 3 doubles) and row `row` is written
  * mode 0 (pose): source is Pinocchio's XYZQUAT (x, y, z, qx, qy, qz, qw); x_out gets
  *   (x, y, z, qw, qx, qy, qz) with qw >= 0; the error [p_d - p; Log(q_d q^*)].
  * mode 1 (position): source as for a pose; x_out gets (x, y, z); the error p_d - p.
@@ -694,9 +728,19 @@ static PyObject *
 measure(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
 {
     (void)self;
-    if (nargs != 6) {
-        PyErr_SetString(PyExc_TypeError, "measure takes 6 arguments");
+    if (nargs != 6 && nargs != 7) {
+        PyErr_SetString(PyExc_TypeError, "measure takes 6 or 7 arguments");
         return NULL;
+    }
+    Py_ssize_t row = -1;
+    if (nargs == 7) {
+        row = PyLong_AsSsize_t(args[6]);
+        if (row == -1 && PyErr_Occurred())
+            return NULL;
+        if (row < 0) {
+            PyErr_SetString(PyExc_ValueError, "row must be >= 0");
+            return NULL;
+        }
     }
     const double *ctx = get_ctx(args[0]);
     if (ctx == NULL)
@@ -732,7 +776,7 @@ measure(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
             x[5] = src[4];
             x[6] = src[5];
         }
-        if (write_vec(args[4], x, mode == 0 ? 7 : 3) < 0) {
+        if (write_out(args[4], row, x, mode == 0 ? 7 : 3) < 0) {
             PyErr_SetString(PyExc_ValueError, "measure: x_out");
             return NULL;
         }
@@ -869,7 +913,8 @@ check_joints(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
 /* follow(q_ref, qd_ref, lo, hi, q_store, qd_store, held) -> 0, or -1 (q_ref NaN or inf),
  * -2 (qd_ref NaN or inf), -3 (not n doubles; nothing written): a kinematic robot's command.
  * Unless held, q_store = q_ref clipped into [lo, hi] and qd_store = qd_ref; held:
- * qd_store = 0. lo, hi: bytearrays of n doubles; the stores: writable 1-D double buffers. */
+ * qd_store = 0. lo, hi: bytearrays of n doubles; the stores: bytearrays of n doubles
+ * (written without a buffer export) or writable 1-D double buffers. */
 static PyObject *
 follow(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
 {
@@ -900,6 +945,8 @@ follow(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
     int held = PyObject_IsTrue(args[6]);
     if (held < 0)
         return NULL;
+    Py_ssize_t rq = PyByteArray_CheckExact(args[4]) ? 0 : -1;  /* a bytearray: written as is */
+    Py_ssize_t rd = PyByteArray_CheckExact(args[5]) ? 0 : -1;
     if (held) {
         for (Py_ssize_t i = 0; i < n; i++)
             qd[i] = 0.0;
@@ -907,10 +954,10 @@ follow(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
     else {
         for (Py_ssize_t i = 0; i < n; i++)
             q[i] = q[i] < lo[i] ? lo[i] : (q[i] > hi[i] ? hi[i] : q[i]);
-        if (write_vec(args[4], q, n) < 0)
+        if (write_out(args[4], rq, q, n) < 0)
             return PyLong_FromLong(-3);
     }
-    if (write_vec(args[5], qd, n) < 0)
+    if (write_out(args[5], rd, qd, n) < 0)
         return PyLong_FromLong(-3);
     return PyLong_FromLong(0);
 }

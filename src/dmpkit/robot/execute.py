@@ -92,10 +92,26 @@ class KinematicRobot:
         # the limits as the C kernel's command reads them (bytearrays of doubles)
         self._lo_b, self._hi_b = bytearray(self._lo.tobytes()), bytearray(self._hi.tobytes())
         self._n = (kinematics.n_joints,)
-        self._q = np.clip(q.astype(float), self._lo, self._hi)
-        self._qd = np.zeros_like(self._q)
+        self._link_state(bytearray(8 * kinematics.n_joints), bytearray(8 * kinematics.n_joints))
+        self._q[:] = np.clip(q.astype(float), self._lo, self._hi)
         self.t = 0.0
         self.held = False
+
+    def _link_state(self, qb: bytearray, qdb: bytearray) -> None:
+        """The joints and velocities live in two bytearrays (the C command writes them
+        without a buffer export); ``_q`` and ``_qd`` are numpy views of them."""
+        self._qb, self._qdb = qb, qdb
+        self._q = np.frombuffer(qb)
+        self._qd = np.frombuffer(qdb)
+
+    def __getstate__(self):
+        state = self.__dict__.copy()
+        del state["_q"], state["_qd"]  # views of the bytearrays: re-linked on load
+        return state
+
+    def __setstate__(self, state) -> None:
+        self.__dict__.update(state)
+        self._link_state(self._qb, self._qdb)
 
     def joint_positions(self) -> np.ndarray:
         return self._q.copy()
@@ -119,7 +135,7 @@ class KinematicRobot:
 
     def set_joint_positions(self, q) -> None:
         """Teleport (for tests: a perturbation, a NaN sensor): shape (n,), NaN allowed."""
-        self._q = self._vector(q, "q")
+        self._q[:] = self._vector(q, "q")
 
     def command(self, q_ref, qd_ref, dt: float) -> None:
         """Follow ``q_ref`` exactly (clipped into the limits) unless held; time advances by dt.
@@ -132,7 +148,7 @@ class KinematicRobot:
             and type(qd_ref) is np.ndarray
             and type(dt) is float
             and 0.0 < dt < math.inf
-            and _follow(q_ref, qd_ref, self._lo_b, self._hi_b, self._q, self._qd, self.held) == 0
+            and _follow(q_ref, qd_ref, self._lo_b, self._hi_b, self._qb, self._qdb, self.held) == 0
         ):  # the common case in one C call: finite (n,) float vectors, copied into the
             # robot's own arrays (q_ref clipped into the limits; held: qd = 0)
             self.t += dt
@@ -156,10 +172,10 @@ class KinematicRobot:
         if not self.held:
             if any(map(lt, ql, self._lol)) or any(map(gt, ql, self._hil)):
                 q = np.minimum(np.maximum(q, self._lo), self._hi)
-            self._q = q
-            self._qd = qd
+            self._q[:] = q
+            self._qd[:] = qd
         else:
-            self._qd = np.zeros_like(self._q)
+            self._qd[:] = 0.0
         self.t += dt
 
     def wrench(self):
@@ -431,9 +447,15 @@ def execute(
         ctx, cstate = ik._ctx, ik._state
         c_mode = 2 if planar else (0 if pose_mode else 1)
         tick_state = None if planar else kin._tick_state
-        meas_rows = None if planar else np.empty((ticks + 1, 7 if pose_mode else 3))
-        qd_rows = np.zeros((ticks + 1, n))
-        qr_rows = np.empty((max(ticks, 1), n))
+        # the logs the kernel writes by row: bytearrays (no buffer export per tick) and numpy
+        # views of them (the rows passed to the runner and the robot)
+        width = 7 if pose_mode else 3
+        meas_buf = bytearray(8 * (ticks + 1) * width)
+        qd_buf = bytearray(8 * (ticks + 1) * n)
+        qr_buf = bytearray(8 * max(ticks, 1) * n)
+        meas_rows = None if planar else np.frombuffer(meas_buf).reshape(ticks + 1, width)
+        qd_rows = np.frombuffer(qd_buf).reshape(ticks + 1, n)
+        qr_rows = np.frombuffer(qr_buf).reshape(max(ticks, 1), n)
         log_flags = []
         no_lo = bytearray(np.full(n, -np.inf).tobytes())
         no_hi = bytearray(np.full(n, np.inf).tobytes())
@@ -461,8 +483,8 @@ def execute(
                 xq, jac = tick_state(q)
                 if tip_weights:  # R is read before any measurement callback moves the data
                     rot = kin.tip_rotation()
+                ep, eo = c_measure(ctx, cstate, yd_prev, xq, meas_buf, c_mode, k)
                 x = meas_rows[k]
-                ep, eo = c_measure(ctx, cstate, yd_prev, xq, x, c_mode)
         elif joint_mode:
             if start_offset is None:
                 start_offset = float(np.max(np.abs(yd_prev - q)))
@@ -533,9 +555,11 @@ def execute(
             log_damped.append(False)
         elif fast:
             # xdot_r = (xdot_d(t_k) + xdot_d(t_k+1)) / 2 + K_p e, the WDLS solve and the limits
+            f = c_tick(
+                ctx, cstate, q, jac, state.yd, new.yd, kp, dt, rot, ik.posture, qd_buf, qr_buf, k
+            )
             qd = qd_rows[k]
             q_ref = qr_rows[k]
-            f = c_tick(ctx, cstate, q, jac, state.yd, new.yd, kp, dt, rot, ik.posture, qd, q_ref)
             if f < 0:  # an input the kernel does not read: velocity() converts it or says why
                 o = ik._o + 41
                 el = ik._sv[o : o + ik.m].tolist()
@@ -572,11 +596,11 @@ def execute(
             stopped = True
     rows = len(log_t)
     if fast:
-        qd_log = qd_rows if rows == qd_rows.shape[0] else qd_rows[:rows].copy()
+        qd_log = qd_rows[:rows].copy()  # arrays of their own (not views of the bytearrays)
         if planar:
             measured = np.array(log_meas)
         else:  # log_meas holds the rows of meas_rows
-            measured = meas_rows if rows == meas_rows.shape[0] else meas_rows[:rows].copy()
+            measured = meas_rows[:rows].copy()
         fl = np.array(log_flags + [0], dtype=np.int64)
         scaled, clamped, damped = (fl & 1) != 0, (fl & 2) != 0, (fl & 4) != 0
     else:
