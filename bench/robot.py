@@ -443,13 +443,16 @@ def measure() -> dict:
             chain.forward(q)
         return (time.process_time() - t0) / number
 
-    t_tick, t_ik, t_mp, t_split = [], [], [], []
+    nominal_tick = bare_tick(False, rounds=True)
+    t_tick, t_ik, t_mp, t_split, t_nom = [], [], [], [], []
     for _ in range(5):
         t_tick.append(_round(fed_tick, n_ticks))
         t_mp.append(mp_round())
         t_ik.append(_round(ik_tick, n_ticks))
+        t_nom.append(_round(nominal_tick, n_ticks))
         t_split.append(_split_round(arm, dmp, ik, n_ticks))
     res["tick / mp forward (alternating rounds)"] = min(t_tick) / min(t_mp)
+    res["tick without feedback / mp forward (alternating rounds)"] = min(t_nom) / min(t_mp)
     res["IK side / mp forward (alternating rounds)"] = min(t_ik) / min(t_mp)
     mp_min = min(t_mp)
     best = min(t_split)  # the round with the fastest tick, its parts
@@ -576,7 +579,10 @@ def run() -> list[str]:
             f"**control tick / mp forward = {res['tick / mp forward (alternating rounds)']:.2f}x** "
             "(target 0.55x); the IK side of the tick (measure, FK + Jacobian, pose error, WDLS, "
             f"command; no runner step) / mp forward = "
-            f"{res['IK side / mp forward (alternating rounds)']:.2f}x. Inside the fed tick "
+            f"{res['IK side / mp forward (alternating rounds)']:.2f}x; a tick on the runner's "
+            "nominal step (no feedback: what `execute(feedback_tolerance=1e-5)` runs while the "
+            "robot follows within 10 um) / mp forward = "
+            f"{res['tick without feedback / mp forward (alternating rounds)']:.2f}x. Inside the fed tick "
             "(timers around its parts, same rounds, wall time of the fastest round; the timers "
             f"counted in the tick and the rest): tick {res['split: tick / mp forward']:.2f}x = the Pose runner's step with "
             f"the measured pose {res['split: runner step / mp forward']:.2f}x + Pinocchio's "
