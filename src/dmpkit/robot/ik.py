@@ -56,7 +56,8 @@ posture term :math:`\dot q_0` moves only in the null space of the task,
   :mod:`dmpkit.robot._wdls` factors and solves on the undamped path, and LAPACK (``dsyevd``
   for the eigenvalues only, then ``dposv``) takes the damped path. On the undamped path the
   two kernels make the same floating-point operations in the same order and give the same
-  floats.
+  floats (except with ``weights_frame="tip"``, where the float kernel rotates the rows with
+  a BLAS product).
 * **Task**: ``"pose"`` (6 rows, ``[v; omega]``, world-aligned) or ``"position"`` (3 rows; 2 for a
   :class:`~dmpkit.robot.planar.PlanarArm`). The pose error is ``[p_d - p; Log(q_d q^*)]``, the
   rotation vector of the quaternion log map of :mod:`dmpkit.spaces` (:func:`pose_error`).
