@@ -132,7 +132,9 @@ def _replaced_parts(arm):
             self._qd_prev = qd
             return qd
 
-    return fk, Replaced(arm)
+    replaced = Replaced(arm)
+    replaced._use_float_kernel()  # its own Python attributes, as then
+    return fk, replaced
 
 
 def _previous_lapack_wdls(arm):
@@ -187,7 +189,57 @@ def _previous_lapack_wdls(arm):
             self._qdl = qd.tolist()
             return qd
 
-    return Previous(arm)
+    previous = Previous(arm)
+    previous._use_float_kernel()
+    return previous
+
+
+def _split_round(arm, dmp, ik, n_steps):
+    """The fed C tick (as ``bare_tick``) with timers around its parts: seconds per tick of
+    ``(tick, runner step, Pinocchio's two calls, the rest)``, all by ``perf_counter`` (wall
+    time: the caller keeps the round with the fastest tick, the one least disturbed by other
+    processes). The timers (4 calls a tick) are counted in the tick and the rest."""
+    import pinocchio as pin
+
+    from dmpkit.robot import _wdls_kernel as ck
+    from dmpkit.robot.execute import KinematicRobot
+
+    r = dmp.runner()
+    r.step(DT)
+    r.step(DT)
+    robot = KinematicRobot(arm)
+    ik.reset()
+    ctx, st, posture = ik._ctx, ik._state, ik.posture
+    model, data, fid, o_m = arm.model, arm.data, arm._fid, arm._oMtip
+    lwa = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
+    cfj, xyzquat, pc = pin.computeFrameJacobian, pin.SE3ToXYZQUAT, time.perf_counter
+    bufs = [bytearray(8 * 7 * n_steps) for _ in range(3)]
+    x_rows, qd_rows, qr_rows = (np.frombuffer(b).reshape(-1, 7) for b in bufs)
+    x_buf, qd_buf, qr_buf = bufs
+    s0 = r.state
+    t_run = t_pin = 0.0
+    time.sleep(SETTLE)
+    t0 = pc()
+    for k in range(n_steps):
+        qm = robot.joint_positions()
+        a = pc()
+        jac = cfj(model, data, qm, fid, lwa)
+        xq = xyzquat(o_m)
+        b = pc()
+        ck.measure(ctx, st, s0.y, xq, x_buf, 0, k)
+        x = x_rows[k]
+        c = pc()
+        new = r.step(DT, y=x)
+        d = pc()
+        ck.tick(ctx, st, qm, jac, s0.yd, new.yd, 500.0, DT, None, posture, qd_buf, qr_buf, k)
+        robot.command(qr_rows[k], qd_rows[k], DT)
+        s0 = new
+        t_pin += b - a
+        t_run += d - c
+    tick = (pc() - t0) / n_steps
+    t_run /= n_steps
+    t_pin /= n_steps
+    return tick, t_run, t_pin, tick - t_run - t_pin
 
 
 def measure() -> dict:
@@ -232,6 +284,12 @@ def measure() -> dict:
     xdot = [0.1, -0.05, 0.02, 0.1, 0.2, -0.1]
     ik._qd_prev = np.array([0.1, -0.2, 0.3, -0.1, 0.2, -0.3, 0.1])  # weights in play
     res["WDLS velocity (7 x 6)"] = _median(lambda: ik.velocity(q, xdot, jac, dt=DT))
+    float_ik = WDLS(arm)
+    float_ik._use_float_kernel()  # the generated float kernel + LAPACK (the C kernel's twin)
+    float_ik._qd_prev = ik._qd_prev
+    res["previous WDLS velocity (float kernel)"] = _median(
+        lambda: float_ik.velocity(q, xdot, jac, dt=DT)
+    )
     prev_ik = _previous_lapack_wdls(arm)
     prev_ik._qd_prev = ik._qd_prev
     res["previous WDLS velocity (LAPACK dposv + dtrtri bound)"] = _median(
@@ -246,6 +304,13 @@ def measure() -> dict:
     res["WDLS velocity near a singularity (damped: exact sigma_min)"] = _median(
         lambda: ik_str.velocity(q_str, xdot, jac_str, dt=DT)
     )
+    float_str = WDLS(arm, threshold=0.1)
+    float_str._use_float_kernel()
+    float_str.velocity(q_str, xdot, jac_str, dt=DT)
+    assert float_str.damping_used > 0.0
+    res["previous WDLS near a singularity (float kernel, dsyevd + dposv)"] = _median(
+        lambda: float_str.velocity(q_str, xdot, jac_str, dt=DT)
+    )
     target = arm.forward(q + 0.01)
     tq = target[3:].tolist()
     res["pose error (quaternion log)"] = _median(lambda: _quaternion_error(tq, xl[3:]))
@@ -258,10 +323,47 @@ def measure() -> dict:
     )
 
     def bare_tick(feedback, with_runner=True, solver=ik, rounds=False):
-        """execute()'s tick without its log: measure, FK + J, DMP step, error, IK, command."""
+        """execute()'s tick without its log: measure, FK + J, DMP step, error, IK, command
+        (with the C kernel when ``solver`` uses it, as execute() does)."""
         ik = solver
 
+        def prepare_c():
+            from dmpkit.robot import _wdls_kernel as ck
+
+            r = dmp.runner()
+            r.step(DT)
+            r.step(DT)
+            robot = KinematicRobot(arm)
+            ik.reset()
+            ctx, st, posture = ik._ctx, ik._state, ik.posture
+            measure, c_tick, tick_state = ck.measure, ck.tick, arm._tick_state
+            # the logs as execute() keeps them: bytearrays the kernel writes by row, numpy views
+            bufs = [bytearray(8 * 7 * (n_ticks + 1)) for _ in range(3)]
+            x_rows, qd_rows, qr_rows = (np.frombuffer(b).reshape(-1, 7) for b in bufs)
+            x_buf, qd_buf, qr_buf = bufs
+            box = [r.state, 0]
+            stay = r.state
+
+            def tick():
+                s0, k = box
+                qm = robot.joint_positions()
+                xq, jac = tick_state(qm)
+                measure(ctx, st, s0.y, xq, x_buf, 0, k)
+                x = x_rows[k]
+                if with_runner:
+                    new = r.step(DT, y=x) if feedback else r.step(DT)
+                else:  # the IK side alone: a runner that stands still
+                    new = stay
+                c_tick(ctx, st, qm, jac, s0.yd, new.yd, 500.0, DT, None, posture, qd_buf, qr_buf, k)
+                robot.command(qr_rows[k], qd_rows[k], DT)
+                box[0] = new
+                box[1] = k + 1
+
+            return tick
+
         def prepare():
+            if ik._fast:
+                return prepare_c()
             r = dmp.runner()
             r.step(DT)
             r.step(DT)
@@ -297,8 +399,8 @@ def measure() -> dict:
         return _per_step(prepare, n_ticks)
 
     res["IK side of a tick (no runner step)"] = bare_tick(False, with_runner=False)
-    res["IK side of a tick, previous LAPACK solve"] = bare_tick(
-        False, with_runner=False, solver=prev_ik
+    res["IK side of a tick, previous float kernel"] = bare_tick(
+        False, with_runner=False, solver=float_ik
     )
     res["control tick (no feedback)"] = bare_tick(False)
     res["control tick (measured pose fed back)"] = bare_tick(True)
@@ -341,13 +443,21 @@ def measure() -> dict:
             chain.forward(q)
         return (time.process_time() - t0) / number
 
-    t_tick, t_ik, t_mp = [], [], []
+    nominal_tick = bare_tick(False, rounds=True)
+    t_tick, t_ik, t_mp, t_split, t_nom = [], [], [], [], []
     for _ in range(5):
         t_tick.append(_round(fed_tick, n_ticks))
         t_mp.append(mp_round())
         t_ik.append(_round(ik_tick, n_ticks))
+        t_nom.append(_round(nominal_tick, n_ticks))
+        t_split.append(_split_round(arm, dmp, ik, n_ticks))
     res["tick / mp forward (alternating rounds)"] = min(t_tick) / min(t_mp)
+    res["tick without feedback / mp forward (alternating rounds)"] = min(t_nom) / min(t_mp)
     res["IK side / mp forward (alternating rounds)"] = min(t_ik) / min(t_mp)
+    mp_min = min(t_mp)
+    best = min(t_split)  # the round with the fastest tick, its parts
+    for part, v in zip(("tick", "runner step", "Pinocchio", "rest"), best, strict=True):
+        res[f"split: {part} / mp forward"] = v / mp_min
     res["mp forward (alternating rounds)"] = min(t_mp)
     res["ours forward (pose)"] = _median(lambda: arm.forward(q))
     rng = np.random.default_rng(0)
@@ -401,14 +511,22 @@ def run() -> list[str]:
         "runner only on ticks where the tracking error exceeds 10 um (a held robot exceeds it at "
         "once), so a robot that follows runs on the runner's nominal step. The two `replaced` "
         "rows time the kinematics and the WDLS solve as they were before they were rewritten "
-        "for speed (same formulas, more numpy calls), in the same process. Steps 3..N of a "
-        "warmed-up runner are timed (the first steps build its tables).",
+        "for speed (same formulas, more numpy calls), in the same process; the `previous` rows "
+        "time the WDLS solves the C kernel (`dmpkit.robot._wdls_kernel`) replaced: the "
+        "generated plain-float kernel (with `dsyevd` + `dposv` when damped), which dmpkit uses "
+        "when the extension is not built, and before it the LAPACK solve. With the C kernel a "
+        "tick's IK side is two C calls (measured pose and error; reference velocity, WDLS and "
+        "limits) around Pinocchio's. Steps 3..N of a warmed-up runner are timed (the first "
+        "steps build its tables).",
         "",
         "| operation | time | / plain 3-D step |",
         "|---|---|---|",
     ]
     for key, v in res.items():
-        if key.startswith(("mp ", "ours ", "tick /", "IK side /")) or key == "movement_primitives":
+        if (
+            key.startswith(("mp ", "ours ", "tick /", "IK side /", "split"))
+            or key == "movement_primitives"
+        ):
             continue
         lines.append(f"| {key} | {_us(v)} | {v / unit:.2f}x |")
     fed = res["control tick (measured pose fed back)"]
@@ -422,8 +540,11 @@ def run() -> list[str]:
         f"{res['FK + Jacobian (tip_state: pose and J)'] / res['replaced FK + Jacobian + quaternion (before the rewrite)']:.2f}x, "
         f"WDLS {res['WDLS velocity (7 x 6)'] / res['replaced WDLS velocity (before the rewrite)']:.2f}x; "
         f"float kernel / previous LAPACK solve: WDLS "
-        f"{res['WDLS velocity (7 x 6)'] / res['previous WDLS velocity (LAPACK dposv + dtrtri bound)']:.2f}x, "
-        f"IK side of a tick {ik_side / res['IK side of a tick, previous LAPACK solve']:.2f}x.",
+        f"{res['previous WDLS velocity (float kernel)'] / res['previous WDLS velocity (LAPACK dposv + dtrtri bound)']:.2f}x; "
+        f"C kernel / float kernel: WDLS "
+        f"{res['WDLS velocity (7 x 6)'] / res['previous WDLS velocity (float kernel)']:.2f}x, "
+        f"damped {res['WDLS velocity near a singularity (damped: exact sigma_min)'] / res['previous WDLS near a singularity (float kernel, dsyevd + dposv)']:.2f}x, "
+        f"IK side of a tick {ik_side / res['IK side of a tick, previous float kernel']:.2f}x.",
     ]
     lines += [
         "",
@@ -458,7 +579,16 @@ def run() -> list[str]:
             f"**control tick / mp forward = {res['tick / mp forward (alternating rounds)']:.2f}x** "
             "(target 0.55x); the IK side of the tick (measure, FK + Jacobian, pose error, WDLS, "
             f"command; no runner step) / mp forward = "
-            f"{res['IK side / mp forward (alternating rounds)']:.2f}x.",
+            f"{res['IK side / mp forward (alternating rounds)']:.2f}x; a tick on the runner's "
+            "nominal step (no feedback: what `execute(feedback_tolerance=1e-5)` runs while the "
+            "robot follows within 10 um) / mp forward = "
+            f"{res['tick without feedback / mp forward (alternating rounds)']:.2f}x. Inside the fed tick "
+            "(timers around its parts, same rounds, wall time of the fastest round; the timers "
+            f"counted in the tick and the rest): tick {res['split: tick / mp forward']:.2f}x = the Pose runner's step with "
+            f"the measured pose {res['split: runner step / mp forward']:.2f}x + Pinocchio's "
+            f"`computeFrameJacobian` and `SE3ToXYZQUAT` {res['split: Pinocchio / mp forward']:.2f}x"
+            f" + the rest (reading the robot, the two C calls, the command, Python glue) "
+            f"{res['split: rest / mp forward']:.2f}x.",
         ]
     else:
         lines.append(f"| all | {res.get('movement_primitives')} | | |")

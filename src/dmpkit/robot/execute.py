@@ -33,6 +33,13 @@ Three kinds of DMP run this way (``mode``):
   robot's joints (``log.info["start_offset"]``, the largest joint offset at the start, in rad)
   is approached at the speed limits, never jumped to.
 
+With the C kernel of the IK built (:mod:`dmpkit.robot._wdls_kernel`), steps 1, 3 and 4 of a
+pose or position tick are two C calls around Pinocchio's: one writes the measured point
+into its row of the log and computes the tracking error and its norms; the other forms
+:math:`\dot x_r`, solves the WDLS and applies the joint limits, writing the joint velocity
+and reference into their rows of the log. Without it the same loop runs in plain Python
+floats with the float kernel; on the undamped path both give the same floats.
+
 A robot backend is any object with ``kinematics`` (a :class:`~dmpkit.robot.kinematics.Kinematics`
 or :class:`~dmpkit.robot.planar.PlanarArm`), ``joint_positions() -> (n,)`` (a new array each
 call),
@@ -52,9 +59,11 @@ import numpy as np
 from .._checks import choice, positive, seconds
 from ..errors import InvalidInputError
 from ..spaces import Pose, quat_log_of_product
-from .ik import WDLS
+from .ik import WDLS, _ckernel
 
 __all__ = ["KinematicRobot", "ExecutionLog", "execute"]
+
+_follow = None if _ckernel is None else _ckernel.follow
 
 
 class KinematicRobot:
@@ -80,11 +89,29 @@ class KinematicRobot:
         self._lo = np.asarray(kinematics.lower, dtype=float)
         self._hi = np.asarray(kinematics.upper, dtype=float)
         self._lol, self._hil = self._lo.tolist(), self._hi.tolist()
+        # the limits as the C kernel's command reads them (bytearrays of doubles)
+        self._lo_b, self._hi_b = bytearray(self._lo.tobytes()), bytearray(self._hi.tobytes())
         self._n = (kinematics.n_joints,)
-        self._q = np.clip(q.astype(float), self._lo, self._hi)
-        self._qd = np.zeros_like(self._q)
+        self._link_state(bytearray(8 * kinematics.n_joints), bytearray(8 * kinematics.n_joints))
+        self._q[:] = np.clip(q.astype(float), self._lo, self._hi)
         self.t = 0.0
         self.held = False
+
+    def _link_state(self, qb: bytearray, qdb: bytearray) -> None:
+        """The joints and velocities live in two bytearrays (the C command writes them
+        without a buffer export); ``_q`` and ``_qd`` are numpy views of them."""
+        self._qb, self._qdb = qb, qdb
+        self._q = np.frombuffer(qb)
+        self._qd = np.frombuffer(qdb)
+
+    def __getstate__(self):
+        state = self.__dict__.copy()
+        del state["_q"], state["_qd"]  # views of the bytearrays: re-linked on load
+        return state
+
+    def __setstate__(self, state) -> None:
+        self.__dict__.update(state)
+        self._link_state(self._qb, self._qdb)
 
     def joint_positions(self) -> np.ndarray:
         return self._q.copy()
@@ -108,13 +135,24 @@ class KinematicRobot:
 
     def set_joint_positions(self, q) -> None:
         """Teleport (for tests: a perturbation, a NaN sensor): shape (n,), NaN allowed."""
-        self._q = self._vector(q, "q")
+        self._q[:] = self._vector(q, "q")
 
     def command(self, q_ref, qd_ref, dt: float) -> None:
         """Follow ``q_ref`` exactly (clipped into the limits) unless held; time advances by dt.
 
         ``q_ref`` and ``qd_ref``: finite, shape (n,); ``dt`` finite and positive, else
         InvalidInputError naming the argument."""
+        if (
+            _follow is not None
+            and type(q_ref) is np.ndarray
+            and type(qd_ref) is np.ndarray
+            and type(dt) is float
+            and 0.0 < dt < math.inf
+            and _follow(q_ref, qd_ref, self._lo_b, self._hi_b, self._qb, self._qdb, self.held) == 0
+        ):  # the common case in one C call: finite (n,) float vectors, copied into the
+            # robot's own arrays (q_ref clipped into the limits; held: qd = 0)
+            self.t += dt
+            return
         n = self._n
         if type(q_ref) is np.ndarray and q_ref.shape == n and q_ref.dtype == np.float64:
             q = q_ref.copy()  # a copy: the caller may reuse its array
@@ -134,10 +172,10 @@ class KinematicRobot:
         if not self.held:
             if any(map(lt, ql, self._lol)) or any(map(gt, ql, self._hil)):
                 q = np.minimum(np.maximum(q, self._lo), self._hi)
-            self._q = q
-            self._qd = qd
+            self._q[:] = q
+            self._qd[:] = qd
         else:
-            self._qd = np.zeros_like(self._q)
+            self._qd[:] = 0.0
         self.t += dt
 
     def wrench(self):
@@ -400,21 +438,54 @@ def execute(
     velocity = None if ik is None else ik.velocity
     tip_state = None if (joint_mode or planar) else kin.tip_state
     jac = rot = None
+    # the C kernel's tick (dmpkit.robot._wdls_kernel): one call for the measured point and
+    # the tracking error, one for the reference velocity, the WDLS solve and the limits; the
+    # measured points, joint velocities and joint references are rows of arrays made once
+    fast = ik is not None and ik._fast and (planar or hasattr(kin, "_tick_state"))
+    if fast:
+        c_measure, c_tick, c_check = _ckernel.measure, _ckernel.tick, _ckernel.check_joints
+        ctx, cstate = ik._ctx, ik._state
+        c_mode = 2 if planar else (0 if pose_mode else 1)
+        tick_state = None if planar else kin._tick_state
+        # the logs the kernel writes by row: bytearrays (no buffer export per tick) and numpy
+        # views of them (the rows passed to the runner and the robot)
+        width = 7 if pose_mode else 3
+        meas_buf = bytearray(8 * (ticks + 1) * width)
+        qd_buf = bytearray(8 * (ticks + 1) * n)
+        qr_buf = bytearray(8 * max(ticks, 1) * n)
+        meas_rows = None if planar else np.frombuffer(meas_buf).reshape(ticks + 1, width)
+        qd_rows = np.frombuffer(qd_buf).reshape(ticks + 1, n)
+        qr_rows = np.frombuffer(qr_buf).reshape(max(ticks, 1), n)
+        log_flags = []
+        no_lo = bytearray(np.full(n, -np.inf).tobytes())
+        no_hi = bytearray(np.full(n, np.inf).tobytes())
     while True:
         q = robot.joint_positions()  # a new array each call (the log keeps it)
-        if type(q) is not np.ndarray or q.dtype != np.float64:
-            q = np.array(q, dtype=float)
-        if q.shape != (n,) or not math.isfinite(sum(q.tolist())):
-            if q.shape != (n,):
+        if not fast or type(q) is not np.ndarray or c_check(q, no_lo, no_hi) != 0:
+            if type(q) is not np.ndarray or q.dtype != np.float64:
+                q = np.array(q, dtype=float)
+            if q.shape != (n,) or not math.isfinite(sum(q.tolist())):
+                if q.shape != (n,):
+                    raise InvalidInputError(
+                        f"robot.joint_positions() must return shape ({n},), got {q.shape}"
+                    )
                 raise InvalidInputError(
-                    f"robot.joint_positions() must return shape ({n},), got {q.shape}"
+                    "measured joint positions (robot.joint_positions()) contain NaN or inf "
+                    f"at t={t:.6g} s"
                 )
-            raise InvalidInputError(
-                f"measured joint positions (robot.joint_positions()) contain NaN or inf at t={t:.6g} s"
-            )
         # measured point and Jacobian in one pass; the tracking error at t_k in plain floats
         yd_prev = state.y
-        if joint_mode:
+        if fast:
+            if planar:
+                x, jac = kin.position_and_jacobian(q)
+                ep, eo = c_measure(ctx, cstate, yd_prev, x, None, 2)
+            else:
+                xq, jac = tick_state(q)
+                if tip_weights:  # R is read before any measurement callback moves the data
+                    rot = kin.tip_rotation()
+                ep, eo = c_measure(ctx, cstate, yd_prev, xq, meas_buf, c_mode, k)
+                x = meas_rows[k]
+        elif joint_mode:
             if start_offset is None:
                 start_offset = float(np.max(np.abs(yd_prev - q)))
             x = q
@@ -435,7 +506,9 @@ def execute(
             else:
                 x = np.array(xl[:3])
                 el = [c - p for c, p in zip(yd_prev.tolist(), xl, strict=False)]
-        if pose_mode:
+        if fast:
+            pass
+        elif pose_mode:
             dx, dy, dz, ex, ey, ez = el
             ep = math.sqrt(dx * dx + dy * dy + dz * dz)
             eo = math.sqrt(ex * ex + ey * ey + ez * ez)
@@ -480,6 +553,26 @@ def execute(
             else:
                 log_scaled.append(False)
             log_damped.append(False)
+        elif fast:
+            # xdot_r = (xdot_d(t_k) + xdot_d(t_k+1)) / 2 + K_p e, the WDLS solve and the limits
+            f = c_tick(
+                ctx, cstate, q, jac, state.yd, new.yd, kp, dt, rot, ik.posture, qd_buf, qr_buf, k
+            )
+            qd = qd_rows[k]
+            q_ref = qr_rows[k]
+            if f < 0:  # an input the kernel does not read: velocity() converts it or says why
+                o = ik._o + 41
+                el = ik._sv[o : o + ik.m].tolist()
+                xdot_r = [
+                    0.5 * (a + b) + kp * c
+                    for a, b, c in zip(state.yd.tolist(), new.yd.tolist(), el, strict=True)
+                ]
+                qd[:] = velocity(q, xdot_r, jac, dt=dt, rotation=rot)
+                q_ref[:] = ik.q_next
+                f = ik._flags
+            ik._flags = f
+            ik.q_next = q_ref
+            log_flags.append(f)
         else:
             # xdot_r = (xdot_d(t_k) + xdot_d(t_k+1)) / 2 + K_p e, as floats (the IK takes them)
             xdot_r = [
@@ -491,7 +584,8 @@ def execute(
             log_scaled.append(ik.scale < 1.0)
             log_clamped.append(ik.clamped)
             log_damped.append(ik.damping_used > 0.0)
-        log_qd.append(qd)
+        if not fast:
+            log_qd.append(qd)
         robot.command(q_ref, qd, dt)
         state = new
         t = (k + 1) * dt
@@ -500,27 +594,40 @@ def execute(
             stopped = True
         elif end_time is None and t >= duration and runner.done:  # done needs t >= duration
             stopped = True
-    log_qd.append(zeros_n)
-    for flags in (log_scaled, log_clamped, log_damped):
-        flags.append(False)
+    rows = len(log_t)
+    if fast:
+        qd_log = qd_rows[:rows].copy()  # arrays of their own (not views of the bytearrays)
+        if planar:
+            measured = np.array(log_meas)
+        else:  # log_meas holds the rows of meas_rows
+            measured = meas_rows[:rows].copy()
+        fl = np.array(log_flags + [0], dtype=np.int64)
+        scaled, clamped, damped = (fl & 1) != 0, (fl & 2) != 0, (fl & 4) != 0
+    else:
+        log_qd.append(zeros_n)
+        qd_log = np.array(log_qd)
+        measured = np.array(log_meas)
+        scaled, clamped, damped = (
+            np.array([*flags, False], dtype=bool) for flags in (log_scaled, log_clamped, log_damped)
+        )
     final_err = log_ep[-1]
     goal = getattr(runner, "goal", None)  # also off the goal? (phase stopping waits for the arm)
     if goal is not None:
         goal = np.asarray(goal, dtype=float).ravel()
         k = min(goal.size, 3) if not joint_mode else goal.size
-        final_err = max(final_err, float(np.linalg.norm(log_meas[-1][:k] - goal[:k])))
+        final_err = max(final_err, float(np.linalg.norm(measured[-1][:k] - goal[:k])))
     return ExecutionLog(
         t=np.array(log_t),
         commanded=np.array(log_cmd),
-        measured=np.array(log_meas),
+        measured=measured,
         joints=np.array(log_q),
-        joint_velocities=np.array(log_qd),
+        joint_velocities=qd_log,
         phase=np.array(log_phase),
         position_error=np.array(log_ep),
         orientation_error=np.array(log_eo),
-        velocity_scaled=np.array(log_scaled, dtype=bool),
-        limit_clamped=np.array(log_clamped, dtype=bool),
-        damped=np.array(log_damped, dtype=bool),
+        velocity_scaled=scaled,
+        limit_clamped=clamped,
+        damped=damped,
         mode=mode,
         done=bool(runner.done),
         reached=final_err <= positive(tolerance, "tolerance"),
