@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 from conftest import smooth_demo
 
+import dmpkit as dk
 from dmpkit import scenes
 from dmpkit.cli import build_parser, main
 
@@ -243,3 +244,13 @@ def test_demo_with_a_bad_argument_leaves_no_folder_behind(tmp_path, capsys, bad)
     assert main(["demo", "-o", str(out), *bad]) == 2
     err = capsys.readouterr().err
     assert ("NoSuchShape" in err or "n_basis" in err) and not out.exists()
+
+
+def test_rollout_times_are_checked_under_their_option_names(tmp_path, capsys):
+    model = tmp_path / "m.json"
+    t = np.linspace(0.0, 1.0, 100)
+    dk.DMP(10).fit(dk.Trajectory(t, np.stack([t, t**2], 1))).save(model)
+    for option, value in (("--end-time", "-1"), ("--dt", "0"), ("--duration", "nan")):
+        assert main(["rollout", str(model), option, value, "-o", str(tmp_path / "o.csv")]) == 2
+        assert f"{option} must" in capsys.readouterr().err
+    assert not (tmp_path / "o.csv").exists()

@@ -12,6 +12,7 @@ from pathlib import Path
 import numpy as np
 
 from . import __version__
+from ._checks import seconds
 from .dmp import DMP
 from .errors import DmpkitError, InvalidInputError
 from .io import load, read_demonstration, write_trajectory_csv
@@ -96,6 +97,10 @@ def cmd_fit(args) -> int:
 def cmd_rollout(args) -> int:
     _refuse_existing(args.output, args)
     dmp = load(args.model)
+    for option in ("duration", "dt", "end_time"):  # named as typed, before the model sees them
+        value = getattr(args, option)
+        if value is not None:
+            seconds(value, "--" + option.replace("_", "-"))
     start = None if args.start is None else _floats(args.start, "--start")
     if isinstance(dmp, RhythmicDMP):
         if args.goal is not None:
