@@ -7,10 +7,10 @@ rounds, and the table gives the medians of the single-step times, so that a chan
 machine's load enters every variant alike. Rows: the nominal step, a step with a measured
 point (phase stopping: the robot tracks the command, ``y`` = the last commanded point, as
 in the robot's control tick; and a point held off the command), and a step while the goal
-filter moves the goal. The second table splits the steps into their parts: moving the goal
-(the inner runner's re-anchoring in brackets), mapping the measured point to tangent
-coordinates, the inner Euclidean step on the tangent coordinates (6-D for poses, 3-D for
-rotations) and the map of its output to the manifold (point, velocity, acceleration).
+filter moves the goal. The second table splits the steps (a second pass, timed in parts) into:
+moving the goal (the inner runner's re-anchoring in brackets), mapping the measured point to
+tangent coordinates, the inner Euclidean step on the tangent coordinates (6-D for poses, 3-D
+for rotations) and the map of its output to the manifold (point, velocity, acceleration).
 
 Run alone: ``python bench/manifold_step.py``.
 """
@@ -59,8 +59,31 @@ def _variants(dmp, euclid):
     return out
 
 
+def _parts(r, y, clock):
+    """One step of ``r`` as :meth:`ManifoldRunner.step` takes it, timed in its parts: moving
+    the goal, the measured point to tangent coordinates, the inner step, the output map."""
+    t0 = clock()
+    moved = r._g is not r._g_target
+    if moved:
+        r._move_goal(DT)
+    t1 = clock()
+    if moved and y is None and r._rot:
+        out = r._inner._step_moving_lists(DT)
+        if out is not None:
+            t3 = clock()
+            r._state = r._convert_floats(r._inner.t, out[0], *out[1])
+            return t1 - t0, 0.0, t3 - t1, clock() - t3
+    meas = None if y is None else r._tangent_of_measured(y)
+    t2 = clock()
+    s = r._inner.step(DT) if meas is None else r._inner.step(DT, y=meas)
+    t3 = clock()
+    r._state = r._convert(s)
+    return t1 - t0, t2 - t1, t3 - t2, clock() - t3
+
+
 def measure(dmp, euclid):
-    """Median single-step times (s) of every variant and of the parts of each."""
+    """Median single-step times (s) of every variant (``step`` itself) and of the parts of
+    each (a second pass, the step taken apart as :func:`_parts` does)."""
     clock = time.perf_counter
     reanchor = []
     original = Runner._reanchor_moving_floats
@@ -71,32 +94,27 @@ def measure(dmp, euclid):
         reanchor.append(clock() - t0)
 
     totals, parts = {}, {}
+    for _ in range(ROUNDS):
+        runs = _variants(dmp, euclid)
+        for _ in range(N_STEPS):
+            for name, (r, y, follow) in runs.items():
+                if follow:
+                    y = r.state.y
+                t0 = clock()
+                if y is None:
+                    r.step(DT)
+                else:
+                    r.step(DT, y=y)
+                totals.setdefault(name, []).append(clock() - t0)
     Runner._reanchor_moving_floats = timed
     try:
-        for _ in range(ROUNDS):
+        for _ in range(ROUNDS // 2):
             runs = _variants(dmp, euclid)
+            del runs["euclidean"]
             for _ in range(N_STEPS):
                 for name, (r, y, follow) in runs.items():
-                    if name == "euclidean":
-                        t0 = clock()
-                        r.step(DT)
-                        totals.setdefault(name, []).append(clock() - t0)
-                        continue
-                    if follow:
-                        y = r.state.y
-                    t0 = clock()
-                    if r._g is not r._g_target:
-                        r._move_goal(DT)
-                    t1 = clock()
-                    meas = None if y is None else r._tangent_of_measured(y)
-                    t2 = clock()
-                    s = r._inner.step(DT) if meas is None else r._inner.step(DT, y=meas)
-                    t3 = clock()
-                    r._state = r._convert(s)
-                    t4 = clock()
-                    totals.setdefault(name, []).append(t4 - t0)
                     acc = parts.setdefault(name, ([], [], [], []))
-                    for k, v in enumerate((t1 - t0, t2 - t1, t3 - t2, t4 - t3)):
+                    for k, v in enumerate(_parts(r, r.state.y if follow else y, clock)):
                         acc[k].append(v)
     finally:
         Runner._reanchor_moving_floats = original

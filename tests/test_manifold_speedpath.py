@@ -183,7 +183,7 @@ def _rotation_plain(run):
         run._rot_filter = None  # the filter state starts afresh: c = decay, gap from Log
         move(decay)
 
-    def reanchor_plain(y, yd, start, goal):
+    def reanchor_plain(y, yd, start, goal, goal_list=None):
         reanchor(np.array(y, dtype=float), np.array(yd, dtype=float), np.array(start), goal)
         inner._z = None
 
@@ -204,7 +204,7 @@ def test_rotation_goal_filter_lean_equals_general(name):
         run.step(0.005)
         run.goal = other
     _compare(lean, plain, 40, dt=0.005)
-    assert lean._rot_filter is not None and lean._inner._shift is not None
+    assert lean._rot_filter is not None and lean._inner._moving is not None
 
     def measured(k, y):
         if k >= 40:  # released: no measurement (sigma is forgotten, the nominal path resumes)

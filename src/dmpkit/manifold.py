@@ -766,30 +766,8 @@ class ManifoldRunner:
         return tuple(point.tolist())
 
     def _convert(self, s):
-        if self._rot:  # one sample: plain floats (_rotation_floats), three arrays made
-            y, yd, ydd = s.y.tolist(), s.yd.tolist(), s.ydd.tolist()
-            if self._pose:
-                p, v, dv = y[:3], yd[:3], ydd[:3]
-                y, yd, ydd = y[3:], yd[3:], ydd[3:]
-            q, w, a = _rotation_floats(y, yd, ydd, self._g_quat)
-            if self._so3:
-                self._q_out = q
-                self._yd_out = w
-                return State(s.t, s.phase, _quat_matrix_floats(q), np.array(w), np.array(a))
-            # q or -q, whichever is closer to the last commanded quaternion (same rotation)
-            prev = self._q_out
-            if (
-                prev is not None
-                and q[0] * prev[0] + q[1] * prev[1] + q[2] * prev[2] + q[3] * prev[3] < 0
-            ):
-                q = [-q[0], -q[1], -q[2], -q[3]]
-            self._q_out = q
-            if self._pose:
-                self._p_out = p
-                self._yd_out = v = v + w
-                return State(s.t, s.phase, np.array(p + q), np.array(v), np.array(dv + a))
-            self._yd_out = w
-            return State(s.t, s.phase, np.array(q), np.array(w), np.array(a))
+        if self._rot:
+            return self._convert_floats(s.t, s.phase, s.y.tolist(), s.yd.tolist(), s.ydd.tolist())
         if self._spd:  # one sample: one eigh, divided differences in plain floats
             _, half, goal_reach = self._spd_goal
             reach = math.sqrt(sum(v * v for v in s.y.tolist())) + goal_reach
@@ -803,6 +781,32 @@ class ManifoldRunner:
         tan = Trajectory._trusted(np.array([s.t]), s.y[None], s.yd[None], s.ydd[None])
         y, yd, ydd = self.dmp._outputs(tan, self._g)
         return State(s.t, s.phase, y[0], yd[0], ydd[0])
+
+    def _convert_floats(self, t, phase, y, yd, ydd):
+        """The output of a rotation space for the tangent sample ``y, yd, ydd`` (lists of
+        floats): plain floats (:func:`_rotation_floats`), three arrays made."""
+        if self._pose:
+            p, v, dv = y[:3], yd[:3], ydd[:3]
+            y, yd, ydd = y[3:], yd[3:], ydd[3:]
+        q, w, a = _rotation_floats(y, yd, ydd, self._g_quat)
+        if self._so3:
+            self._q_out = q
+            self._yd_out = w
+            return State(t, phase, _quat_matrix_floats(q), np.array(w), np.array(a))
+        # q or -q, whichever is closer to the last commanded quaternion (same rotation)
+        prev = self._q_out
+        if (
+            prev is not None
+            and q[0] * prev[0] + q[1] * prev[1] + q[2] * prev[2] + q[3] * prev[3] < 0
+        ):
+            q = [-q[0], -q[1], -q[2], -q[3]]
+        self._q_out = q
+        if self._pose:
+            self._p_out = p
+            self._yd_out = v = v + w
+            return State(t, phase, np.array(p + q), np.array(v), np.array(dv + a))
+        self._yd_out = w
+        return State(t, phase, np.array(q), np.array(w), np.array(a))
 
     @property
     def _spd_goal(self):
@@ -841,6 +845,11 @@ class ManifoldRunner:
         """Advance by ``dt``; ``y`` (a measured point) enables phase stopping."""
         if self._g is not self._g_target:
             self._move_goal(dt)
+            if y is None and self._rot:  # re-anchored in floats: the step in floats
+                out = self._inner._step_moving_lists(dt)
+                if out is not None:
+                    self._state = state = self._convert_floats(self._inner.t, out[0], *out[1])
+                    return state
         if y is None:
             s = self._inner.step(dt)
         else:
@@ -1025,11 +1034,9 @@ class ManifoldRunner:
         if self._pose:
             (tx, ty, tz), (px, py, pz) = ptarget, pgap
             pos = [tx + c * px, ty + c * py, tz + c * pz]
+            goal = pos + [0.0, 0.0, 0.0]
             self._inner._reanchor_moving_floats(
-                self._p_out + [*r],
-                yd[:3] + [*rd],
-                self._start_p + [*r0],
-                np.array(pos + [0.0, 0.0, 0.0]),
+                self._p_out + [*r], yd[:3] + [*rd], self._start_p + [*r0], np.array(goal), goal
             )
             new_g = pos + nq
         else:

@@ -252,11 +252,17 @@ class Runner:
         self._g_buffer = np.empty(n)  # the filtered goal while it moves
         self._shape = (n,)
         self._shape3 = (3, n)
+        self._shape5 = (5, n)
         self._steps_list = table.steps.tolist()
         self._z = None  # scaled velocity after a general step (differs from tau yd when pulled)
         self._shift = None  # amplitude (g - y0) minus the one the tables hold (moving anchors)
-        # the arrays _shift_list, _amp_list and _goal_list mirror (_reanchor_moving_floats)
-        self._shift_of = self._amp_of = self._goal_of = None
+        # the goal filter of the manifold runners in plain floats (_reanchor_moving_floats):
+        # the re-anchored state (y, yd, start, shift, goal) as lists until the step, None when
+        # the arrays are current; the forcing at the phase of the last such step; lists of
+        # the amplitude, of the goal and of the input table's interval in use (by identity)
+        self._moving = None
+        self._u_carry = None
+        self._amp_of = self._goal_of = self._uin_of = self._uin_at = None
         self._combine()
         x0 = np.stack([self._y0 - g, self.duration * v0])  # (2, D): e = y - g, z
         hom = np.vstack([x0, self._kd @ x0]) * self._scale
@@ -272,6 +278,8 @@ class Runner:
     @goal.setter
     def goal(self, value) -> None:
         g = as_vector(value, "goal", self._n)
+        if self._moving is not None:
+            self._settle_moving()
         if np.array_equal(g, self._g):  # the goal the system sees now: the filter stops here
             if self._g is not self._g_target:
                 self._g = self._g_target = g.copy()
@@ -395,6 +403,11 @@ class Runner:
         filter, couplings, the tail past the table)."""
         if dt != self._dt:
             self._set_dt(dt)
+        if self._moving is not None:  # re-anchored in floats (the manifold runners' goal filter)
+            if y is None and self._step_moving_lists(dt) is not None:
+                out = self._out
+                return State(self.t, self.phase, out[0], out[1], out[2])
+            self._settle_moving()
         if y is not None:
             return self._step_general(self._measured(y), measurements)
         acc = None
@@ -475,6 +488,10 @@ class Runner:
         coupled = self._coupled_matrix(free, meas, pull, keep, gain)  # (4, 5, 9): powers of s
         free6 = self._layout(np.vstack([free, np.zeros(9), free[0]]))
         self._general = (free6, np.ascontiguousarray(free6[:, swap]))
+        # [y, yd, ydd] of the free step on the inputs [y, yd, u_k, u_k+1, g*] (_step_moving_lists)
+        moving = free6[:3][:, [0, 3, 6, 7, 8]]
+        moving[:, 1] *= tau
+        self._moving_matrix = np.ascontiguousarray(moving)
         coupled6 = np.stack(
             [self._layout(np.vstack([c, c[0] + c[4]])) for c in coupled]
         )  # (4, 6, 11)
@@ -660,6 +677,7 @@ class Runner:
         """Continue from position ``y`` and velocity ``yd`` with a new start and goal, at the
         current phase (used by runners on manifolds when their goal moves)."""
         n = self._n
+        self._moving = None
         self._y0 = np.array(start, dtype=float).reshape(n)
         g = np.array(goal, dtype=float).reshape(n)
         self._g = g
@@ -691,6 +709,8 @@ class Runner:
         the runner from now on. Meant to be followed by a step (``state.ydd`` is stale until
         then).
         """
+        if self._moving is not None:
+            self._settle_moving()
         self._y0 = start
         old = self._shift
         self._g = self._g_target = goal
@@ -719,52 +739,118 @@ class Runner:
         else:  # the general step evaluates the forcing at the current phase itself
             self._z = None
 
-    def _reanchor_moving_floats(self, y, yd, start, goal):
+    def _reanchor_moving_floats(self, y, yd, start, goal, goal_list=None):
         """:meth:`_reanchor_moving` for ``y, yd, start`` given as lists of floats (the rotation
         goal filters compute them in plain floats) and ``goal`` an array (D,) owned by the
-        runner; passing the same array every step keeps the goal row. The shift and the forcing
-        row are updated in plain floats with the same operations and the state goes straight
-        into the input rows (``state`` is stale until the step)."""
-        old = self._shift
-        if (
-            self._z is None
-            or not self._pastor
-            or self._gap_row
-            or self._theta >= self._theta_end
-            or old is None
-        ):
-            self._reanchor_moving(np.array(y), np.array(yd), np.array(start), goal)
-            return
+        runner (``goal_list``: the same as a list, if the caller has it; passing the same array
+        every step keeps its list).
+
+        Nothing is written to the arrays: the state, the start and the shift of the amplitude
+        are kept as lists until the step, which then takes :meth:`_step_moving_lists` (the general
+        step without feedback, couplings or an inner goal filter, in plain floats and one
+        small product) or, for any other step, first makes them arrays
+        (:meth:`_settle_moving`, the same as :meth:`_reanchor_moving`). ``state`` is stale
+        until the step.
+        """
         if self._amp_of is not self._amp:
             self._amp_list = self._amp.tolist()
             self._amp_of = self._amp
-        self._y0 = np.array(start)
+        if goal_list is None:
+            if self._goal_of is not goal:
+                self._goal_list = goal.tolist()
+                self._goal_of = goal
+            goal_list = self._goal_list
         self._g = self._g_target = goal
         self._goal_gap = 0.0
-        if self._goal_of is not goal:
-            self._goal_list = goal.tolist()
-            self._goal_of = goal
-        shift = [
-            (g - s) - a for g, s, a in zip(self._goal_list, start, self._amp_list, strict=True)
-        ]
-        old_list = self._shift_list if self._shift_of is old else old.tolist()
-        self._shift = new = np.array(shift)
-        self._shift_list, self._shift_of = shift, new
-        # the state lives in the input rows until the step (which reads y from row 0 when
-        # _z is set): _out keeps the last output, stale like state.ydd in _reanchor_moving
+        shift = [(g - s) - a for g, s, a in zip(goal_list, start, self._amp_list, strict=True)]
+        self._moving = (y, yd, start, shift, goal_list)
         self._hom = None
-        k_x = self._stiffness * math.exp(-self._alpha_x * self._theta)
-        inp = self._inp
-        slot = self._slot
-        tau = self.duration
-        row = [
-            u - k_x * (a - b)
-            for u, a, b in zip(inp[6 + slot].tolist(), shift, old_list, strict=True)
+        self._z = None
+
+    def _settle_moving(self):
+        """The state :meth:`_reanchor_moving_floats` or :meth:`_step_moving_lists` left as lists,
+        made arrays (what :meth:`_reanchor_moving` stores; the general step then evaluates the
+        forcing at the current phase itself)."""
+        y, yd, start, shift, _ = self._moving
+        self._moving = None
+        self._y0 = np.array(start)
+        self._shift = np.array(shift)
+        if y is not None:  # re-anchored, not stepped: the acceleration keeps its last value
+            self._out = np.array((y, yd, self._out[2]))
+        self._hom = None
+        self._z = None
+
+    def _step_moving_lists(self, dt):
+        """:meth:`step` right after :meth:`_reanchor_moving_floats` without feedback (the
+        runners on manifolds): ``(phase, [y, yd, ydd])``, lists of floats, or None when the
+        step is not this lean one (the caller then calls :meth:`step`).
+
+        The general step without feedback, couplings or a goal filter of this runner, for
+        the ``pastor`` input before the table's end: ``[y, yd, ydd]`` after the step (3, D)
+        are one ``(3, 5)`` matrix (the rows of the general step's free matrix for the inputs
+        ``y, z = tau yd, u_k, u_k+1, g*``, the column of ``z`` times ``tau``) times those
+        inputs; ``u = K f(theta) - K (g* - y0) x`` interpolated in plain floats from the same
+        table (:meth:`_input_table`, the amplitude the tables hold) plus the shift
+        ``-K x shift`` (:meth:`_forcing`). ``u_k`` at the phase of the last such step only
+        changes with the amplitude, ``u_k = u_old - K x (shift - shift_old)``: kept from that
+        step instead of looked up again.
+        """
+        moving = self._moving
+        theta = self._theta
+        h = self._h
+        if (
+            dt != self._dt
+            or moving is None
+            or moving[0] is None
+            or self._couplings
+            or self._lag is not None
+            or not self._pastor
+            or theta + h >= self._theta_end
+        ):
+            return None
+        y, yd, start, shift, goal = moving
+        uin = self._uin
+        carry = self._u_carry
+        if carry is not None and carry[0] is theta and carry[1] is uin:
+            k_x = carry[2]
+            u = [v - k_x * (a - b) for v, a, b in zip(carry[3], shift, carry[4], strict=True)]
+        else:
+            u = self._forcing_floats(
+                theta, shift, self._stiffness * math.exp(-self._alpha_x * theta)
+            )
+        theta = theta + h
+        phase = math.exp(-self._alpha_x * theta)
+        k_x = self._stiffness * phase
+        u_next = self._forcing_floats(theta, shift, k_x)
+        out = self._moving_matrix.dot(np.array([*y, *yd, *u, *u_next, *goal]).reshape(self._shape5))
+        self._u_carry = (theta, uin, k_x, u_next, shift)
+        self._moving = (None, None, start, shift, goal)
+        self._out = out
+        self._theta = theta
+        self.t += self._dt
+        return phase, out.tolist()
+
+    def _forcing_floats(self, theta, shift, k_x):
+        """:meth:`_forcing` (``pastor``, ``theta`` inside the table) with the amplitude shifted
+        by ``shift``, in plain floats: the Hermite interpolation of the input table minus
+        ``K x shift`` (``k_x = K x(theta)``)."""
+        nodes = self._nodes
+        i = bisect_right(nodes, theta) - 1
+        if i >= self._n_int:
+            i = self._n_int - 1
+        if self._uin_at != i or self._uin_of is not self._uin:
+            self._uin_rows = self._uin[i].tolist()  # (4, D): one interval's Hermite pairs
+            self._uin_of, self._uin_at = self._uin, i
+        a, b, c, d = self._uin_rows
+        h = self._steps_list[i]
+        s = (theta - nodes[i]) / h
+        s2 = s * s
+        s3 = s2 * s
+        w0, w1, w2, w3 = 1 - 3 * s2 + 2 * s3, (s - 2 * s2 + s3) * h, 3 * s2 - 2 * s3, (s3 - s2) * h
+        return [
+            w0 * p + w1 * q + w2 * r + w3 * t - k_x * e
+            for p, q, r, t, e in zip(a, b, c, d, shift, strict=True)
         ]
-        inp[0] = y  # three row writes cost less than one fancy-indexed write of lists
-        inp[3] = [v * tau for v in yd]
-        inp[6 + slot] = row
-        self._z = inp[3]
 
     def _measured(self, y):
         """Validate a measured position; the common case (a float vector) costs ~0.5 us."""

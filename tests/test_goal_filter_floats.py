@@ -1,0 +1,218 @@
+"""The rotation goal filter's lean inner step (issue 9, speed item 3): the inner runner keeps a
+state re-anchored in plain floats as lists and steps it with one small product
+(``Runner._reanchor_moving_floats`` then ``Runner._step_moving_lists``). It must give the
+general step's states (the vectorized ``_forcing`` and ``_step_general``, unchanged) to
+rounding, whatever comes next: the lean step, a measured step, a new goal, the filter's end."""
+
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+import dmpkit as dk
+from dmpkit.spaces import (
+    SO3,
+    Pose,
+    UnitQuaternion,
+    quat_exp,
+    quat_matrix,
+    quat_multiply,
+    quat_to_rotation,
+)
+
+TOL = 1e-12
+
+
+def _rotation_dmps():
+    t = np.linspace(0.0, 1.0, 300)
+    s = t / t[-1]
+    mj = 10 * s**3 - 15 * s**4 + 6 * s**5
+    axis = np.array([0.3, 0.5, 0.8]) / np.linalg.norm([0.3, 0.5, 0.8])
+    rv = np.outer(mj * 2.0, axis) + 0.2 * np.stack([np.sin(np.pi * s) ** 2, 0 * s, mj], 1)
+    q = quat_multiply(
+        quat_exp(rv), np.array([0.9, 0.1, 0.3, -0.3]) / np.linalg.norm([0.9, 0.1, 0.3, -0.3])
+    )
+    q /= np.linalg.norm(q, axis=1, keepdims=True)
+    pose = np.concatenate([np.outer(mj, [0.3, -0.2, 0.4]), q], 1)
+    return {
+        "quaternion": dk.DMP(15, space=UnitQuaternion()).fit((t, q)),
+        "so3": dk.DMP(15, space=SO3()).fit((t, quat_to_rotation(q).as_matrix())),
+        "pose": dk.DMP(15, space=Pose()).fit((t, pose)),
+    }
+
+
+_DMPS = _rotation_dmps()
+
+
+def _turned(name, point, rv, shift=0.0):
+    """``point`` turned by the rotation vector ``rv`` (and a pose moved by ``shift``)."""
+    if name == "so3":
+        return quat_matrix(quat_exp(rv)) @ point
+    if name == "pose":
+        return np.concatenate([point[:3] + shift, quat_multiply(quat_exp(rv), point[3:])])
+    return quat_multiply(quat_exp(rv), point)
+
+
+def _general(run):
+    """``run`` with its inner runner re-anchored by the array path and stepped by the general
+    step (the forcing looked up in the table every step): the reference."""
+    inner = run._inner
+
+    def reanchor(y, yd, start, goal, goal_list=None):
+        inner._reanchor_moving(
+            np.array(y, dtype=float), np.array(yd, dtype=float), np.array(start, dtype=float), goal
+        )
+        inner._z = None  # the general step evaluates the forcing at the current phase itself
+
+    inner._reanchor_moving_floats = reanchor
+    return run
+
+
+def _assert_close(a, b):
+    assert abs(a.t - b.t) <= 1e-12 and abs(a.phase - b.phase) <= TOL
+    for u, v in zip(a[2:], b[2:], strict=True):
+        np.testing.assert_allclose(u, v, rtol=0, atol=TOL * max(np.abs(v).max(), 1.0))
+
+
+@pytest.mark.parametrize("name", ["quaternion", "so3", "pose"])
+def test_lean_goal_filter_trajectory_equals_general_step(name):
+    """1200 steps of a rotation runner: a goal change, a second one while the filter moves,
+    phase stopping while the goal moves (a measured point held off the command; its sigma
+    then keeps the general step) and after,
+    the filter's convergence, a change of the control period and a third goal change: every
+    state equals the general step's to 1e-12, and the lean step ran."""
+    dmp = _DMPS[name]
+    lean, ref = dmp.runner(), _general(dmp.runner())
+    taken = []
+    step_lists = lean._inner._step_moving_lists
+
+    def counted(dt):
+        out = step_lists(dt)
+        taken.append(out is not None)
+        return out
+
+    lean._inner._step_moving_lists = counted
+    goals = {
+        20: _turned(name, dmp.goal, [0.0, 0.5, 0.2], 0.1),
+        90: _turned(name, dmp.goal, [0.3, -0.2, 0.1], -0.05),
+        1100: _turned(name, dmp.goal, [-0.2, 0.0, 0.4], 0.02),
+    }
+    got, want = [], []
+    for k in range(1200):
+        dt = 0.002 if k < 600 else 0.003
+        if k in goals:
+            lean.goal = ref.goal = goals[k]
+        if k == 1099:
+            assert lean._g is lean._g_target and ref._g is ref._g_target  # converged
+        y = None
+        if 200 <= k < 230 or 700 <= k < 730:
+            y = _turned(name, ref.state.y, [0.004, 0.0, -0.002], 0.001)
+        got.append(lean.step(dt, y=y))
+        want.append(ref.step(dt, y=y))
+    for part in range(5):  # t, phase, point, velocity, acceleration
+        a = np.array([np.ravel(s[part]) for s in got])
+        b = np.array([np.ravel(s[part]) for s in want])
+        # to 1e-12 of each quantity's peak: the acceleration carries K (g - y) / tau^2, so
+        # the rounding of the point enters it amplified; the point itself agrees to ~1e-14
+        np.testing.assert_allclose(a, b, rtol=0, atol=TOL * max(np.abs(b).max(), 1.0))
+    assert sum(taken) > 150  # the lean step carried the filter
+    assert not all(taken)  # ... and gave way where it does not apply
+
+
+_floats = st.floats(-2.0, 2.0)
+
+
+@settings(max_examples=100, deadline=None)
+@given(
+    name=st.sampled_from(["quaternion", "pose"]),
+    phase_at=st.floats(0.0, 1.0),
+    state=st.lists(_floats, min_size=24, max_size=24),
+    dt=st.sampled_from([0.001, 0.002, 0.0137]),
+    carried=st.booleans(),
+)
+def test_lean_inner_step_equals_general_step(name, phase_at, state, dt, carried):
+    """One re-anchoring and inner step at any phase inside the table, any state, start and
+    goal (the inner runner of a rotation runner, 3-D and 6-D): the lean float step gives the
+    general step's ``y, yd, ydd`` and phase, also when its forcing is carried over from a
+    previous lean step with another amplitude (``u_old - K x (shift - shift_old)``)."""
+    dmp = _DMPS[name]
+    n = 6 if name == "pose" else 3
+    runs = [dmp.runner()._inner for _ in range(2)]
+    for r in runs:
+        r.step(dt)
+        r._theta = phase_at * r._theta_end
+    y, yd, start, goal = (state[k * 6 : k * 6 + n] for k in range(4))
+    goal = goal if name == "pose" else [0.0] * n
+    lean, ref = runs
+    if carried:  # a lean step first, from another state with another start
+        lean._reanchor_moving_floats(yd, y, goal, np.array(goal))
+        if lean._step_moving_lists(dt) is None:  # only at the table's end
+            assert lean._theta + lean._h >= lean._theta_end
+            return
+        ref._reanchor_moving(np.array(yd), np.array(y), np.array(goal, dtype=float), np.array(goal))
+        ref._z = None
+        ref.step(dt)
+    lean._reanchor_moving_floats(y, yd, start, np.array(goal))
+    out = lean._step_moving_lists(dt)
+    ref._reanchor_moving(
+        np.array(y), np.array(yd), np.array(start, dtype=float), np.array(goal, dtype=float)
+    )
+    ref._z = None
+    s = ref.step(dt)
+    if out is None:  # only at the table's end
+        assert lean._theta + lean._h >= lean._theta_end
+        return
+    phase, rows = out
+    assert abs(phase - s.phase) <= TOL
+    for got, want in zip(rows, (s.y, s.yd, s.ydd), strict=True):
+        np.testing.assert_allclose(got, want, rtol=0, atol=TOL * max(np.abs(want).max(), 1.0))
+    np.testing.assert_array_equal(lean._out, np.array(rows))  # the array state is the same
+
+
+@settings(max_examples=100, deadline=None)
+@given(
+    theta=st.floats(0.0, 1.0),
+    shift=st.lists(_floats, min_size=6, max_size=6),
+)
+def test_forcing_floats_equals_forcing(theta, shift):
+    """The input ``u`` in plain floats equals the vectorized :meth:`Runner._forcing` with the
+    same amplitude shift, anywhere inside the table (Hermite weights, one interval's rows)."""
+    inner = _DMPS["pose"].runner()._inner
+    theta *= inner._theta_end * (1 - 1e-9)
+    inner._shift = np.array(shift)
+    want = inner._forcing(theta, np.empty(6))
+    got = inner._forcing_floats(theta, shift, inner._stiffness * math.exp(-inner._alpha_x * theta))
+    np.testing.assert_allclose(got, want, rtol=0, atol=TOL * max(np.abs(want).max(), 1.0))
+
+
+@pytest.mark.parametrize("name", ["quaternion", "pose"])
+def test_floats_state_settles_for_every_other_step(name):
+    """A state re-anchored in floats and then stepped any other way (a measured point, a goal
+    set on the inner runner) is first made the arrays the general step reads, and a plain
+    ``step`` takes the lean step: the same states as the array re-anchoring, then and on the
+    steps after."""
+    dmp = _DMPS[name]
+    n = 6 if name == "pose" else 3
+    rng = np.random.default_rng(3)
+    y, yd, start = (rng.normal(size=n).tolist() for _ in range(3))
+    goal = np.zeros(n)
+    for case in ("measured", "goal", "plain step"):
+        lean, ref = dmp.runner()._inner, dmp.runner()._inner
+        for r in (lean, ref):
+            r.step(0.002)
+        lean._reanchor_moving_floats(y, yd, start, goal)
+        ref._reanchor_moving(np.array(y), np.array(yd), np.array(start), goal)
+        ref._z = None
+        kwargs = {}
+        if case == "measured":
+            kwargs = {"y": np.array(y) + 0.01}
+        elif case == "goal":
+            lean.goal = ref.goal = np.full(n, 0.1)
+        a = lean.step(0.002, **kwargs)
+        b = ref.step(0.002, **kwargs)
+        assert (lean._moving is None) == (case != "plain step")  # plain: the lean step ran
+        _assert_close(a, b)
+        for _ in range(20):
+            _assert_close(lean.step(0.002), ref.step(0.002))
