@@ -9,8 +9,10 @@ point (phase stopping: the robot tracks the command, ``y`` = the last commanded 
 in the robot's control tick; and a point held off the command), and a step while the goal
 filter moves the goal. The second table splits the steps (a second pass, timed in parts) into:
 moving the goal (the inner runner's re-anchoring in brackets), mapping the measured point to
-tangent coordinates, the inner Euclidean step on the tangent coordinates (6-D for poses, 3-D
-for rotations) and the map of its output to the manifold (point, velocity, acceleration).
+tangent coordinates, the inner Euclidean step on the tangent coordinates (6-D for poses and
+SPD(3) matrices, 3-D for rotations) and the map of its output to the manifold (point,
+velocity, acceleration); the Ude runners (quaternion dynamics integrated directly, no inner
+runner) only in the first table.
 
 Run alone: ``python bench/manifold_step.py``.
 """
@@ -28,8 +30,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 import closed_loop as cl  # noqa: E402
 
 import dmpkit as dk  # noqa: E402
+from dmpkit.manifold import ManifoldRunner  # noqa: E402
 from dmpkit.runner import Runner  # noqa: E402
-from dmpkit.spaces import SO3, Pose, UnitQuaternion  # noqa: E402
+from dmpkit.spaces import SO3, SPD, Pose, UnitQuaternion  # noqa: E402
 
 DT = 0.001
 N_STEPS = 400
@@ -37,10 +40,14 @@ ROUNDS = 6
 
 
 def _models():
+    quats = cl.quats()
     return {
         "Pose": dk.DMP(30, space=Pose()).fit((cl.T, cl.poses())),
-        "UnitQuaternion": dk.DMP(30, space=UnitQuaternion()).fit((cl.T, cl.quats())),
-        "SO3": dk.DMP(30, space=SO3()).fit((cl.T, cl.quats_to_mats(cl.quats()))),
+        "UnitQuaternion": dk.DMP(30, space=UnitQuaternion()).fit((cl.T, quats)),
+        "SO3": dk.DMP(30, space=SO3()).fit((cl.T, cl.quats_to_mats(quats))),
+        "SPD(3)": dk.DMP(30, space=SPD(3)).fit((cl.T, cl.spds())),
+        "UnitQuaternion, Ude": dk.DMP(30, "ude", space=UnitQuaternion()).fit((cl.T, quats)),
+        "SO3, Ude": dk.DMP(30, "ude", space=SO3()).fit((cl.T, cl.quats_to_mats(quats))),
     }
 
 
@@ -67,11 +74,13 @@ def _parts(r, y, clock):
     if moved:
         r._move_goal(DT)
     t1 = clock()
-    if moved and y is None and r._rot:
-        out = r._inner._step_moving_lists(DT)
+    lean = getattr(r._inner, "_step_moving_lists", None)  # None: dmpkit before this bench
+    if moved and y is None and lean is not None:
+        out = lean(DT)
         if out is not None:
             t3 = clock()
-            r._state = r._convert_floats(r._inner.t, out[0], *out[1])
+            convert = r._convert_spd if r._spd else r._convert_floats
+            r._state = convert(r._inner.t, out[0], *out[1])
             return t1 - t0, 0.0, t3 - t1, clock() - t3
     meas = None if y is None else r._tangent_of_measured(y)
     t2 = clock()
@@ -108,7 +117,7 @@ def measure(dmp, euclid):
                 totals.setdefault(name, []).append(clock() - t0)
     Runner._reanchor_moving_floats = timed
     try:
-        for _ in range(ROUNDS // 2):
+        for _ in range(ROUNDS // 2 if isinstance(dmp.runner(), ManifoldRunner) else 0):
             runs = _variants(dmp, euclid)
             del runs["euclidean"]
             for _ in range(N_STEPS):

@@ -14,6 +14,7 @@ from hypothesis import strategies as st
 import dmpkit as dk
 from dmpkit.spaces import (
     SO3,
+    SPD,
     Pose,
     UnitQuaternion,
     quat_exp,
@@ -36,7 +37,11 @@ def _rotation_dmps():
     )
     q /= np.linalg.norm(q, axis=1, keepdims=True)
     pose = np.concatenate([np.outer(mj, [0.3, -0.2, 0.4]), q], 1)
+    a = np.diag([1.0, 2.0, 0.5])
+    b = np.array([[3.0, 0.5, 0.0], [0.5, 1.0, 0.2], [0.0, 0.2, 2.0]])
+    spd = np.array([SPD(3).exp(a, v * SPD(3).log(a, b)) for v in mj])
     return {
+        "spd": dk.DMP(15, space=SPD(3)).fit((t, spd)),
         "quaternion": dk.DMP(15, space=UnitQuaternion()).fit((t, q)),
         "so3": dk.DMP(15, space=SO3()).fit((t, quat_to_rotation(q).as_matrix())),
         "pose": dk.DMP(15, space=Pose()).fit((t, pose)),
@@ -48,6 +53,9 @@ _DMPS = _rotation_dmps()
 
 def _turned(name, point, rv, shift=0.0):
     """``point`` turned by the rotation vector ``rv`` (and a pose moved by ``shift``)."""
+    if name == "spd":  # R X R^T (1 + shift): still positive definite
+        m = quat_matrix(quat_exp(rv))
+        return (m @ point @ m.T) * (1.0 + shift)
     if name == "so3":
         return quat_matrix(quat_exp(rv)) @ point
     if name == "pose":
@@ -76,13 +84,13 @@ def _assert_close(a, b):
         np.testing.assert_allclose(u, v, rtol=0, atol=TOL * max(np.abs(v).max(), 1.0))
 
 
-@pytest.mark.parametrize("name", ["quaternion", "so3", "pose"])
+@pytest.mark.parametrize("name", ["quaternion", "so3", "pose", "spd"])
 def test_lean_goal_filter_trajectory_equals_general_step(name):
-    """1200 steps of a rotation runner: a goal change, a second one while the filter moves,
+    """1200 steps of a rotation or SPD runner: a goal change, a second one while the filter moves,
     phase stopping while the goal moves (a measured point held off the command; its sigma
     then keeps the general step) and after,
     the filter's convergence, a change of the control period and a third goal change: every
-    state equals the general step's to 1e-12, and the lean step ran."""
+    state equals the general step's to rounding, and the lean step ran."""
     dmp = _DMPS[name]
     lean, ref = dmp.runner(), _general(dmp.runner())
     taken = []
@@ -111,12 +119,14 @@ def test_lean_goal_filter_trajectory_equals_general_step(name):
             y = _turned(name, ref.state.y, [0.004, 0.0, -0.002], 0.001)
         got.append(lean.step(dt, y=y))
         want.append(ref.step(dt, y=y))
-    for part in range(5):  # t, phase, point, velocity, acceleration
+    for part, tol in enumerate((TOL, TOL, TOL, 10 * TOL, 10 * TOL)):
+        # t, phase, point to 1e-12 of the peak; velocity and acceleration to 1e-11 of theirs:
+        # the acceleration carries K (g - y) / tau^2 and, while the phase is stopped, both
+        # carry the slow-down factor, whose gain (1e4 / extent^2) amplifies the rounding of
+        # the tracking error (the SPD runner's reach 1.4e-12 there, the rotations' 1e-13)
         a = np.array([np.ravel(s[part]) for s in got])
         b = np.array([np.ravel(s[part]) for s in want])
-        # to 1e-12 of each quantity's peak: the acceleration carries K (g - y) / tau^2, so
-        # the rounding of the point enters it amplified; the point itself agrees to ~1e-14
-        np.testing.assert_allclose(a, b, rtol=0, atol=TOL * max(np.abs(b).max(), 1.0))
+        np.testing.assert_allclose(a, b, rtol=0, atol=tol * max(np.abs(b).max(), 1.0))
     assert sum(taken) > 150  # the lean step carried the filter
     assert not all(taken)  # ... and gave way where it does not apply
 

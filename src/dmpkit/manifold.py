@@ -768,19 +768,24 @@ class ManifoldRunner:
     def _convert(self, s):
         if self._rot:
             return self._convert_floats(s.t, s.phase, s.y.tolist(), s.yd.tolist(), s.ydd.tolist())
-        if self._spd:  # one sample: one eigh, divided differences in plain floats
-            _, half, goal_reach = self._spd_goal
-            reach = math.sqrt(sum(v * v for v in s.y.tolist())) + goal_reach
-            if reach > 700.0:  # as in ManifoldDMP._outputs
-                raise InvalidInputError(
-                    f"this runner reaches SPD matrices with log-eigenvalues up to {reach:.3g}, "
-                    "beyond what floating point represents (about 700)"
-                )
-            x, xd, xdd = spd_sample(half, s.y, s.yd, s.ydd)
-            return State(s.t, s.phase, x, xd, xdd)
+        if self._spd:
+            return self._convert_spd(s.t, s.phase, s.y.tolist(), s.yd, s.ydd)
         tan = Trajectory._trusted(np.array([s.t]), s.y[None], s.yd[None], s.ydd[None])
         y, yd, ydd = self.dmp._outputs(tan, self._g)
         return State(s.t, s.phase, y[0], yd[0], ydd[0])
+
+    def _convert_spd(self, t, phase, y, yd, ydd):
+        """The SPD output of the tangent sample ``y`` (a list of floats), ``yd, ydd`` (lists or
+        arrays): one eigh, divided differences in plain floats (:func:`spd_sample`)."""
+        _, half, goal_reach = self._spd_goal
+        reach = math.sqrt(sum(v * v for v in y)) + goal_reach
+        if reach > 700.0:  # as in ManifoldDMP._outputs
+            raise InvalidInputError(
+                f"this runner reaches SPD matrices with log-eigenvalues up to {reach:.3g}, "
+                "beyond what floating point represents (about 700)"
+            )
+        x, xd, xdd = spd_sample(half, y, yd, ydd)
+        return State(t, phase, x, xd, xdd)
 
     def _convert_floats(self, t, phase, y, yd, ydd):
         """The output of a rotation space for the tangent sample ``y, yd, ydd`` (lists of
@@ -845,10 +850,11 @@ class ManifoldRunner:
         """Advance by ``dt``; ``y`` (a measured point) enables phase stopping."""
         if self._g is not self._g_target:
             self._move_goal(dt)
-            if y is None and self._rot:  # re-anchored in floats: the step in floats
+            if y is None:  # re-anchored in floats: the inner step in floats
                 out = self._inner._step_moving_lists(dt)
                 if out is not None:
-                    self._state = state = self._convert_floats(self._inner.t, out[0], *out[1])
+                    convert = self._convert_spd if self._spd else self._convert_floats
+                    self._state = state = convert(self._inner.t, out[0], *out[1])
                     return state
         if y is None:
             s = self._inner.step(dt)
@@ -986,7 +992,7 @@ class ManifoldRunner:
         if lean is None:
             return False
         r, r0, rd = lean
-        self._inner._reanchor_moving(r, rd, r0, self._zero)
+        self._inner._reanchor_moving_floats(r, rd, r0, self._zero)
         self._g = new_g
         self._spd_cache = (inv_half, half, max(abs(math.log(v)) for v in glam.tolist()))
         self._spd_of = new_g

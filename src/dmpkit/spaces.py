@@ -599,8 +599,9 @@ def spd_goal_filter_sample(inv_half, point, start, velocity):
     from one batched ``eigh``; the tangent velocity inverts the Daleckii-Krein derivative as
     :func:`expm_symmetric_derivative_inverse`, ``U' = V ((V^T W' V) / F1) V^T`` with
     ``W' = G^-1/2 X' G^-1/2``, reusing the point's eigenbasis (``U = V diag(log l) V^T``) and the
-    first divided differences in plain floats. Returns ``(r, r0, rd)`` or None when a whitened
-    matrix is numerically singular (the caller then takes the validating path, which raises).
+    first divided differences in plain floats. Returns ``(r, r0, rd)`` as lists of floats, or
+    None when a whitened matrix is numerically singular (the caller then takes the validating
+    path, which raises).
     """
     n = inv_half.shape[0]
     w = inv_half @ np.array((point, start, velocity)) @ inv_half
@@ -621,7 +622,7 @@ def spd_goal_filter_sample(inv_half, point, start, velocity):
     basis = vec[_POINT_START_POINT]
     flat, mult = _mandel_gather(n)
     out = (basis @ np.array(inner) @ np.swapaxes(basis, -1, -2)).reshape(3, n * n)[:, flat] * mult
-    return out[0], out[1], out[2]
+    return out.tolist()
 
 
 _POINT_START_POINT = np.array([0, 1, 0])
