@@ -7,7 +7,9 @@ rounds, and the table gives the medians of the single-step times, so that a chan
 machine's load enters every variant alike. Rows: the nominal step, a step with a measured
 point (phase stopping: the robot tracks the command, ``y`` = the last commanded point, as
 in the robot's control tick; and a point held off the command), and a step while the goal
-filter moves the goal. The second table splits the steps (a second pass, timed in parts) into:
+filter moves the goal. The second table splits the steps (a second pass, the methods
+``step`` calls timed each, which adds their call overhead to the parts; against a Euclidean
+step timed in that pass) into:
 moving the goal (the inner runner's re-anchoring in brackets), mapping the measured point to
 tangent coordinates, the inner Euclidean step on the tangent coordinates (6-D for poses and
 SPD(3) matrices, 3-D for rotations) and the map of its output to the manifold (point,
@@ -66,28 +68,42 @@ def _variants(dmp, euclid):
     return out
 
 
-def _parts(r, y, clock):
-    """One step of ``r`` as :meth:`ManifoldRunner.step` takes it, timed in its parts: moving
-    the goal, the measured point to tangent coordinates, the inner step, the output map."""
-    t0 = clock()
-    moved = r._g is not r._g_target
-    if moved:
-        r._move_goal(DT)
-    t1 = clock()
-    lean = getattr(r._inner, "_step_moving_lists", None)  # None: dmpkit before this bench
-    if moved and y is None and lean is not None:
-        out = lean(DT)
-        if out is not None:
-            t3 = clock()
-            convert = r._convert_spd if r._spd else r._convert_floats
-            r._state = convert(r._inner.t, out[0], *out[1])
-            return t1 - t0, 0.0, t3 - t1, clock() - t3
-    meas = None if y is None else r._tangent_of_measured(y)
-    t2 = clock()
-    s = r._inner.step(DT) if meas is None else r._inner.step(DT, y=meas)
-    t3 = clock()
-    r._state = r._convert(s)
-    return t1 - t0, t2 - t1, t3 - t2, clock() - t3
+_PARTS = {  # part -> methods of the manifold runner (m) and of its inner runner (i)
+    "move": (("m", "_move_goal"),),
+    "tangent": (("m", "_measured_floats"), ("m", "_tangent_of_measured")),
+    "inner": (("i", "step"), ("i", "_step_moving_lists"), ("i", "_step_measured_lists")),
+    "output": (("m", "_convert"), ("m", "_convert_floats"), ("m", "_convert_spd")),
+}
+
+
+def _instrument(r, clock):
+    """Wrap the methods :meth:`ManifoldRunner.step` calls (on this runner only) so that a
+    step adds its time in each part to ``acc``; calls nested in a timed one are not counted
+    again. Returns ``acc`` (part -> seconds of the current step)."""
+    acc = dict.fromkeys(_PARTS, 0.0)
+    depth = [0]
+
+    def wrap(part, f):
+        def timed(*args, **kwargs):
+            if depth[0]:
+                return f(*args, **kwargs)
+            depth[0] = 1
+            t0 = clock()
+            try:
+                return f(*args, **kwargs)
+            finally:
+                acc[part] += clock() - t0
+                depth[0] = 0
+
+        return timed
+
+    for part, methods in _PARTS.items():
+        for owner, name in methods:
+            obj = r if owner == "m" else r._inner
+            f = getattr(obj, name, None)
+            if f is not None:
+                setattr(obj, name, wrap(part, f))
+    return acc
 
 
 def measure(dmp, euclid):
@@ -102,7 +118,7 @@ def measure(dmp, euclid):
         original(self, *args)
         reanchor.append(clock() - t0)
 
-    totals, parts = {}, {}
+    totals, parts, base = {}, {}, []
     for _ in range(ROUNDS):
         runs = _variants(dmp, euclid)
         for _ in range(N_STEPS):
@@ -119,19 +135,33 @@ def measure(dmp, euclid):
     try:
         for _ in range(ROUNDS // 2 if isinstance(dmp.runner(), ManifoldRunner) else 0):
             runs = _variants(dmp, euclid)
-            del runs["euclidean"]
+            e = runs.pop("euclidean")[0]
+            accs = {name: _instrument(r, clock) for name, (r, _, _) in runs.items()}
             for _ in range(N_STEPS):
+                t0 = clock()
+                e.step(DT)
+                base.append(clock() - t0)
                 for name, (r, y, follow) in runs.items():
-                    acc = parts.setdefault(name, ([], [], [], []))
-                    for k, v in enumerate(_parts(r, r.state.y if follow else y, clock)):
-                        acc[k].append(v)
+                    acc = accs[name]
+                    for k in acc:
+                        acc[k] = 0.0
+                    if follow:
+                        y = r.state.y
+                    if y is None:
+                        r.step(DT)
+                    else:
+                        r.step(DT, y=y)
+                    out = parts.setdefault(name, ([], [], [], []))
+                    for k, v in enumerate(acc.values()):
+                        out[k].append(v)
     finally:
         Runner._reanchor_moving_floats = original
     med = statistics.median
+    scale = med(totals["euclidean"]) / med(base) if base else 1.0  # parts: their own base
     return (
         {k: med(v) for k, v in totals.items()},
-        {k: [med(p) for p in v] for k, v in parts.items()},
-        med(reanchor) if reanchor else 0.0,
+        {k: [med(p) * scale for p in v] for k, v in parts.items()},
+        med(reanchor) * scale if reanchor else 0.0,
     )
 
 

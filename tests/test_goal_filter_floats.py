@@ -55,7 +55,8 @@ def _turned(name, point, rv, shift=0.0):
     """``point`` turned by the rotation vector ``rv`` (and a pose moved by ``shift``)."""
     if name == "spd":  # R X R^T (1 + shift): still positive definite
         m = quat_matrix(quat_exp(rv))
-        return (m @ point @ m.T) * (1.0 + shift)
+        x = (m @ point @ m.T) * (1.0 + shift)
+        return 0.5 * (x + x.T)  # exactly symmetric: the lean path of a measured SPD matrix
     if name == "so3":
         return quat_matrix(quat_exp(rv)) @ point
     if name == "pose":
@@ -65,7 +66,8 @@ def _turned(name, point, rv, shift=0.0):
 
 def _general(run):
     """``run`` with its inner runner re-anchored by the array path and stepped by the general
-    step (the forcing looked up in the table every step): the reference."""
+    step (the forcing looked up in the table every step, phase stopping by the general
+    step's matrices): the reference."""
     inner = run._inner
 
     def reanchor(y, yd, start, goal, goal_list=None):
@@ -75,6 +77,8 @@ def _general(run):
         inner._z = None  # the general step evaluates the forcing at the current phase itself
 
     inner._reanchor_moving_floats = reanchor
+    inner._step_measured_lists = lambda dt, y: None  # phase stopping: the general step
+    inner._step_moving_lists = lambda dt: None
     return run
 
 
@@ -86,26 +90,25 @@ def _assert_close(a, b):
 
 @pytest.mark.parametrize("name", ["quaternion", "so3", "pose", "spd"])
 def test_lean_goal_filter_trajectory_equals_general_step(name):
-    """1200 steps of a rotation or SPD runner: a goal change, a second one while the filter moves,
-    phase stopping while the goal moves (a measured point held off the command; its sigma
-    then keeps the general step) and after,
-    the filter's convergence, a change of the control period and a third goal change: every
-    state equals the general step's to rounding, and the lean step ran."""
+    """1200 steps of a rotation or SPD runner: phase stopping (a robot tracking the command,
+    then held off it), a goal change, a second one while the filter moves, phase stopping
+    while the goal moves (a measured point held off the command) and after, the release (sigma
+    fades), the filter's convergence, a change of the control period and a third goal change:
+    every state equals the general step's to rounding, and the lean steps carried it all."""
     dmp = _DMPS[name]
     lean, ref = dmp.runner(), _general(dmp.runner())
-    taken = []
-    step_lists = lean._inner._step_moving_lists
+    general = []
+    step_general = lean._inner._step_general
 
-    def counted(dt):
-        out = step_lists(dt)
-        taken.append(out is not None)
-        return out
+    def counted(*args):
+        general.append(lean.t)
+        return step_general(*args)
 
-    lean._inner._step_moving_lists = counted
+    lean._inner._step_general = counted
     goals = {
         20: _turned(name, dmp.goal, [0.0, 0.5, 0.2], 0.1),
         90: _turned(name, dmp.goal, [0.3, -0.2, 0.1], -0.05),
-        1100: _turned(name, dmp.goal, [-0.2, 0.0, 0.4], 0.02),
+        1140: _turned(name, dmp.goal, [-0.2, 0.0, 0.4], 0.02),
     }
     got, want = [], []
     for k in range(1200):
@@ -115,7 +118,9 @@ def test_lean_goal_filter_trajectory_equals_general_step(name):
         if k == 1099:
             assert lean._g is lean._g_target and ref._g is ref._g_target  # converged
         y = None
-        if 200 <= k < 230 or 700 <= k < 730:
+        if k < 10:  # the robot tracks the command
+            y = ref.state.y
+        elif k < 20 or 200 <= k < 230 or 700 <= k < 730 or 1110 <= k < 1140:
             y = _turned(name, ref.state.y, [0.004, 0.0, -0.002], 0.001)
         got.append(lean.step(dt, y=y))
         want.append(ref.step(dt, y=y))
@@ -127,8 +132,7 @@ def test_lean_goal_filter_trajectory_equals_general_step(name):
         a = np.array([np.ravel(s[part]) for s in got])
         b = np.array([np.ravel(s[part]) for s in want])
         np.testing.assert_allclose(a, b, rtol=0, atol=tol * max(np.abs(b).max(), 1.0))
-    assert sum(taken) > 150  # the lean step carried the filter
-    assert not all(taken)  # ... and gave way where it does not apply
+    assert len(general) <= 2  # the lean steps carried it all (the first step sets dt)
 
 
 _floats = st.floats(-2.0, 2.0)
@@ -226,3 +230,56 @@ def test_floats_state_settles_for_every_other_step(name):
         _assert_close(a, b)
         for _ in range(20):
             _assert_close(lean.step(0.002), ref.step(0.002))
+
+
+@settings(max_examples=100, deadline=None)
+@given(
+    name=st.sampled_from(["quaternion", "pose"]),
+    phase_at=st.floats(0.0, 1.0),
+    state=st.lists(_floats, min_size=30, max_size=30),
+    dt=st.sampled_from([0.001, 0.002, 0.0137]),
+    case=st.sampled_from(["measured", "sigma only", "re-anchored", "re-anchored after lean"]),
+)
+def test_lean_phase_stopping_step_equals_general_step(name, phase_at, state, dt, case):
+    """Phase stopping in plain floats (``Runner._step_measured_lists``), at any phase inside
+    the table, any state and measurement: a measured step after a free one, a step with only
+    the displacement sigma of an earlier pull (no measurement), and a measured step of a state
+    re-anchored by the goal filter (after a general or after a lean step) give the general
+    step's ``y, yd, ydd`` and phase, and the same states on the general steps after it."""
+    dmp = _DMPS[name]
+    n = 6 if name == "pose" else 3
+    y, yd, start, goal, meas = (np.array(state[k * 6 : k * 6 + n]) * 0.1 for k in range(5))
+    if name != "pose":
+        goal = np.zeros(n)
+    lean, ref = dmp.runner()._inner, dmp.runner()._inner
+    for r in (lean, ref):
+        r.step(dt)
+        r._theta = phase_at * r._theta_end
+    if case != "measured":  # an earlier pull: sigma is not zero
+        for r in (lean, ref):
+            r.step(dt, y=r.state.y + meas)
+        if case == "re-anchored after lean":
+            out = lean._step_measured_lists(dt, (lean.state.y + meas).tolist())
+            ref.step(dt, y=ref.state.y + meas)
+            if out is None:
+                return
+    if case.startswith("re-anchored"):
+        lean._reanchor_moving_floats(y.tolist(), yd.tolist(), start.tolist(), goal)
+        ref._reanchor_moving(y.copy(), yd.copy(), start.copy(), goal)
+        ref._z = None
+    m = None if case == "sigma only" else (y + meas).tolist()
+    out = lean._step_measured_lists(dt, m)
+    s = ref.step(dt, y=None if m is None else np.array(m))
+    if out is None:  # only at the table's end
+        assert lean._theta + lean._h >= lean._theta_end
+        return
+    phase, rows = out
+    assert abs(phase - s.phase) <= TOL
+    for got, want in zip(rows, (s.y, s.yd, s.ydd), strict=True):
+        np.testing.assert_allclose(got, want, rtol=0, atol=TOL * max(np.abs(want).max(), 1.0))
+    for _ in range(3):  # the lists settle into the arrays the general step reads
+        if lean._theta + lean._h >= lean._theta_end:
+            break
+        _assert_close(
+            lean.step(dt, y=lean.state.y + 0.5 * meas), ref.step(dt, y=ref.state.y + 0.5 * meas)
+        )

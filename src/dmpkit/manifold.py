@@ -857,14 +857,40 @@ class ManifoldRunner:
                     self._state = state = convert(self._inner.t, out[0], *out[1])
                     return state
         if y is None:
+            if self._inner._lag is not None:  # sigma not yet forgotten: phase stopping in floats
+                out = self._inner._step_measured_lists(dt, None)
+                if out is not None:
+                    convert = self._convert_spd if self._spd else self._convert_floats
+                    self._state = state = convert(self._inner.t, out[0], *out[1])
+                    return state
             s = self._inner.step(dt)
         else:
-            s = self._inner.step(dt, y=self._tangent_of_measured(y))
+            r = self._measured_floats(y)
+            if r is None:  # validated by the space
+                r = self.space.to_tangent(self.dmp._point(y, "y"), self._goal_point())
+            else:  # phase stopping in floats
+                out = self._inner._step_measured_lists(dt, r)
+                if out is not None:
+                    convert = self._convert_spd if self._spd else self._convert_floats
+                    self._state = state = convert(self._inner.t, out[0], *out[1])
+                    return state
+                r = np.array(r)
+            s = self._inner.step(dt, y=r)
         self._state = state = self._convert(s)
         return state
 
     def _tangent_of_measured(self, y):
-        """Tangent coordinates at the current goal of a measured point (validated).
+        """Tangent coordinates at the current goal of a measured point (validated): those of
+        :meth:`_measured_floats` as an array, or the space's validation and ``to_tangent``."""
+        r = self._measured_floats(y)
+        if r is not None:
+            return np.array(r)
+        return self.space.to_tangent(self.dmp._point(y, "y"), self._goal_point())
+
+    def _measured_floats(self, y):
+        """Tangent coordinates at the current goal of a measured point as floats (a sequence),
+        or None when the point takes the space's validation (which raises for what it
+        rejects).
 
         A point of a rotation space is checked and mapped in plain floats: a measured
         quaternion (alone or in a pose) must be finite and unit within
@@ -872,7 +898,7 @@ class ManifoldRunner:
         divided by its norm; a rotation matrix must be orthonormal within 1e-9
         (:func:`~dmpkit.spaces._matrix_quaternion`); then ``Log(q conj(g))``
         (:func:`~dmpkit.spaces.quat_log_of_product`). Lists and arrays are treated alike.
-        Anything else is validated by the space (which raises for what it rejects).
+        An SPD matrix takes :meth:`_spd_measured`. Anything else: None.
         """
         if self._rot and type(y) is not np.ndarray and not self._so3:
             try:  # a list or tuple: the same checks as an array
@@ -888,24 +914,24 @@ class ManifoldRunner:
                     # NaN fails both tests; an inf position makes the sum inf or NaN
                     if _LOW < n < _HIGH and math.isfinite(px + py + pz):
                         rx, ry, rz = _log_of_product((qw / n, qx / n, qy / n, qz / n), self._g_quat)
-                        return np.array((px, py, pz, rx, ry, rz))
+                        return (px, py, pz, rx, ry, rz)
                     _check_measured_norm(n, "y (quaternion part)")
             elif self._so3:
                 if shape == (3, 3):
                     q = _matrix_quaternion(y.tolist())
                     if q is not None:
-                        return np.array(_log_of_product(q, self._g_quat))
+                        return _log_of_product(q, self._g_quat)
             elif shape == (4,):
                 qw, qx, qy, qz = y.tolist()
                 n = math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
                 if _LOW < n < _HIGH:
-                    return np.array(_log_of_product((qw / n, qx / n, qy / n, qz / n), self._g_quat))
+                    return _log_of_product((qw / n, qx / n, qy / n, qz / n), self._g_quat)
                 _check_measured_norm(n)
         if self._spd and type(y) is np.ndarray and y.shape == self.space.point_shape:
             r = self._spd_measured(y)
             if r is not None:
-                return r
-        return self.space.to_tangent(self.dmp._point(y, "y"), self._goal_point())
+                return r.tolist()
+        return None
 
     def _spd_measured(self, y):
         """Tangent coordinates of a measured SPD matrix without :meth:`SPD.validate`'s

@@ -253,6 +253,7 @@ class Runner:
         self._shape = (n,)
         self._shape3 = (3, n)
         self._shape5 = (5, n)
+        self._shape7 = (7, n)
         self._steps_list = table.steps.tolist()
         self._z = None  # scaled velocity after a general step (differs from tau yd when pulled)
         self._shift = None  # amplitude (g - y0) minus the one the tables hold (moving anchors)
@@ -262,6 +263,10 @@ class Runner:
         # the amplitude, of the goal and of the input table's interval in use (by identity)
         self._moving = None
         self._u_carry = None
+        # phase stopping in plain floats (_step_measured_lists): (y, z, sigma, y + sigma, u) as
+        # lists after such a step, None when the input rows are current
+        self._fb = None
+        self._zeros = [0.0] * n
         self._amp_of = self._goal_of = self._uin_of = self._uin_at = None
         self._combine()
         x0 = np.stack([self._y0 - g, self.duration * v0])  # (2, D): e = y - g, z
@@ -278,8 +283,7 @@ class Runner:
     @goal.setter
     def goal(self, value) -> None:
         g = as_vector(value, "goal", self._n)
-        if self._moving is not None:
-            self._settle_moving()
+        self._settle()
         if np.array_equal(g, self._g):  # the goal the system sees now: the filter stops here
             if self._g is not self._g_target:
                 self._g = self._g_target = g.copy()
@@ -407,7 +411,9 @@ class Runner:
             if y is None and self._step_moving_lists(dt) is not None:
                 out = self._out
                 return State(self.t, self.phase, out[0], out[1], out[2])
-            self._settle_moving()
+            self._settle()
+        elif self._fb is not None:  # the lists of a lean phase-stopping step to the arrays
+            self._settle()
         if y is not None:
             return self._step_general(self._measured(y), measurements)
         acc = None
@@ -498,6 +504,8 @@ class Runner:
         self._coupled = tuple(
             np.ascontiguousarray(c.reshape(4, 66)) for c in (coupled6, coupled6[:, :, swap])
         )
+        # the same on the inputs [y, z, sigma, e - sigma, u_k, u_k+1, g*] (_step_measured_lists)
+        self._coupled7 = np.ascontiguousarray(coupled6[:, :, [0, 3, 4, 5, 6, 7, 8]].reshape(4, 42))
 
     @staticmethod
     def _layout(m):
@@ -677,6 +685,7 @@ class Runner:
         """Continue from position ``y`` and velocity ``yd`` with a new start and goal, at the
         current phase (used by runners on manifolds when their goal moves)."""
         n = self._n
+        self._settle()  # sigma stays (input row 4)
         self._moving = None
         self._y0 = np.array(start, dtype=float).reshape(n)
         g = np.array(goal, dtype=float).reshape(n)
@@ -709,8 +718,7 @@ class Runner:
         the runner from now on. Meant to be followed by a step (``state.ydd`` is stale until
         then).
         """
-        if self._moving is not None:
-            self._settle_moving()
+        self._settle()
         self._y0 = start
         old = self._shift
         self._g = self._g_target = goal
@@ -760,9 +768,20 @@ class Runner:
                 self._goal_list = goal.tolist()
                 self._goal_of = goal
             goal_list = self._goal_list
+        else:
+            self._goal_list, self._goal_of = goal_list, goal
         self._g = self._g_target = goal
         self._goal_gap = 0.0
         shift = [(g - s) - a for g, s, a in zip(goal_list, start, self._amp_list, strict=True)]
+        fb = self._fb
+        if fb is not None:  # after a lean phase-stopping step: its lists take the new state
+            # and the forcing at the current phase only changes with the amplitude
+            old = fb[5] or self._zeros
+            k_x = self._stiffness * math.exp(-self._alpha_x * self._theta)
+            u = [v - k_x * (a - b) for v, a, b in zip(fb[4], shift, old, strict=True)]
+            tau = self.duration
+            self._fb = (y, [v * tau for v in yd], fb[2], fb[3], u, shift, start)
+            return
         self._moving = (y, yd, start, shift, goal_list)
         self._hom = None
         self._z = None
@@ -829,6 +848,138 @@ class Runner:
         self._theta = theta
         self.t += self._dt
         return phase, out.tolist()
+
+    def _step_measured_lists(self, dt, y_meas):
+        """:meth:`step` with phase stopping in plain floats and one small product, for the
+        runners on manifolds: ``y_meas`` the measured position (a list of D floats, finite),
+        or None while the displacement sigma of an earlier pull is not yet forgotten. Returns
+        ``(phase, [y, yd, ydd])`` as lists, or None when the step is not this lean one (the
+        caller then calls :meth:`step`): without couplings or a goal filter of this runner,
+        for the ``pastor`` input before the table's end. A state re-anchored by
+        :meth:`_reanchor_moving_floats` (the manifold runners' goal filter) is taken as it is.
+
+        The general step's temporally coupled branch (:meth:`_step_general`, module notes):
+        ``e - sigma = y_meas - (y + sigma)`` (``-sigma`` without a measurement) held over the
+        step, ``s = 1 / (1 + alpha_px |e - sigma|^2)``, the step matrix ``sum_p s^p C_p``
+        restricted to the inputs ``y, z, sigma, e - sigma, u_k, u_k+1, g*`` (6, 7) times
+        them, the input ``u`` with the amplitude shift of a moving anchor. The state stays in
+        lists (``u_k+1`` carried as the next ``u_k``) until a step of another kind, which
+        first writes it to the input rows (:meth:`_settle_feedback`).
+        """
+        theta = self._theta
+        h = self._h
+        if (
+            dt != self._dt
+            or self._couplings
+            or self._g is not self._g_target
+            or not self._pastor
+            or theta + h >= self._theta_end
+        ):
+            return None
+        fb = self._fb
+        moving = self._moving
+        if fb is not None:
+            y, z, sig, ysig, u, shift, start = fb
+        else:
+            if moving is not None:
+                y, yd, start, shift, _ = moving
+                if y is None:
+                    return None
+                tau = self.duration
+                z = [v * tau for v in yd]
+                u = None
+            else:
+                shift = None if self._shift is None else self._shift.tolist()
+                start = None
+                if self._z is not None:  # after a general step: its input rows
+                    inp = self._inp
+                    y, z, u = inp[0].tolist(), inp[3].tolist(), inp[6 + self._slot].tolist()
+                else:
+                    out = self._out
+                    y, z, u = out[0].tolist(), (out[1] * self.duration).tolist(), None
+            if u is None:
+                k_x = self._stiffness * math.exp(-self._alpha_x * theta)
+                u = self._forcing_floats(theta, shift or self._zeros, k_x)
+            if self._lag is None:
+                sig = ysig = None
+            else:
+                sig, ysig = self._lag.tolist(), self._ysig.tolist()
+        if y_meas is not None:
+            ref = y if sig is None else ysig
+            err = [m - v for m, v in zip(y_meas, ref, strict=True)]
+        elif sig is not None:
+            err = [-v for v in sig]
+        else:
+            return None  # nothing to stop the phase with
+        if sig is None:
+            sig = self._zeros
+        ee = 0.0
+        for e in err:
+            ee += e * e
+        if not math.isfinite(ee):
+            return None  # the general step names the bad measurement
+        slow = 1.0 / (1.0 + self.phase_stop_gain * ee)
+        theta = theta + slow * h
+        s2 = slow * slow
+        matrix = np.dot((1.0, slow, s2, s2 * slow), self._coupled7).reshape(6, 7)
+        phase = math.exp(-self._alpha_x * theta)
+        u_next = self._forcing_floats(theta, shift or self._zeros, self._stiffness * phase)
+        g_t = self._g_target
+        if self._goal_of is not g_t:
+            self._goal_list = g_t.tolist()
+            self._goal_of = g_t
+        inputs = np.array([*y, *z, *sig, *err, *u, *u_next, *self._goal_list])
+        full = matrix.dot(inputs.reshape(self._shape7))  # [y, yd, ydd, z, sigma, y + sigma]
+        rows = full.tolist()
+        sig = rows[4]
+        if y_meas is None:  # forgotten once s is within 1e-9 of 1: the nominal path resumes
+            ss = 0.0
+            for v in sig:
+                ss += v * v
+            if self.phase_stop_gain * ss < 1e-9:
+                sig = None
+        self._fb = (rows[0], rows[3], sig, rows[5], u_next, shift, start)
+        self._moving = None
+        self._lag = None if sig is None else True  # sigma lives in the lists until settled
+        self._z = None
+        self._hom = None
+        self._out = full[:3]
+        self._theta = theta
+        self.t += self._dt
+        return phase, rows[:3]
+
+    def _settle(self):
+        """The lists of the lean steps (:meth:`_step_measured_lists`,
+        :meth:`_reanchor_moving_floats`) written to the arrays the other steps read."""
+        if self._fb is not None:
+            self._settle_feedback()
+        if self._moving is not None:
+            self._settle_moving()
+
+    def _settle_feedback(self):
+        """The state :meth:`_step_measured_lists` left as lists, written to the input rows as
+        the general step leaves it: ``y, z, sigma`` in rows 0, 3, 4, the forcing at the
+        current phase in row ``6 + slot``, ``y + sigma`` as ``_ysig``, ``_lag`` (row 4, or
+        None once sigma is forgotten), and the start and amplitude shift of a moving anchor."""
+        y, z, sig, ysig, u, shift, start = self._fb
+        self._fb = None
+        inp = self._inp
+        inp[0] = y
+        inp[3] = z
+        inp[6 + self._slot] = u
+        self._err_row = True  # row 5 holds no error of the next step: zeroed or rewritten
+        self._z = inp[3]
+        if sig is None:
+            inp[4] = 0.0
+            self._lag = None
+        else:
+            inp[4] = sig
+            self._lag = inp[4]
+            self._ysig = np.array(ysig)
+        if shift is not None:
+            self._shift = np.array(shift)
+        if start is not None:
+            self._y0 = np.array(start)
 
     def _forcing_floats(self, theta, shift, k_x):
         """:meth:`_forcing` (``pastor``, ``theta`` inside the table) with the amplitude shifted

@@ -609,23 +609,15 @@ def spd_goal_filter_sample(inv_half, point, start, velocity):
     (l0, l1) = lam.tolist()
     if l0[0] <= 1e-15 * l0[-1] or l1[0] <= 1e-15 * l1[-1]:
         return None
-    log0 = [math.log(v) for v in l0]
-    _, first = _first_divided_floats(log0)
+    logs = np.log(lam)  # (2, n): the point's and the start's log-eigenvalues
+    _, first = _first_divided_floats(logs[0].tolist())
     v = vec[0]
-    x = (v.T @ w[2] @ v).tolist()
-    zero = [0.0] * n
-    inner = (
-        [zero[:i] + [log0[i]] + zero[i + 1 :] for i in range(n)],
-        [zero[:i] + [math.log(l1[i])] + zero[i + 1 :] for i in range(n)],
-        [[a / f for a, f in zip(xr, fr, strict=True)] for xr, fr in zip(x, first, strict=True)],
-    )
-    basis = vec[_POINT_START_POINT]
+    # U = V diag(log l) V^T for the point and the start, U' = V ((V^T W' V) / F1) V^T
+    out = np.empty((3, n, n))
+    np.matmul(vec * logs[:, None, :], vec.transpose(0, 2, 1), out=out[:2])
+    np.matmul(v @ ((v.T @ w[2] @ v) / np.array(first)), v.T, out=out[2])
     flat, mult = _mandel_gather(n)
-    out = (basis @ np.array(inner) @ np.swapaxes(basis, -1, -2)).reshape(3, n * n)[:, flat] * mult
-    return out.tolist()
-
-
-_POINT_START_POINT = np.array([0, 1, 0])
+    return (out.reshape(3, n * n)[:, flat] * mult).tolist()
 
 
 def spd_log_sample(inv_half, point):
@@ -1071,7 +1063,7 @@ class SPD(_Space):
     def whitening(self, goal):
         """``(G^-1/2, G^1/2, eigenvalues of G)`` from one ``eigh`` (batched over leading dims)."""
         lam, vec = _eigh(goal)  # a validated goal: finite and symmetric
-        vt = np.swapaxes(vec, -1, -2)
+        vt = vec.T if vec.ndim == 2 else np.swapaxes(vec, -1, -2)
         root = np.sqrt(lam)[..., None, :]
         return (vec * (1.0 / root)) @ vt, (vec * root) @ vt, lam
 
