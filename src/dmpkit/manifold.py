@@ -661,7 +661,12 @@ class ManifoldRunner:
     Re-expressing changes the start's tangent coordinates, which only enter the forcing through
     the amplitude ``g - y0`` (``K (g - y0) x``): the inner runner keeps its tables and corrects
     the amplitude in its general step (``Runner._reanchor_moving``), and rebuilds them once when
-    the filter has converged, so a filtering step costs about what a phase-stopping step does.
+    the filter has converged. Rotation and SPD runners hand the re-anchored state to the inner
+    runner as lists of floats (``Runner._reanchor_moving_floats``), which steps it with one
+    small product (``Runner._step_moving_lists``; with a measured point, or while the
+    displacement of an earlier pull fades, ``Runner._step_measured_lists``) and returns lists
+    that go straight to the output map: the general step's states to rounding
+    (``tests/test_goal_filter_floats.py``).
     Per step nothing is decomposed that an update can give: the gap ``Log_{g*}(g_k)`` shrinks by
     exactly the decay along the geodesic, so it is kept as the product of the decays times the
     first gap (rotations: a rotation vector; SPD: one eigen-decomposition of the whitened first
