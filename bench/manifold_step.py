@@ -7,10 +7,14 @@ rounds, and the table gives the medians of the single-step times, so that a chan
 machine's load enters every variant alike. Rows: the nominal step, a step with a measured
 point (phase stopping: the robot tracks the command, ``y`` = the last commanded point, as
 in the robot's control tick; and a point held off the command), and a step while the goal
-filter moves the goal. The second table splits the steps into their parts: moving the goal
-(the inner runner's re-anchoring in brackets), mapping the measured point to tangent
-coordinates, the inner Euclidean step on the tangent coordinates (6-D for poses, 3-D for
-rotations) and the map of its output to the manifold (point, velocity, acceleration).
+filter moves the goal. The second table splits the steps (a second pass, the methods
+``step`` calls timed each, which adds their call overhead to the parts; against a Euclidean
+step timed in that pass) into:
+moving the goal (the inner runner's re-anchoring in brackets), mapping the measured point to
+tangent coordinates, the inner Euclidean step on the tangent coordinates (6-D for poses and
+SPD(3) matrices, 3-D for rotations) and the map of its output to the manifold (point,
+velocity, acceleration); the Ude runners (quaternion dynamics integrated directly, no inner
+runner) only in the first table.
 
 Run alone: ``python bench/manifold_step.py``.
 """
@@ -28,8 +32,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 import closed_loop as cl  # noqa: E402
 
 import dmpkit as dk  # noqa: E402
+from dmpkit.manifold import ManifoldRunner  # noqa: E402
 from dmpkit.runner import Runner  # noqa: E402
-from dmpkit.spaces import SO3, Pose, UnitQuaternion  # noqa: E402
+from dmpkit.spaces import SO3, SPD, Pose, UnitQuaternion  # noqa: E402
 
 DT = 0.001
 N_STEPS = 400
@@ -37,10 +42,14 @@ ROUNDS = 6
 
 
 def _models():
+    quats = cl.quats()
     return {
         "Pose": dk.DMP(30, space=Pose()).fit((cl.T, cl.poses())),
-        "UnitQuaternion": dk.DMP(30, space=UnitQuaternion()).fit((cl.T, cl.quats())),
-        "SO3": dk.DMP(30, space=SO3()).fit((cl.T, cl.quats_to_mats(cl.quats()))),
+        "UnitQuaternion": dk.DMP(30, space=UnitQuaternion()).fit((cl.T, quats)),
+        "SO3": dk.DMP(30, space=SO3()).fit((cl.T, cl.quats_to_mats(quats))),
+        "SPD(3)": dk.DMP(30, space=SPD(3)).fit((cl.T, cl.spds())),
+        "UnitQuaternion, Ude": dk.DMP(30, "ude", space=UnitQuaternion()).fit((cl.T, quats)),
+        "SO3, Ude": dk.DMP(30, "ude", space=SO3()).fit((cl.T, cl.quats_to_mats(quats))),
     }
 
 
@@ -59,8 +68,47 @@ def _variants(dmp, euclid):
     return out
 
 
+_PARTS = {  # part -> methods of the manifold runner (m) and of its inner runner (i)
+    "move": (("m", "_move_goal"),),
+    "tangent": (("m", "_measured_floats"), ("m", "_tangent_of_measured")),
+    "inner": (("i", "step"), ("i", "_step_moving_lists"), ("i", "_step_measured_lists")),
+    "output": (("m", "_convert"), ("m", "_convert_floats"), ("m", "_convert_spd")),
+}
+
+
+def _instrument(r, clock):
+    """Wrap the methods :meth:`ManifoldRunner.step` calls (on this runner only) so that a
+    step adds its time in each part to ``acc``; calls nested in a timed one are not counted
+    again. Returns ``acc`` (part -> seconds of the current step)."""
+    acc = dict.fromkeys(_PARTS, 0.0)
+    depth = [0]
+
+    def wrap(part, f):
+        def timed(*args, **kwargs):
+            if depth[0]:
+                return f(*args, **kwargs)
+            depth[0] = 1
+            t0 = clock()
+            try:
+                return f(*args, **kwargs)
+            finally:
+                acc[part] += clock() - t0
+                depth[0] = 0
+
+        return timed
+
+    for part, methods in _PARTS.items():
+        for owner, name in methods:
+            obj = r if owner == "m" else r._inner
+            f = getattr(obj, name, None)
+            if f is not None:
+                setattr(obj, name, wrap(part, f))
+    return acc
+
+
 def measure(dmp, euclid):
-    """Median single-step times (s) of every variant and of the parts of each."""
+    """Median single-step times (s) of every variant (``step`` itself) and of the parts of
+    each (a second pass, the step taken apart as :func:`_parts` does)."""
     clock = time.perf_counter
     reanchor = []
     original = Runner._reanchor_moving_floats
@@ -70,41 +118,50 @@ def measure(dmp, euclid):
         original(self, *args)
         reanchor.append(clock() - t0)
 
-    totals, parts = {}, {}
+    totals, parts, base = {}, {}, []
+    for _ in range(ROUNDS):
+        runs = _variants(dmp, euclid)
+        for _ in range(N_STEPS):
+            for name, (r, y, follow) in runs.items():
+                if follow:
+                    y = r.state.y
+                t0 = clock()
+                if y is None:
+                    r.step(DT)
+                else:
+                    r.step(DT, y=y)
+                totals.setdefault(name, []).append(clock() - t0)
     Runner._reanchor_moving_floats = timed
     try:
-        for _ in range(ROUNDS):
+        for _ in range(ROUNDS // 2 if isinstance(dmp.runner(), ManifoldRunner) else 0):
             runs = _variants(dmp, euclid)
+            e = runs.pop("euclidean")[0]
+            accs = {name: _instrument(r, clock) for name, (r, _, _) in runs.items()}
             for _ in range(N_STEPS):
+                t0 = clock()
+                e.step(DT)
+                base.append(clock() - t0)
                 for name, (r, y, follow) in runs.items():
-                    if name == "euclidean":
-                        t0 = clock()
-                        r.step(DT)
-                        totals.setdefault(name, []).append(clock() - t0)
-                        continue
+                    acc = accs[name]
+                    for k in acc:
+                        acc[k] = 0.0
                     if follow:
                         y = r.state.y
-                    t0 = clock()
-                    if r._g is not r._g_target:
-                        r._move_goal(DT)
-                    t1 = clock()
-                    meas = None if y is None else r._tangent_of_measured(y)
-                    t2 = clock()
-                    s = r._inner.step(DT) if meas is None else r._inner.step(DT, y=meas)
-                    t3 = clock()
-                    r._state = r._convert(s)
-                    t4 = clock()
-                    totals.setdefault(name, []).append(t4 - t0)
-                    acc = parts.setdefault(name, ([], [], [], []))
-                    for k, v in enumerate((t1 - t0, t2 - t1, t3 - t2, t4 - t3)):
-                        acc[k].append(v)
+                    if y is None:
+                        r.step(DT)
+                    else:
+                        r.step(DT, y=y)
+                    out = parts.setdefault(name, ([], [], [], []))
+                    for k, v in enumerate(acc.values()):
+                        out[k].append(v)
     finally:
         Runner._reanchor_moving_floats = original
     med = statistics.median
+    scale = med(totals["euclidean"]) / med(base) if base else 1.0  # parts: their own base
     return (
         {k: med(v) for k, v in totals.items()},
-        {k: [med(p) for p in v] for k, v in parts.items()},
-        med(reanchor) if reanchor else 0.0,
+        {k: [med(p) * scale for p in v] for k, v in parts.items()},
+        med(reanchor) * scale if reanchor else 0.0,
     )
 
 

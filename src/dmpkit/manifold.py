@@ -661,7 +661,12 @@ class ManifoldRunner:
     Re-expressing changes the start's tangent coordinates, which only enter the forcing through
     the amplitude ``g - y0`` (``K (g - y0) x``): the inner runner keeps its tables and corrects
     the amplitude in its general step (``Runner._reanchor_moving``), and rebuilds them once when
-    the filter has converged, so a filtering step costs about what a phase-stopping step does.
+    the filter has converged. Rotation and SPD runners hand the re-anchored state to the inner
+    runner as lists of floats (``Runner._reanchor_moving_floats``), which steps it with one
+    small product (``Runner._step_moving_lists``; with a measured point, or while the
+    displacement of an earlier pull fades, ``Runner._step_measured_lists``) and returns lists
+    that go straight to the output map: the general step's states to rounding
+    (``tests/test_goal_filter_floats.py``).
     Per step nothing is decomposed that an update can give: the gap ``Log_{g*}(g_k)`` shrinks by
     exactly the decay along the geodesic, so it is kept as the product of the decays times the
     first gap (rotations: a rotation vector; SPD: one eigen-decomposition of the whitened first
@@ -766,43 +771,52 @@ class ManifoldRunner:
         return tuple(point.tolist())
 
     def _convert(self, s):
-        if self._rot:  # one sample: plain floats (_rotation_floats), three arrays made
-            y, yd, ydd = s.y.tolist(), s.yd.tolist(), s.ydd.tolist()
-            if self._pose:
-                p, v, dv = y[:3], yd[:3], ydd[:3]
-                y, yd, ydd = y[3:], yd[3:], ydd[3:]
-            q, w, a = _rotation_floats(y, yd, ydd, self._g_quat)
-            if self._so3:
-                self._q_out = q
-                self._yd_out = w
-                return State(s.t, s.phase, _quat_matrix_floats(q), np.array(w), np.array(a))
-            # q or -q, whichever is closer to the last commanded quaternion (same rotation)
-            prev = self._q_out
-            if (
-                prev is not None
-                and q[0] * prev[0] + q[1] * prev[1] + q[2] * prev[2] + q[3] * prev[3] < 0
-            ):
-                q = [-q[0], -q[1], -q[2], -q[3]]
-            self._q_out = q
-            if self._pose:
-                self._p_out = p
-                self._yd_out = v = v + w
-                return State(s.t, s.phase, np.array(p + q), np.array(v), np.array(dv + a))
-            self._yd_out = w
-            return State(s.t, s.phase, np.array(q), np.array(w), np.array(a))
-        if self._spd:  # one sample: one eigh, divided differences in plain floats
-            _, half, goal_reach = self._spd_goal
-            reach = math.sqrt(sum(v * v for v in s.y.tolist())) + goal_reach
-            if reach > 700.0:  # as in ManifoldDMP._outputs
-                raise InvalidInputError(
-                    f"this runner reaches SPD matrices with log-eigenvalues up to {reach:.3g}, "
-                    "beyond what floating point represents (about 700)"
-                )
-            x, xd, xdd = spd_sample(half, s.y, s.yd, s.ydd)
-            return State(s.t, s.phase, x, xd, xdd)
+        if self._rot:
+            return self._convert_floats(s.t, s.phase, s.y.tolist(), s.yd.tolist(), s.ydd.tolist())
+        if self._spd:
+            return self._convert_spd(s.t, s.phase, s.y.tolist(), s.yd, s.ydd)
         tan = Trajectory._trusted(np.array([s.t]), s.y[None], s.yd[None], s.ydd[None])
         y, yd, ydd = self.dmp._outputs(tan, self._g)
         return State(s.t, s.phase, y[0], yd[0], ydd[0])
+
+    def _convert_spd(self, t, phase, y, yd, ydd):
+        """The SPD output of the tangent sample ``y`` (a list of floats), ``yd, ydd`` (lists or
+        arrays): one eigh, divided differences in plain floats (:func:`spd_sample`)."""
+        _, half, goal_reach = self._spd_goal
+        reach = math.sqrt(sum(v * v for v in y)) + goal_reach
+        if reach > 700.0:  # as in ManifoldDMP._outputs
+            raise InvalidInputError(
+                f"this runner reaches SPD matrices with log-eigenvalues up to {reach:.3g}, "
+                "beyond what floating point represents (about 700)"
+            )
+        x, xd, xdd = spd_sample(half, y, yd, ydd)
+        return State(t, phase, x, xd, xdd)
+
+    def _convert_floats(self, t, phase, y, yd, ydd):
+        """The output of a rotation space for the tangent sample ``y, yd, ydd`` (lists of
+        floats): plain floats (:func:`_rotation_floats`), three arrays made."""
+        if self._pose:
+            p, v, dv = y[:3], yd[:3], ydd[:3]
+            y, yd, ydd = y[3:], yd[3:], ydd[3:]
+        q, w, a = _rotation_floats(y, yd, ydd, self._g_quat)
+        if self._so3:
+            self._q_out = q
+            self._yd_out = w
+            return State(t, phase, _quat_matrix_floats(q), np.array(w), np.array(a))
+        # q or -q, whichever is closer to the last commanded quaternion (same rotation)
+        prev = self._q_out
+        if (
+            prev is not None
+            and q[0] * prev[0] + q[1] * prev[1] + q[2] * prev[2] + q[3] * prev[3] < 0
+        ):
+            q = [-q[0], -q[1], -q[2], -q[3]]
+        self._q_out = q
+        if self._pose:
+            self._p_out = p
+            self._yd_out = v = v + w
+            return State(t, phase, np.array(p + q), np.array(v), np.array(dv + a))
+        self._yd_out = w
+        return State(t, phase, np.array(q), np.array(w), np.array(a))
 
     @property
     def _spd_goal(self):
@@ -841,15 +855,47 @@ class ManifoldRunner:
         """Advance by ``dt``; ``y`` (a measured point) enables phase stopping."""
         if self._g is not self._g_target:
             self._move_goal(dt)
+            if y is None:  # re-anchored in floats: the inner step in floats
+                out = self._inner._step_moving_lists(dt)
+                if out is not None:
+                    convert = self._convert_spd if self._spd else self._convert_floats
+                    self._state = state = convert(self._inner.t, out[0], *out[1])
+                    return state
         if y is None:
+            if self._inner._lag is not None:  # sigma not yet forgotten: phase stopping in floats
+                out = self._inner._step_measured_lists(dt, None)
+                if out is not None:
+                    convert = self._convert_spd if self._spd else self._convert_floats
+                    self._state = state = convert(self._inner.t, out[0], *out[1])
+                    return state
             s = self._inner.step(dt)
         else:
-            s = self._inner.step(dt, y=self._tangent_of_measured(y))
+            r = self._measured_floats(y)
+            if r is None:  # validated by the space
+                r = self.space.to_tangent(self.dmp._point(y, "y"), self._goal_point())
+            else:  # phase stopping in floats
+                out = self._inner._step_measured_lists(dt, r)
+                if out is not None:
+                    convert = self._convert_spd if self._spd else self._convert_floats
+                    self._state = state = convert(self._inner.t, out[0], *out[1])
+                    return state
+                r = np.array(r)
+            s = self._inner.step(dt, y=r)
         self._state = state = self._convert(s)
         return state
 
     def _tangent_of_measured(self, y):
-        """Tangent coordinates at the current goal of a measured point (validated).
+        """Tangent coordinates at the current goal of a measured point (validated): those of
+        :meth:`_measured_floats` as an array, or the space's validation and ``to_tangent``."""
+        r = self._measured_floats(y)
+        if r is not None:
+            return np.array(r)
+        return self.space.to_tangent(self.dmp._point(y, "y"), self._goal_point())
+
+    def _measured_floats(self, y):
+        """Tangent coordinates at the current goal of a measured point as floats (a sequence),
+        or None when the point takes the space's validation (which raises for what it
+        rejects).
 
         A point of a rotation space is checked and mapped in plain floats: a measured
         quaternion (alone or in a pose) must be finite and unit within
@@ -857,7 +903,7 @@ class ManifoldRunner:
         divided by its norm; a rotation matrix must be orthonormal within 1e-9
         (:func:`~dmpkit.spaces._matrix_quaternion`); then ``Log(q conj(g))``
         (:func:`~dmpkit.spaces.quat_log_of_product`). Lists and arrays are treated alike.
-        Anything else is validated by the space (which raises for what it rejects).
+        An SPD matrix takes :meth:`_spd_measured`. Anything else: None.
         """
         if self._rot and type(y) is not np.ndarray and not self._so3:
             try:  # a list or tuple: the same checks as an array
@@ -873,24 +919,24 @@ class ManifoldRunner:
                     # NaN fails both tests; an inf position makes the sum inf or NaN
                     if _LOW < n < _HIGH and math.isfinite(px + py + pz):
                         rx, ry, rz = _log_of_product((qw / n, qx / n, qy / n, qz / n), self._g_quat)
-                        return np.array((px, py, pz, rx, ry, rz))
+                        return (px, py, pz, rx, ry, rz)
                     _check_measured_norm(n, "y (quaternion part)")
             elif self._so3:
                 if shape == (3, 3):
                     q = _matrix_quaternion(y.tolist())
                     if q is not None:
-                        return np.array(_log_of_product(q, self._g_quat))
+                        return _log_of_product(q, self._g_quat)
             elif shape == (4,):
                 qw, qx, qy, qz = y.tolist()
                 n = math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
                 if _LOW < n < _HIGH:
-                    return np.array(_log_of_product((qw / n, qx / n, qy / n, qz / n), self._g_quat))
+                    return _log_of_product((qw / n, qx / n, qy / n, qz / n), self._g_quat)
                 _check_measured_norm(n)
         if self._spd and type(y) is np.ndarray and y.shape == self.space.point_shape:
             r = self._spd_measured(y)
             if r is not None:
-                return r
-        return self.space.to_tangent(self.dmp._point(y, "y"), self._goal_point())
+                return r.tolist()
+        return None
 
     def _spd_measured(self, y):
         """Tangent coordinates of a measured SPD matrix without :meth:`SPD.validate`'s
@@ -977,7 +1023,7 @@ class ManifoldRunner:
         if lean is None:
             return False
         r, r0, rd = lean
-        self._inner._reanchor_moving(r, rd, r0, self._zero)
+        self._inner._reanchor_moving_floats(r, rd, r0, self._zero)
         self._g = new_g
         self._spd_cache = (inv_half, half, max(abs(math.log(v)) for v in glam.tolist()))
         self._spd_of = new_g
@@ -1025,11 +1071,9 @@ class ManifoldRunner:
         if self._pose:
             (tx, ty, tz), (px, py, pz) = ptarget, pgap
             pos = [tx + c * px, ty + c * py, tz + c * pz]
+            goal = pos + [0.0, 0.0, 0.0]
             self._inner._reanchor_moving_floats(
-                self._p_out + [*r],
-                yd[:3] + [*rd],
-                self._start_p + [*r0],
-                np.array(pos + [0.0, 0.0, 0.0]),
+                self._p_out + [*r], yd[:3] + [*rd], self._start_p + [*r0], np.array(goal), goal
             )
             new_g = pos + nq
         else:

@@ -252,11 +252,22 @@ class Runner:
         self._g_buffer = np.empty(n)  # the filtered goal while it moves
         self._shape = (n,)
         self._shape3 = (3, n)
+        self._shape5 = (5, n)
+        self._shape7 = (7, n)
         self._steps_list = table.steps.tolist()
         self._z = None  # scaled velocity after a general step (differs from tau yd when pulled)
         self._shift = None  # amplitude (g - y0) minus the one the tables hold (moving anchors)
-        # the arrays _shift_list, _amp_list and _goal_list mirror (_reanchor_moving_floats)
-        self._shift_of = self._amp_of = self._goal_of = None
+        # the goal filter of the manifold runners in plain floats (_reanchor_moving_floats):
+        # the re-anchored state (y, yd, start, shift, goal) as lists until the step, None when
+        # the arrays are current; the forcing at the phase of the last such step; lists of
+        # the amplitude, of the goal and of the input table's interval in use (by identity)
+        self._moving = None
+        self._u_carry = None
+        # phase stopping in plain floats (_step_measured_lists): (y, z, sigma, y + sigma, u) as
+        # lists after such a step, None when the input rows are current
+        self._fb = None
+        self._zeros = [0.0] * n
+        self._amp_of = self._goal_of = self._uin_of = self._uin_at = None
         self._combine()
         x0 = np.stack([self._y0 - g, self.duration * v0])  # (2, D): e = y - g, z
         hom = np.vstack([x0, self._kd @ x0]) * self._scale
@@ -272,6 +283,7 @@ class Runner:
     @goal.setter
     def goal(self, value) -> None:
         g = as_vector(value, "goal", self._n)
+        self._settle()
         if np.array_equal(g, self._g):  # the goal the system sees now: the filter stops here
             if self._g is not self._g_target:
                 self._g = self._g_target = g.copy()
@@ -395,6 +407,13 @@ class Runner:
         filter, couplings, the tail past the table)."""
         if dt != self._dt:
             self._set_dt(dt)
+        if self._moving is not None:  # re-anchored in floats (the manifold runners' goal filter)
+            if y is None and self._step_moving_lists(dt) is not None:
+                out = self._out
+                return State(self.t, self.phase, out[0], out[1], out[2])
+            self._settle()
+        elif self._fb is not None:  # the lists of a lean phase-stopping step to the arrays
+            self._settle()
         if y is not None:
             return self._step_general(self._measured(y), measurements)
         acc = None
@@ -475,12 +494,18 @@ class Runner:
         coupled = self._coupled_matrix(free, meas, pull, keep, gain)  # (4, 5, 9): powers of s
         free6 = self._layout(np.vstack([free, np.zeros(9), free[0]]))
         self._general = (free6, np.ascontiguousarray(free6[:, swap]))
+        # [y, yd, ydd] of the free step on the inputs [y, yd, u_k, u_k+1, g*] (_step_moving_lists)
+        moving = free6[:3][:, [0, 3, 6, 7, 8]]
+        moving[:, 1] *= tau
+        self._moving_matrix = np.ascontiguousarray(moving)
         coupled6 = np.stack(
             [self._layout(np.vstack([c, c[0] + c[4]])) for c in coupled]
         )  # (4, 6, 11)
         self._coupled = tuple(
             np.ascontiguousarray(c.reshape(4, 66)) for c in (coupled6, coupled6[:, :, swap])
         )
+        # the same on the inputs [y, z, sigma, e - sigma, u_k, u_k+1, g*] (_step_measured_lists)
+        self._coupled7 = np.ascontiguousarray(coupled6[:, :, [0, 3, 4, 5, 6, 7, 8]].reshape(4, 42))
 
     @staticmethod
     def _layout(m):
@@ -660,6 +685,8 @@ class Runner:
         """Continue from position ``y`` and velocity ``yd`` with a new start and goal, at the
         current phase (used by runners on manifolds when their goal moves)."""
         n = self._n
+        self._settle()  # sigma stays (input row 4)
+        self._moving = None
         self._y0 = np.array(start, dtype=float).reshape(n)
         g = np.array(goal, dtype=float).reshape(n)
         self._g = g
@@ -691,6 +718,7 @@ class Runner:
         the runner from now on. Meant to be followed by a step (``state.ydd`` is stale until
         then).
         """
+        self._settle()
         self._y0 = start
         old = self._shift
         self._g = self._g_target = goal
@@ -719,52 +747,261 @@ class Runner:
         else:  # the general step evaluates the forcing at the current phase itself
             self._z = None
 
-    def _reanchor_moving_floats(self, y, yd, start, goal):
+    def _reanchor_moving_floats(self, y, yd, start, goal, goal_list=None):
         """:meth:`_reanchor_moving` for ``y, yd, start`` given as lists of floats (the rotation
         goal filters compute them in plain floats) and ``goal`` an array (D,) owned by the
-        runner; passing the same array every step keeps the goal row. The shift and the forcing
-        row are updated in plain floats with the same operations and the state goes straight
-        into the input rows (``state`` is stale until the step)."""
-        old = self._shift
-        if (
-            self._z is None
-            or not self._pastor
-            or self._gap_row
-            or self._theta >= self._theta_end
-            or old is None
-        ):
-            self._reanchor_moving(np.array(y), np.array(yd), np.array(start), goal)
-            return
+        runner (``goal_list``: the same as a list, if the caller has it; passing the same array
+        every step keeps its list).
+
+        Nothing is written to the arrays: the state, the start and the shift of the amplitude
+        are kept as lists until the step, which then takes :meth:`_step_moving_lists` (the general
+        step without feedback, couplings or an inner goal filter, in plain floats and one
+        small product) or, for any other step, first makes them arrays
+        (:meth:`_settle_moving`, the same as :meth:`_reanchor_moving`). ``state`` is stale
+        until the step.
+        """
         if self._amp_of is not self._amp:
             self._amp_list = self._amp.tolist()
             self._amp_of = self._amp
-        self._y0 = np.array(start)
+        if goal_list is None:
+            if self._goal_of is not goal:
+                self._goal_list = goal.tolist()
+                self._goal_of = goal
+            goal_list = self._goal_list
+        else:
+            self._goal_list, self._goal_of = goal_list, goal
         self._g = self._g_target = goal
         self._goal_gap = 0.0
-        if self._goal_of is not goal:
-            self._goal_list = goal.tolist()
-            self._goal_of = goal
-        shift = [
-            (g - s) - a for g, s, a in zip(self._goal_list, start, self._amp_list, strict=True)
-        ]
-        old_list = self._shift_list if self._shift_of is old else old.tolist()
-        self._shift = new = np.array(shift)
-        self._shift_list, self._shift_of = shift, new
-        # the state lives in the input rows until the step (which reads y from row 0 when
-        # _z is set): _out keeps the last output, stale like state.ydd in _reanchor_moving
+        shift = [(g - s) - a for g, s, a in zip(goal_list, start, self._amp_list, strict=True)]
+        fb = self._fb
+        if fb is not None:  # after a lean phase-stopping step: its lists take the new state
+            # and the forcing at the current phase only changes with the amplitude
+            old = fb[5] or self._zeros
+            k_x = self._stiffness * math.exp(-self._alpha_x * self._theta)
+            u = [v - k_x * (a - b) for v, a, b in zip(fb[4], shift, old, strict=True)]
+            tau = self.duration
+            self._fb = (y, [v * tau for v in yd], fb[2], fb[3], u, shift, start)
+            return
+        self._moving = (y, yd, start, shift, goal_list)
         self._hom = None
-        k_x = self._stiffness * math.exp(-self._alpha_x * self._theta)
+        self._z = None
+
+    def _settle_moving(self):
+        """The state :meth:`_reanchor_moving_floats` or :meth:`_step_moving_lists` left as lists,
+        made arrays (what :meth:`_reanchor_moving` stores; the general step then evaluates the
+        forcing at the current phase itself)."""
+        y, yd, start, shift, _ = self._moving
+        self._moving = None
+        self._y0 = np.array(start)
+        self._shift = np.array(shift)
+        if y is not None:  # re-anchored, not stepped: the acceleration keeps its last value
+            self._out = np.array((y, yd, self._out[2]))
+        self._hom = None
+        self._z = None
+
+    def _step_moving_lists(self, dt):
+        """:meth:`step` right after :meth:`_reanchor_moving_floats` without feedback (the
+        runners on manifolds): ``(phase, [y, yd, ydd])``, lists of floats, or None when the
+        step is not this lean one (the caller then calls :meth:`step`).
+
+        The general step without feedback, couplings or a goal filter of this runner, for
+        the ``pastor`` input before the table's end: ``[y, yd, ydd]`` after the step (3, D)
+        are one ``(3, 5)`` matrix (the rows of the general step's free matrix for the inputs
+        ``y, z = tau yd, u_k, u_k+1, g*``, the column of ``z`` times ``tau``) times those
+        inputs; ``u = K f(theta) - K (g* - y0) x`` interpolated in plain floats from the same
+        table (:meth:`_input_table`, the amplitude the tables hold) plus the shift
+        ``-K x shift`` (:meth:`_forcing`). ``u_k`` at the phase of the last such step only
+        changes with the amplitude, ``u_k = u_old - K x (shift - shift_old)``: kept from that
+        step instead of looked up again.
+        """
+        moving = self._moving
+        theta = self._theta
+        h = self._h
+        if (
+            dt != self._dt
+            or moving is None
+            or moving[0] is None
+            or self._couplings
+            or self._lag is not None
+            or not self._pastor
+            or theta + h >= self._theta_end
+        ):
+            return None
+        y, yd, start, shift, goal = moving
+        uin = self._uin
+        carry = self._u_carry
+        if carry is not None and carry[0] is theta and carry[1] is uin:
+            k_x = carry[2]
+            u = [v - k_x * (a - b) for v, a, b in zip(carry[3], shift, carry[4], strict=True)]
+        else:
+            u = self._forcing_floats(
+                theta, shift, self._stiffness * math.exp(-self._alpha_x * theta)
+            )
+        theta = theta + h
+        phase = math.exp(-self._alpha_x * theta)
+        k_x = self._stiffness * phase
+        u_next = self._forcing_floats(theta, shift, k_x)
+        out = self._moving_matrix.dot(np.array([*y, *yd, *u, *u_next, *goal]).reshape(self._shape5))
+        self._u_carry = (theta, uin, k_x, u_next, shift)
+        self._moving = (None, None, start, shift, goal)
+        self._out = out
+        self._theta = theta
+        self.t += self._dt
+        return phase, out.tolist()
+
+    def _step_measured_lists(self, dt, y_meas):
+        """:meth:`step` with phase stopping in plain floats and one small product, for the
+        runners on manifolds: ``y_meas`` the measured position (a list of D floats, finite),
+        or None while the displacement sigma of an earlier pull is not yet forgotten. Returns
+        ``(phase, [y, yd, ydd])`` as lists, or None when the step is not this lean one (the
+        caller then calls :meth:`step`): without couplings or a goal filter of this runner,
+        for the ``pastor`` input before the table's end. A state re-anchored by
+        :meth:`_reanchor_moving_floats` (the manifold runners' goal filter) is taken as it is.
+
+        The general step's temporally coupled branch (:meth:`_step_general`, module notes):
+        ``e - sigma = y_meas - (y + sigma)`` (``-sigma`` without a measurement) held over the
+        step, ``s = 1 / (1 + alpha_px |e - sigma|^2)``, the step matrix ``sum_p s^p C_p``
+        restricted to the inputs ``y, z, sigma, e - sigma, u_k, u_k+1, g*`` (6, 7) times
+        them, the input ``u`` with the amplitude shift of a moving anchor. The state stays in
+        lists (``u_k+1`` carried as the next ``u_k``) until a step of another kind, which
+        first writes it to the input rows (:meth:`_settle_feedback`).
+        """
+        theta = self._theta
+        h = self._h
+        if (
+            dt != self._dt
+            or self._couplings
+            or self._g is not self._g_target
+            or not self._pastor
+            or theta + h >= self._theta_end
+        ):
+            return None
+        fb = self._fb
+        moving = self._moving
+        if fb is not None:
+            y, z, sig, ysig, u, shift, start = fb
+        else:
+            if moving is not None:
+                y, yd, start, shift, _ = moving
+                if y is None:
+                    return None
+                tau = self.duration
+                z = [v * tau for v in yd]
+                u = None
+            else:
+                shift = None if self._shift is None else self._shift.tolist()
+                start = None
+                if self._z is not None:  # after a general step: its input rows
+                    inp = self._inp
+                    y, z, u = inp[0].tolist(), inp[3].tolist(), inp[6 + self._slot].tolist()
+                else:
+                    out = self._out
+                    y, z, u = out[0].tolist(), (out[1] * self.duration).tolist(), None
+            if u is None:
+                k_x = self._stiffness * math.exp(-self._alpha_x * theta)
+                u = self._forcing_floats(theta, shift or self._zeros, k_x)
+            if self._lag is None:
+                sig = ysig = None
+            else:
+                sig, ysig = self._lag.tolist(), self._ysig.tolist()
+        if y_meas is not None:
+            ref = y if sig is None else ysig
+            err = [m - v for m, v in zip(y_meas, ref, strict=True)]
+        elif sig is not None:
+            err = [-v for v in sig]
+        else:
+            return None  # nothing to stop the phase with
+        if sig is None:
+            sig = self._zeros
+        ee = 0.0
+        for e in err:
+            ee += e * e
+        if not math.isfinite(ee):
+            return None  # the general step names the bad measurement
+        slow = 1.0 / (1.0 + self.phase_stop_gain * ee)
+        theta = theta + slow * h
+        s2 = slow * slow
+        matrix = np.dot((1.0, slow, s2, s2 * slow), self._coupled7).reshape(6, 7)
+        phase = math.exp(-self._alpha_x * theta)
+        u_next = self._forcing_floats(theta, shift or self._zeros, self._stiffness * phase)
+        g_t = self._g_target
+        if self._goal_of is not g_t:
+            self._goal_list = g_t.tolist()
+            self._goal_of = g_t
+        inputs = np.array([*y, *z, *sig, *err, *u, *u_next, *self._goal_list])
+        full = matrix.dot(inputs.reshape(self._shape7))  # [y, yd, ydd, z, sigma, y + sigma]
+        rows = full.tolist()
+        sig = rows[4]
+        if y_meas is None:  # forgotten once s is within 1e-9 of 1: the nominal path resumes
+            ss = 0.0
+            for v in sig:
+                ss += v * v
+            if self.phase_stop_gain * ss < 1e-9:
+                sig = None
+        self._fb = (rows[0], rows[3], sig, rows[5], u_next, shift, start)
+        self._moving = None
+        self._lag = None if sig is None else True  # sigma lives in the lists until settled
+        self._z = None
+        self._hom = None
+        self._out = full[:3]
+        self._theta = theta
+        self.t += self._dt
+        return phase, rows[:3]
+
+    def _settle(self):
+        """The lists of the lean steps (:meth:`_step_measured_lists`,
+        :meth:`_reanchor_moving_floats`) written to the arrays the other steps read."""
+        if self._fb is not None:
+            self._settle_feedback()
+        if self._moving is not None:
+            self._settle_moving()
+
+    def _settle_feedback(self):
+        """The state :meth:`_step_measured_lists` left as lists, written to the input rows as
+        the general step leaves it: ``y, z, sigma`` in rows 0, 3, 4, the forcing at the
+        current phase in row ``6 + slot``, ``y + sigma`` as ``_ysig``, ``_lag`` (row 4, or
+        None once sigma is forgotten), and the start and amplitude shift of a moving anchor."""
+        y, z, sig, ysig, u, shift, start = self._fb
+        self._fb = None
         inp = self._inp
-        slot = self._slot
-        tau = self.duration
-        row = [
-            u - k_x * (a - b)
-            for u, a, b in zip(inp[6 + slot].tolist(), shift, old_list, strict=True)
-        ]
-        inp[0] = y  # three row writes cost less than one fancy-indexed write of lists
-        inp[3] = [v * tau for v in yd]
-        inp[6 + slot] = row
+        inp[0] = y
+        inp[3] = z
+        inp[6 + self._slot] = u
+        self._err_row = True  # row 5 holds no error of the next step: zeroed or rewritten
         self._z = inp[3]
+        if sig is None:
+            inp[4] = 0.0
+            self._lag = None
+        else:
+            inp[4] = sig
+            self._lag = inp[4]
+            self._ysig = np.array(ysig)
+        if shift is not None:
+            self._shift = np.array(shift)
+        if start is not None:
+            self._y0 = np.array(start)
+
+    def _forcing_floats(self, theta, shift, k_x):
+        """:meth:`_forcing` (``pastor``, ``theta`` inside the table) with the amplitude shifted
+        by ``shift``, in plain floats: the Hermite interpolation of the input table minus
+        ``K x shift`` (``k_x = K x(theta)``)."""
+        nodes = self._nodes
+        i = bisect_right(nodes, theta) - 1
+        if i >= self._n_int:
+            i = self._n_int - 1
+        if self._uin_at != i or self._uin_of is not self._uin:
+            self._uin_rows = self._uin[i].tolist()  # (4, D): one interval's Hermite pairs
+            self._uin_of, self._uin_at = self._uin, i
+        a, b, c, d = self._uin_rows
+        h = self._steps_list[i]
+        s = (theta - nodes[i]) / h
+        s2 = s * s
+        s3 = s2 * s
+        w0, w1, w2, w3 = 1 - 3 * s2 + 2 * s3, (s - 2 * s2 + s3) * h, 3 * s2 - 2 * s3, (s3 - s2) * h
+        return [
+            w0 * p + w1 * q + w2 * r + w3 * t - k_x * e
+            for p, q, r, t, e in zip(a, b, c, d, shift, strict=True)
+        ]
 
     def _measured(self, y):
         """Validate a measured position; the common case (a float vector) costs ~0.5 us."""
