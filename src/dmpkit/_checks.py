@@ -56,6 +56,17 @@ def as_vector(value, name: str, length: int) -> np.ndarray:
     return arr
 
 
+def as_point(value, name: str, length: int) -> np.ndarray:
+    """One point: a finite vector of exactly shape (``length``,) (a scalar when ``length`` is
+    1), no batch of them (a runner steps one state)."""
+    arr = as_vector(value, name, length)
+    if arr.ndim != 1:
+        raise InvalidInputError(
+            f"{name} must be one point of shape ({length},), got shape {arr.shape}"
+        )
+    return arr
+
+
 def real(value, name: str) -> float:
     """A finite real number (not a bool), at most :data:`MAX_MAGNITUDE` in magnitude."""
     if isinstance(value, bool) or not isinstance(value, numbers.Real | np.floating | np.integer):

@@ -67,7 +67,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from ._checks import as_array, as_vector, positive, seconds
+from ._checks import as_array, as_point, positive, seconds
 from .couplings import Context, Coupling, check_measurements, measurements_read
 from .dynamics import polynomial_input_matrices, transition
 from .errors import InvalidInputError
@@ -153,8 +153,9 @@ class Runner:
         forgotten, so the time constant of the phase's recovery after a held robot is released
         is about ``tau / lambda``. Smaller holds the phase more firmly (and slows a robot that
         lags behind its command more); see the module notes.
-    couplings : sequence of Coupling, optional
-        Coupling terms (see :mod:`dmpkit.couplings`); the list can be changed between steps.
+    couplings : Coupling or sequence of Coupling, optional
+        Coupling terms (see :mod:`dmpkit.couplings`); assign :attr:`couplings` a new list
+        between steps to change them.
     weights : array_like, shape (N, D), optional
         Weights to run instead of the DMP's.
     """
@@ -177,12 +178,12 @@ class Runner:
         n = dmp.n_dims
         self.dmp = dmp
         self.duration = dmp.duration if duration is None else seconds(duration, "duration")
-        self._y0 = dmp.start.copy() if start is None else as_vector(start, "start", n).copy()
-        g = dmp.goal.copy() if goal is None else as_vector(goal, "goal", n).copy()
+        self._y0 = dmp.start.copy() if start is None else as_point(start, "start", n).copy()
+        g = dmp.goal.copy() if goal is None else as_point(goal, "goal", n).copy()
         if start_velocity is None:
             v0 = dmp.start_velocity * (dmp.duration / self.duration)
         else:
-            v0 = as_vector(start_velocity, "start_velocity", n)
+            v0 = as_point(start_velocity, "start_velocity", n)
         scale = max(dmp.extent, 1e-12)
         self.phase_stop_gain, self.position_gain = feedback_gains(
             scale, dmp.alpha, phase_stop_gain, position_gain
@@ -282,7 +283,7 @@ class Runner:
 
     @goal.setter
     def goal(self, value) -> None:
-        g = as_vector(value, "goal", self._n)
+        g = as_point(value, "goal", self._n)
         self._settle()
         if np.array_equal(g, self._g):  # the goal the system sees now: the filter stops here
             if self._g is not self._g_target:
@@ -296,13 +297,23 @@ class Runner:
         self._gap_row = False  # the next general step rebuilds g - g* for this target
 
     @property
-    def couplings(self) -> list:
-        """The coupling terms acting on this runner (assign a new list to change them)."""
-        return self._couplings
+    def couplings(self) -> tuple:
+        """The coupling terms acting on this runner, a tuple: assign a new list (or one
+        coupling) to change them; each is checked then."""
+        return tuple(self._couplings)
 
     @couplings.setter
     def couplings(self, value) -> None:
-        items = list(value) if value is not None else []
+        if value is None:
+            items = []
+        elif isinstance(value, Coupling):
+            items = [value]  # one coupling given without a list
+        elif isinstance(value, str | bytes) or not hasattr(value, "__iter__"):
+            raise InvalidInputError(
+                f"couplings must be a Coupling or a list of them, got a {type(value).__name__}"
+            )
+        else:
+            items = list(value)
         for k, c in enumerate(items):
             if not isinstance(c, Coupling):
                 raise InvalidInputError(f"couplings[{k}] is a {type(c).__name__}, not a Coupling")
@@ -354,6 +365,8 @@ class Runner:
         **measurements
             Other measurements for the couplings, e.g. ``force=F``.
         """
+        if measurements and not self._couplings:  # read by nothing: a typo, or a missing coupling
+            check_measurements(self._reads, measurements)
         theta = self._theta + self._h
         if (
             dt == self._dt
@@ -1009,7 +1022,7 @@ class Runner:
             vals = y.tolist()
             if all(map(math.isfinite, vals)):
                 return y
-        return as_vector(y, "y", self._n)
+        return as_point(y, "y", self._n)
 
     def _couple(self, y_meas, measurements):
         """Sum of the couplings' acceleration terms and product of their phase rates."""
