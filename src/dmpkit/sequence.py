@@ -2,9 +2,20 @@
 
 Two schemes:
 
-* ``"rest"``: every primitive starts and ends at rest. Each one runs from the previous one's
-  final position with zero start velocity until it has settled at its goal (speed below
-  ``1e-6`` of its typical speed), then the next one starts.
+* ``"rest"``: every primitive starts and ends at rest, with zero velocity *and* zero
+  acceleration (seed 000 3.3 (a); REFERENCES.md section 6(a)). Each one runs from the previous
+  one's final position with zero start velocity until it has settled at its goal (speed below
+  ``1e-6`` of its typical speed), then the next one starts. A DMP started at rest still starts
+  with the acceleration of its forcing term (``K f(1) / tau^2`` for Pastor's formulation),
+  and a settled one still has a tiny one, so the primitive is played on a clock that starts
+  and stops smoothly: the command is ``y(sigma(t))`` with ``sigma' = w(t / W)`` over the first
+  ``W = blend * duration`` seconds, ``1`` in between and ``w((L - t) / W)`` over the last ``W``
+  (``w`` the quintic smoothstep below, ``L`` the primitive's length: its settling time plus
+  ``W``). Then ``dy/dt = y'(sigma) sigma'`` and ``d2y/dt2 = y''(sigma) sigma'^2 +
+  y'(sigma) sigma''`` are exactly zero at both ends, and continuous in between: the
+  primitive's path is its own, only its timing at the start and the end changes (it starts
+  ``W / 2`` later and stops ``W / 2`` after it has settled). A first primitive given a non-zero
+  ``start_velocity`` starts in that state, without the onset.
 * ``"carry"``: each primitive starts from the previous one's position and velocity at the
   moment the previous one reaches its goal (``t = duration``, phase 1 %). A primitive
   reproducing its demonstration is at its goal then; one given another goal is not (it is still
@@ -16,12 +27,12 @@ Two schemes:
   at ``t = T``, with the primitive's own velocity and acceleration, and the correction adds at
   most ``1.875 |r| / T`` to the velocity. The next primitive's acceleration at the junction
   generally differs (a DMP's start acceleration is set by its own forcing term), so dmpkit blends
-  again: over a window of ``blend`` times the next duration, the command is
-  ``(1 - s) y_prev + s y_next`` with the same smoothstep ``s`` while both primitives keep
-  running. Position, velocity and acceleration are then continuous at every junction. This
-  is a simple form of the overlapping schemes of Kulvicius et al. 2012 (T-RO 28(1)) and
-  Nemec & Ude 2012 (Robotica 30(5)); unlike them it needs no change to the primitives
-  themselves.
+  again: over a window of ``blend`` times the next duration (``blend`` at most 1: a longer
+  window would run past the next junction), the command is ``(1 - s) y_prev + s y_next`` with
+  the same smoothstep ``s`` while both primitives keep running. Position, velocity and
+  acceleration are then continuous at every junction. This is a simple form of the
+  overlapping schemes of Kulvicius et al. 2012 (T-RO 28(1)) and Nemec & Ude 2012 (Robotica
+  30(5)); unlike them it needs no change to the primitives themselves.
 """
 
 from __future__ import annotations
@@ -70,8 +81,10 @@ class Sequence:
     segments : sequence of Segment (or (dmp, goal, duration) tuples)
         All DMPs fitted, with the same number of dimensions.
     scheme : {"carry", "rest"}, default "carry"
-    blend : float, default 0.3
-        Blend window of the ``"carry"`` scheme, as a fraction of the next primitive's duration.
+    blend : float in (0, 1], default 0.3
+        Blend window of the ``"carry"`` scheme, as a fraction of the next primitive's
+        duration; for ``"rest"``, the length ``W`` of the clock's smooth start and stop, as a
+        fraction of the primitive's own duration (see the module notes).
     """
 
     def __init__(self, segments, scheme: str = "carry", *, blend: float = 0.3):
@@ -111,6 +124,11 @@ class Sequence:
         self.segments = resolved
         self.scheme = choice(scheme, "scheme", SCHEMES)
         self.blend = positive(blend, "blend")
+        if self.blend > 1.0:  # the window would run past the next junction
+            raise InvalidInputError(
+                f"blend must lie in (0, 1] (a fraction of the next primitive's duration), "
+                f"got {self.blend}"
+            )
         self.n_dims = n
 
     def rollout(self, dt: float, start=None, start_velocity=None, *, return_junctions=False):
@@ -131,6 +149,12 @@ class Sequence:
         Trajectory, or (Trajectory, list of int)
         """
         dt = seconds(dt, "dt")
+        for k, seg in enumerate(self.segments):
+            if dt > 0.5 * seg.duration:
+                raise InvalidInputError(
+                    f"dt={dt:g} s is too long: segments[{k}] lasts {seg.duration:g} s and needs "
+                    "at least two steps"
+                )
         first = self.segments[0]
         y0 = first.dmp.start if start is None else as_vector(start, "start", self.n_dims)
         if start_velocity is None:
@@ -164,12 +188,16 @@ class Sequence:
             n_min = int(math.ceil(seg.duration / dt))
             settled = np.nonzero((speed < 1e-6 * typical) & (np.arange(speed.size) >= n_min))[0]
             end = int(settled[0]) if settled.size else speed.size - 1
-            take = slice(0 if k == 0 else 1, end + 1)  # the junction sample belongs to one part
-            parts.append((out.y[take], out.yd[take], out.ydd[take]))
+            onset = k > 0 or not np.any(v)  # a given start velocity is kept as it is
+            y_c, yd_c, ydd_c = _smooth_clock(
+                seg, y, v, end * dt, self.blend * seg.duration, dt, onset
+            )
+            take = slice(0 if k == 0 else 1, None)  # the junction sample belongs to one part
+            parts.append((y_c[take], yd_c[take], ydd_c[take]))
             if k:
                 junctions.append(count)
             count += parts[-1][0].shape[0]
-            y, v = out.y[end], np.zeros(self.n_dims)
+            y, v = y_c[-1], np.zeros(self.n_dims)
         return parts, junctions
 
     def _carry(self, dt, y0, v0):
@@ -221,6 +249,50 @@ class Sequence:
         return parts, junctions
 
 
+def _smooth_clock(seg, y0, v0, settle, ramp, dt, onset=True):
+    """The primitive ``seg`` from ``(y0, v0)`` played on the clock ``sigma(t)``: ``sigma' =
+    w(t / W)`` over the first ``W = ramp`` seconds (only when ``onset``), 1, then ``w((L - t) /
+    W)`` over the last ``W``, ``L`` the first grid time with ``sigma(L) >= settle``.
+
+    Returns ``y(sigma)``, ``y'(sigma) sigma'`` and ``y''(sigma) sigma'^2 + y'(sigma) sigma''``
+    on the grid ``0, dt, ..., L``: the velocity and acceleration are zero at ``L`` (and at 0
+    with ``onset``), exactly.
+    """
+    lead = ramp if onset else 0.0
+    n = int(math.ceil((settle + 0.5 * (lead + ramp)) / dt - 1e-9))
+    t = dt * np.arange(n + 1)
+    length = t[-1]
+    # the clock's rate and its derivative; sigma in closed form (integral of the smoothstep)
+    rate = np.ones_like(t)
+    drate = np.zeros_like(t)
+    sigma = t - 0.5 * lead
+    if lead:
+        u = np.minimum(t / lead, 1.0)
+        w, wd, _ = _smoothstep(u)
+        head = t < lead
+        rate[head] = w[head]
+        drate[head] = wd[head] / lead
+        sigma[head] = lead * (2.5 * u**4 - 3.0 * u**5 + u**6)[head]
+    u = np.minimum((length - t) / ramp, 1.0)
+    w, wd, _ = _smoothstep(u)
+    tail = length - t < ramp
+    rate[tail] *= w[tail]
+    drate[tail] = -wd[tail] / ramp  # (the tail never overlaps the head: W <= duration)
+    sigma[tail] = (length - 0.5 * lead - 0.5 * ramp) - ramp * (2.5 * u**4 - 3.0 * u**5 + u**6)[tail]
+    # sigma is non-decreasing (flat to rounding at the ends): evaluate each distinct time once
+    sigma = np.maximum.accumulate(np.maximum(sigma, 0.0))
+    times, where = np.unique(sigma, return_inverse=True)
+    out = seg.dmp.rollout(
+        start=y0, goal=seg.goal, duration=seg.duration, start_velocity=v0, t=times
+    )
+    y, yd, ydd = out.y[where], out.yd[where], out.ydd[where]
+    return (
+        y,
+        yd * rate[:, None],
+        ydd * (rate * rate)[:, None] + yd * drate[:, None],
+    )
+
+
 def _towards(out, goal, n_own, dt):
     """``out`` (T, D) plus ``w(t / t_n) (goal - y_n)``, ``n = n_own``: at the goal at sample n.
 
@@ -269,6 +341,8 @@ def pick_and_place(
     ----------
     pick, place : array_like, shape (3,)
         Object and target positions (x, y, z), z up.
+    hover : float, default 0.1
+        Height above the object and the target (positive) where the approach and carry end.
     demonstrated : (array_like (3,), array_like (3,)), optional
         Object and target positions of the demonstrations the primitives are learned from
         (default: ``pick`` and ``place``, so every primitive reproduces its demonstration).
@@ -286,6 +360,7 @@ def pick_and_place(
             raise InvalidInputError("demonstrated must be a (pick, place) pair")
         demo_pick = as_vector(demonstrated[0], "demonstrated[0]", 3)
         demo_place = as_vector(demonstrated[1], "demonstrated[1]", 3)
+    hover = positive(hover, "hover")  # the approach and carry goals are above the objects
     up = np.array([0.0, 0.0, hover])
     home = np.array([0.0, 0.0, 0.5])
 
