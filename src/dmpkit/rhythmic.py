@@ -17,6 +17,7 @@ phase stopping with the measured position.
 from __future__ import annotations
 
 import math
+import numbers
 from functools import lru_cache
 
 import numpy as np
@@ -183,6 +184,42 @@ def estimate_period(traj: Trajectory, *, min_period: float | None = None) -> flo
     return float(res.x)
 
 
+def _whole_period_mean(traj: Trajectory, period: float) -> np.ndarray:
+    """Time average of ``traj`` (linearly interpolated) over its whole periods from its start.
+
+    The trapezoidal integral up to ``t0 + k period``, ``k = floor(duration / period)`` (at
+    least the whole recording when it is shorter), the last interval cut by interpolation: a
+    sampled ``cos`` over whole periods averages to 0 to rounding (the plain sample mean counts
+    the closing sample, which repeats the first, twice).
+    """
+    t = traj.t - traj.t[0]
+    y = traj.y
+    full = math.floor(traj.duration / period + 1e-9) * period
+    if not full > 0.0 or full >= t[-1] * (1.0 - 1e-12):
+        full = float(t[-1])
+        ts, ys = t, y
+    else:
+        n = int(np.searchsorted(t, full, side="right"))  # samples at or before the end
+        end = np.array([np.interp(full, t, y[:, d]) for d in range(y.shape[1])])
+        ts = np.append(t[:n], full)
+        ys = np.vstack([y[:n], end])
+    dt = np.diff(ts)[:, None]
+    return np.sum(0.5 * dt * (ys[1:] + ys[:-1]), axis=0) / full
+
+
+def _phase(value, name: str = "phase") -> float:
+    """A finite phase in radians, reduced modulo ``2 pi`` (``math.fmod``: exact, the sign and
+    any phase in ``(-2 pi, 2 pi)`` kept as given) so that a large phase still advances."""
+    if isinstance(value, np.ndarray) and value.ndim == 0 and value.dtype.kind in "fiu":
+        value = value.item()
+    if isinstance(value, bool) or not isinstance(value, numbers.Real):
+        raise InvalidInputError(f"{name} must be a number (radians), got {type(value).__name__}")
+    v = float(value)
+    if not math.isfinite(v):
+        raise InvalidInputError(f"{name} must be finite, got {v}")
+    return math.fmod(v, TWO_PI)
+
+
 @mf.register("dmpkit.rhythmic_dmp")
 class RhythmicDMP(Gains):
     """Periodic DMP learned from one or several periodic demonstrations.
@@ -201,7 +238,11 @@ class RhythmicDMP(Gains):
     period : float
         Learned period in seconds (estimated from the data unless given to :meth:`fit`).
     baseline : ndarray, shape (D,)
-        Centre of the demonstrated oscillation.
+        Centre of the demonstrated oscillation: the time average of each demonstration over
+        its whole periods (the integral of its linear interpolation from the first sample over
+        ``floor(duration / period)`` periods, divided by their length; a recording that
+        closes a period repeats its first sample, which counts once), averaged over the
+        demonstrations.
     """
 
     def __init__(
@@ -291,8 +332,7 @@ class RhythmicDMP(Gains):
         for d, p in zip(demos, periods, strict=True):
             tau = p / TWO_PI
             theta = (d.t - d.t[0]) / tau
-            full = np.floor(d.duration / p + 1e-9) * p  # mean over whole periods
-            g = d.y[d.t - d.t[0] <= full].mean(axis=0) if full > 0 else d.y.mean(axis=0)
+            g = _whole_period_mean(d, p)
             design = table.sample_position(theta)  # steady state at the demo's phases
             # samples weighted by their share of time (trapezoidal): every period counts the
             # same, however densely or unevenly it was sampled
@@ -310,12 +350,14 @@ class RhythmicDMP(Gains):
 
     # -- rollout -----------------------------------------------------------------------
     def steady_state(self, phase=0.0, *, amplitude=1.0, baseline=None, period=None, weights=None):
-        """Position and velocity on the periodic orbit at ``phase`` (radians): two (D,) arrays."""
+        """Position and velocity on the periodic orbit at ``phase`` (radians, any finite value;
+        reduced modulo ``2 pi``): two (D,) arrays."""
         self._require_fitted()
+        phase = _phase(phase)
         tau = (self.period if period is None else seconds(period, "period")) / TWO_PI
         g = self.baseline if baseline is None else as_vector(baseline, "baseline", self.n_dims)
         w = self._weights if weights is None else weights
-        s = self.table.sample(np.array([float(phase)]))[0]  # (3, N)
+        s = self.table.sample(np.array([phase]))[0]  # (3, N)
         amp = self._amplitude(amplitude)
         ez = s[:2] @ w * amp
         return g + ez[0], ez[1] / tau
@@ -358,7 +400,7 @@ class RhythmicDMP(Gains):
             Initial state; by default the point of the periodic orbit at ``phase`` (no
             transient).
         phase : float, default 0
-            Initial phase in radians.
+            Initial phase in radians (any finite value: reduced modulo ``2 pi``).
         weights : array_like (N, D), optional
         couplings : sequence of Coupling, optional
             Coupling terms; the rollout then runs through :class:`RhythmicRunner` steps.
@@ -378,9 +420,7 @@ class RhythmicDMP(Gains):
         if w.shape != self._weights.shape:
             raise InvalidInputError(f"weights must have shape {self._weights.shape}, got {w.shape}")
         amp = self._amplitude(amplitude)
-        phase = float(phase)
-        if not math.isfinite(phase):
-            raise InvalidInputError("phase must be finite")
+        phase = _phase(phase)
         orbit_y, orbit_v = self.steady_state(
             phase, amplitude=amp, baseline=g, period=period, weights=w
         )
@@ -653,7 +693,8 @@ class RhythmicRunner:
     amplitude : float or array_like (D,), default 1
     baseline : array_like (D,), optional
     phase : float, default 0
-        Initial phase in radians.
+        Initial phase in radians (any finite value: reduced modulo ``2 pi``, so
+        :attr:`phase` starts from the reduced value).
     start, start_velocity : array_like (D,), optional
         Initial position and velocity (default: the orbit at ``phase``).
     couplings : sequence of Coupling, optional
@@ -692,9 +733,7 @@ class RhythmicRunner:
         self._amp_user = dmp._amplitude(amplitude)
         amp = np.broadcast_to(np.asarray(self._amp_user, dtype=float), (n,)).copy()
         g = dmp.baseline.copy() if baseline is None else as_vector(baseline, "baseline", n).copy()
-        self._phi = float(phase)
-        if not math.isfinite(self._phi):
-            raise InvalidInputError("phase must be finite")
+        self._phi = _phase(phase)
         self.transition = positive(transition, "transition", allow_zero=True)
         # the orbit's extent (at least 1 % of the demonstration's, for a vanishing amplitude)
         extent = max(dmp.extent * max(float(np.max(np.abs(self._amp_user))), 0.01), 1e-12)
