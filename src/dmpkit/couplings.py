@@ -42,6 +42,7 @@ that is ``psi >= pi/2``), where its term is zero.
 from __future__ import annotations
 
 import math
+import numbers
 
 import numpy as np
 
@@ -718,6 +719,11 @@ class ExpectedSignal:
     outside ``mean +- n_std * std``). The mean and variance are ridge regressions on the same
     normalized Gaussian basis as the DMP's forcing term (without the factor ``x``).
 
+    Every phase is the discrete phase ``x`` in (0, 1] (the runner's ``state.phase``); a phase
+    outside it, NaN or infinite raises InvalidInputError, as do a signal of the wrong length
+    and an unfitted model. :class:`ForceFeedback` and :class:`ForceSlowdown` evaluate the mean
+    at the runner's own phase without these checks.
+
     Parameters
     ----------
     n_basis : int, default 30
@@ -732,36 +738,124 @@ class ExpectedSignal:
         self.mean_weights = None
         self.var_weights = None
 
+    @property
+    def is_fitted(self) -> bool:
+        return self.mean_weights is not None
+
+    def _require_fitted(self):
+        if self.mean_weights is None:
+            raise InvalidInputError(
+                "this ExpectedSignal is not fitted yet: call fit(phases, signals) first"
+            )
+
     def _design(self, phase):
         x = np.asarray(phase, dtype=float)
         return self.basis.features(x) / np.maximum(x, 1e-300)[..., None]  # normalized psi
 
+    def _mean_at(self, phase):
+        """The mean at a phase the runner computed (trusted: no checks but the fit)."""
+        if self.mean_weights is None:
+            raise InvalidInputError(
+                "expected is an ExpectedSignal that is not fitted yet: call fit(phases, signals)"
+            )
+        return self._design(phase) @ self.mean_weights
+
     def fit(self, phases, signals, regularization: float = 1e-8) -> ExpectedSignal:
-        """Fit from ``phases`` (list of (T_j,)) and ``signals`` (list of (T_j, S))."""
+        """Fit from ``phases`` (list of (T_j,), each in (0, 1]) and ``signals`` (list of
+        (T_j, S) or (T_j,)); one array each for a single execution."""
         from .regression import ridge
 
         if isinstance(phases, np.ndarray):
             phases, signals = [phases], [signals]
-        x = np.concatenate([as_array(p, "phases", ndim=1) for p in phases])
-        f = np.concatenate([np.atleast_2d(as_array(s, "signals").T).T for s in signals])
-        if f.shape[0] != x.shape[0]:
-            raise InvalidInputError("phases and signals must have the same number of samples")
+        try:
+            phases, signals = list(phases), list(signals)
+        except TypeError:
+            raise InvalidInputError(
+                "phases and signals must be lists of arrays (one per execution)"
+            ) from None
+        if not phases:
+            raise InvalidInputError("phases is empty: give at least one execution")
+        if len(phases) != len(signals):
+            raise InvalidInputError(f"phases has {len(phases)} executions, signals {len(signals)}")
+        xs, fs = [], []
+        for j, (p, sig) in enumerate(zip(phases, signals, strict=True)):
+            x = as_array(p, f"phases[{j}]", ndim=1)
+            if x.size == 0:
+                raise InvalidInputError(f"phases[{j}] is empty")
+            if np.any((x <= 0.0) | (x > 1.0)):
+                raise InvalidInputError(f"phases[{j}] must lie in (0, 1]")
+            f = as_array(sig, f"signals[{j}]", ndim=(1, 2))
+            f = f[:, None] if f.ndim == 1 else f
+            if f.shape[0] != x.shape[0]:
+                raise InvalidInputError(
+                    f"signals[{j}] has {f.shape[0]} samples, phases[{j}] {x.shape[0]}"
+                )
+            if fs and f.shape[1] != fs[0].shape[1]:
+                raise InvalidInputError(
+                    f"signals[{j}] has {f.shape[1]} components, signals[0] {fs[0].shape[1]}"
+                )
+            xs.append(x)
+            fs.append(f)
+        x, f = np.concatenate(xs), np.concatenate(fs)
+        regularization = positive(regularization, "regularization", allow_zero=True)
         design = self._design(x)
         self.mean_weights = ridge(design, f, regularization)
         resid = (f - design @ self.mean_weights) ** 2
         self.var_weights = ridge(design, resid, regularization)
         return self
 
+    def _phases(self, phase):
+        self._require_fitted()
+        x = as_array(phase, "phase")
+        if np.any((x <= 0.0) | (x > 1.0)):
+            bad = float(x[(x <= 0.0) | (x > 1.0)].flat[0])
+            raise InvalidInputError(f"phase must lie in (0, 1], got {bad!r}")
+        return x
+
     def mean(self, phase) -> np.ndarray:
-        return self._design(phase) @ self.mean_weights
+        """Expected signal at ``phase`` (in (0, 1], shape (...)): shape (..., S)."""
+        return self._design(self._phases(phase)) @ self.mean_weights
 
     def std(self, phase) -> np.ndarray:
-        return np.sqrt(np.maximum(self._design(phase) @ self.var_weights, 0.0))
+        """Standard deviation at ``phase`` (in (0, 1], shape (...)): shape (..., S)."""
+        design = self._design(self._phases(phase))
+        return np.sqrt(np.maximum(design @ self.var_weights, 0.0))
 
     def is_anomalous(self, phase, signal, n_std: float = 3.0) -> bool:
-        """True if ``signal`` leaves the band ``mean +- n_std * std`` at ``phase``."""
-        dev = np.abs(np.asarray(signal, dtype=float) - self.mean(phase))
-        return bool(np.any(dev > n_std * np.maximum(self.std(phase), 1e-12)))
+        """True if ``signal`` (shape (..., S), finite) leaves the band ``mean +- n_std * std``
+        at ``phase`` (in (0, 1])."""
+        x = self._phases(phase)
+        sig = as_array(signal, "signal")
+        n_sig = self.mean_weights.shape[1]
+        if sig.ndim == 0 and n_sig == 1:
+            sig = sig.reshape(1)
+        if sig.shape[-1:] != (n_sig,):
+            raise InvalidInputError(
+                f"signal must have {n_sig} components (the fitted signals'), got shape {sig.shape}"
+            )
+        n_std = positive(n_std, "n_std", allow_zero=True)
+        design = self._design(x)
+        dev = np.abs(sig - design @ self.mean_weights)
+        std = np.sqrt(np.maximum(design @ self.var_weights, 0.0))
+        return bool(np.any(dev > n_std * np.maximum(std, 1e-12)))
+
+
+def _expected_value(expected, phase, shape):
+    """``F_des`` of the force couplings at the runner's phase, shape ``shape``."""
+    if expected is None:
+        return np.zeros(shape)
+    if type(expected) is ExpectedSignal:  # the runner's phase: no checks needed
+        value = expected._mean_at(phase)
+    elif callable(getattr(expected, "mean", None)):  # SkillMemory and other models
+        value = np.asarray(expected.mean(phase), dtype=float)
+    else:
+        value = as_array(expected, "expected")
+    if value.shape != shape:
+        raise InvalidInputError(
+            f"expected has {value.shape[0] if value.ndim == 1 else value.shape} "
+            f"components, the measured force {shape[0]}"
+        )
+    return value
 
 
 class ForceFeedback(Coupling):
@@ -793,18 +887,7 @@ class ForceFeedback(Coupling):
         self.expected = expected
 
     def _expected(self, ctx, shape):
-        if self.expected is None:
-            return np.zeros(shape)
-        if callable(getattr(self.expected, "mean", None)):  # ExpectedSignal, SkillMemory
-            value = np.asarray(self.expected.mean(ctx.phase), dtype=float)
-        else:
-            value = as_array(self.expected, "expected")
-        if value.shape != shape:
-            raise InvalidInputError(
-                f"expected has {value.shape[0] if value.ndim == 1 else value.shape} "
-                f"components, the measured force {shape[0]}"
-            )
-        return value
+        return _expected_value(self.expected, ctx.phase, shape)
 
     def check(self, n_dims: int) -> None:
         """The gains' shapes must fit the DMP's ``n_dims`` (and, without a jacobian, the
@@ -852,6 +935,20 @@ class ForceFeedback(Coupling):
         return self.k1 @ err if self.k1.ndim == 2 else self.k1 * err
 
 
+def _indices(value, name):
+    """A tuple of distinct non-negative integers."""
+    if isinstance(value, str | bytes) or not hasattr(value, "__iter__"):
+        raise InvalidInputError(f"{name} must be a sequence of integers, got {value!r}")
+    out = []
+    for i in value:
+        if isinstance(i, bool) or not isinstance(i, numbers.Integral) or i < 0:
+            raise InvalidInputError(f"{name} must hold non-negative integers, got {i!r}")
+        out.append(int(i))
+    if len(set(out)) != len(out):
+        raise InvalidInputError(f"{name} has repeated indices: {out}")
+    return tuple(out)
+
+
 class ForceSlowdown(Coupling):
     """Slow the phase on force error with a dead band (Abu-Dakka et al. 2015, seed 003).
 
@@ -867,6 +964,8 @@ class ForceSlowdown(Coupling):
         Dead band.
     expected : ExpectedSignal or array_like, optional
     torque_indices : sequence of int, default () (all components are forces)
+        Non-negative indices of the torque components of the measured force (each below its
+        length, checked at the first force).
     """
 
     reads = ("force",)
@@ -878,19 +977,26 @@ class ForceSlowdown(Coupling):
         self.max_force = positive(max_force, "max_force", allow_zero=True)
         self.max_torque = positive(max_torque, "max_torque", allow_zero=True)
         self.expected = expected
-        self.torque_indices = tuple(int(i) for i in torque_indices)
+        self.torque_indices = _indices(torque_indices, "torque_indices")
+        self._mask = None
 
     def phase_rate(self, ctx: Context) -> float:
         force = ctx.measurements.get("force")
         if force is None:
             return 1.0
         force = as_array(force, "force", ndim=1)
-        if isinstance(self.expected, ExpectedSignal):
-            force = force - self.expected.mean(ctx.phase)
-        elif self.expected is not None:
-            force = force - as_array(self.expected, "expected")
-        mask = np.zeros(force.shape[0], dtype=bool)
-        mask[list(self.torque_indices)] = True
+        if self.expected is not None:
+            force = force - _expected_value(self.expected, ctx.phase, force.shape)
+        mask = self._mask
+        if mask is None or mask.shape[0] != force.shape[0]:
+            if self.torque_indices and max(self.torque_indices) >= force.shape[0]:
+                raise InvalidInputError(
+                    f"torque_indices {list(self.torque_indices)} do not fit a force of "
+                    f"{force.shape[0]} components"
+                )
+            mask = np.zeros(force.shape[0], dtype=bool)
+            mask[list(self.torque_indices)] = True
+            self._mask = mask
         f_part, t_part = np.abs(force[~mask]), np.abs(force[mask])
         inside = (f_part.size == 0 or f_part.max() < self.max_force) and (
             t_part.size == 0 or t_part.max() < self.max_torque
