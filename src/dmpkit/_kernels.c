@@ -187,43 +187,23 @@ steering(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
     return as_tuple(out, n);
 }
 
-/* potential(y, yd, tau, rows, strength, beta) -> tuple of D floats */
-static PyObject *
-potential(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
+/* One potential-field evaluation for the velocity tau * vin over rows [0, m) into out. */
+static void
+potential_core(int n, const double *y, const double *vin, double tau, const double *rows,
+               Py_ssize_t m, double strength, double beta, double *out)
 {
-    (void)self;
-    if (nargs != 6) {
-        PyErr_SetString(PyExc_TypeError, "potential takes 6 arguments");
-        return NULL;
-    }
-    Py_ssize_t n = PyObject_Length(args[0]);
-    if (n < 0)
-        return NULL;
-    if (n != 2 && n != 3) {
-        PyErr_SetString(PyExc_ValueError, "y must have 2 or 3 numbers");
-        return NULL;
-    }
-    double y[3], v[3], u[3], d[3], e[3] = {0.0, 0.0, 0.0}, out[3] = {0.0, 0.0, 0.0};
-    if (read_vector(args[0], y, n, "y") < 0 || read_vector(args[1], v, n, "yd") < 0)
-        return NULL;
-    double tau = PyFloat_AsDouble(args[2]);
-    double strength = PyFloat_AsDouble(args[4]);
-    double beta = PyFloat_AsDouble(args[5]);
-    if (PyErr_Occurred())
-        return NULL;
-    const double *rows;
-    Py_ssize_t m = read_rows(args[3], &rows, n + 1);
-    if (m < 0)
-        return NULL;
+    double v[3], u[3], d[3], e[3] = {0.0, 0.0, 0.0};
     double pw = beta - 1.0;
-    for (int k = 0; k < n; k++)
-        v[k] *= tau;
+    for (int k = 0; k < n; k++) {
+        v[k] = vin[k] * tau;
+        out[k] = 0.0;
+    }
     double speed2 = v[0] * v[0] + v[1] * v[1];
     if (n == 3)
         speed2 = speed2 + v[2] * v[2];
     double speed = sqrt(speed2);
     if (speed < 1e-12)
-        return as_tuple(out, n);
+        return;
     double inv = 1.0 / speed;
     for (int k = 0; k < n; k++)
         u[k] = v[k] * inv;
@@ -278,6 +258,57 @@ potential(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
     double gain = strength * speed;
     for (int k = 0; k < n; k++)
         out[k] = gain * (cu * u[k] + e[k]);
+}
+
+/* potential(y, yd, tau, rows, strength, beta[, velocities]) -> tuple of D floats */
+static PyObject *
+potential(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    (void)self;
+    if (nargs != 6 && nargs != 7) {
+        PyErr_SetString(PyExc_TypeError, "potential takes 6 or 7 arguments");
+        return NULL;
+    }
+    Py_ssize_t n = PyObject_Length(args[0]);
+    if (n < 0)
+        return NULL;
+    if (n != 2 && n != 3) {
+        PyErr_SetString(PyExc_ValueError, "y must have 2 or 3 numbers");
+        return NULL;
+    }
+    double y[3], yd[3], out[3] = {0.0, 0.0, 0.0};
+    if (read_vector(args[0], y, n, "y") < 0 || read_vector(args[1], yd, n, "yd") < 0)
+        return NULL;
+    double tau = PyFloat_AsDouble(args[2]);
+    double strength = PyFloat_AsDouble(args[4]);
+    double beta = PyFloat_AsDouble(args[5]);
+    if (PyErr_Occurred())
+        return NULL;
+    const double *rows;
+    Py_ssize_t m = read_rows(args[3], &rows, n + 1);
+    if (m < 0)
+        return NULL;
+    if (nargs == 6 || args[6] == Py_None) {
+        potential_core((int)n, y, yd, tau, rows, m, strength, beta, out);
+        return as_tuple(out, n);
+    }
+    /* moving obstacles: each with the velocity relative to it, summed term by term */
+    const double *vel;
+    Py_ssize_t mv = read_rows(args[6], &vel, n);
+    if (mv < 0)
+        return NULL;
+    if (mv != m) {
+        PyErr_SetString(PyExc_ValueError, "one velocity per obstacle");
+        return NULL;
+    }
+    for (Py_ssize_t j = 0; j < m; j++) {
+        double rel[3], term[3];
+        for (int k = 0; k < n; k++)
+            rel[k] = yd[k] - vel[j * n + k];
+        potential_core((int)n, y, rel, tau, rows + j * (n + 1), 1, strength, beta, term);
+        for (int k = 0; k < n; k++)
+            out[k] = j == 0 ? term[k] : out[k] + term[k];
+    }
     return as_tuple(out, n);
 }
 
@@ -287,8 +318,9 @@ static PyMethodDef methods[] = {
      "obstacle term for the velocity tau * yd (tau * (yd - velocity_j) for moving "
      "obstacles), a tuple of D floats."},
     {"potential", (PyCFunction)(void (*)(void))potential, METH_FASTCALL,
-     "potential(y, yd, tau, rows, strength, beta): the dynamic potential field term for the "
-     "velocity tau * yd, a tuple of D floats."},
+     "potential(y, yd, tau, rows, strength, beta[, velocities]): the dynamic potential field "
+     "term for the velocity tau * yd (tau * (yd - velocity_j) for moving obstacles), a tuple "
+     "of D floats."},
     {NULL, NULL, 0, NULL},
 };
 

@@ -185,10 +185,54 @@ class _Obstacles(Coupling):
 
     _trusted = True  # returns finite (D,) arrays by construction
 
-    def __init__(self, obstacles, radius=0.0):
+    def __init__(self, obstacles, radius=0.0, velocities=None):
         pts = _points(obstacles, "obstacles")
         self._obstacles = pts
         self.radius = radius
+        self.velocities = velocities
+
+    @property
+    def velocities(self):
+        """Velocities of the obstacles (units of position per second), shape (M, D), or None
+        for obstacles at rest. Set them with :attr:`obstacles` for moving obstacles: the term
+        of each obstacle is then taken on the velocity relative to it,
+        ``v_j = tau (dy/dt - do_j/dt)`` (each obstacle's term in its own frame, summed), so
+        that a sphere crossing the path is avoided ahead of it, not where it was. A vector
+        (D,) gives every obstacle the same velocity."""
+        return self._velocities
+
+    @velocities.setter
+    def velocities(self, value) -> None:
+        if value is None:
+            self._velocities = None
+            self._packed_vel = None
+            return
+        vel = as_array(value, "velocities")
+        if vel.ndim == 1:
+            vel = np.broadcast_to(vel, self._obstacles.shape)
+        if vel.shape != self._obstacles.shape:
+            raise InvalidInputError(
+                f"velocities must have the obstacles' shape {self._obstacles.shape}, "
+                f"got {vel.shape}"
+            )
+        self._velocities = np.array(vel, dtype=float)
+        self._packed_vel = self._velocities.tobytes()
+
+    def _check_velocities(self):
+        if self._velocities.shape != self._obstacles.shape:
+            raise InvalidInputError(
+                f"velocities have shape {self._velocities.shape}, the obstacles "
+                f"{self._obstacles.shape}: set both together"
+            )
+
+    def _moving_few(self, y, yd, tau):
+        """The sum over the obstacles of each one's plain-float term on the velocity
+        relative to it (lists in, D floats out), in the order of the obstacles."""
+        acc = None
+        for row, vel in zip(self._flat, self._velocities.tolist(), strict=True):
+            term = self._few(y, [a - b for a, b in zip(yd, vel, strict=True)], tau, (row,))
+            acc = term if acc is None else [a + b for a, b in zip(acc, term, strict=True)]
+        return np.zeros(len(y)) if acc is None else acc
 
     @property
     def obstacles(self) -> np.ndarray:
@@ -276,49 +320,15 @@ class ObstacleAvoidance(_Obstacles):
         distance_scale=None,
         velocities=None,
     ):
-        super().__init__(obstacles, radius)
-        self.velocities = velocities
+        super().__init__(obstacles, radius, velocities)
         self.gamma = positive(gamma, "gamma", allow_zero=True)
         self.beta = positive(beta, "beta", allow_zero=True)
         self.distance_scale = (
             None if distance_scale is None else positive(distance_scale, "distance_scale")
         )
 
-    @property
-    def velocities(self):
-        """Velocities of the obstacles (units of position per second), shape (M, D), or None
-        for obstacles at rest. Set them with :attr:`obstacles` for moving obstacles: the
-        angle and the turn are then taken on the velocity relative to each obstacle
-        (Hoffmann et al. 2009), ``v_j = tau (dy/dt - do_j/dt)``, so that a sphere crossing
-        the path is avoided ahead of it, not where it was."""
-        return self._velocities
-
-    @velocities.setter
-    def velocities(self, value) -> None:
-        if value is None:
-            self._velocities = None
-            self._packed_vel = None
-            return
-        vel = as_array(value, "velocities")
-        if vel.ndim == 1:
-            vel = np.broadcast_to(vel, self._obstacles.shape)
-        if vel.shape != self._obstacles.shape:
-            raise InvalidInputError(
-                f"velocities must have the obstacles' shape {self._obstacles.shape}, "
-                f"got {vel.shape}"
-            )
-        self._velocities = np.array(vel, dtype=float)
-        self._packed_vel = self._velocities.tobytes()
-
     def acceleration(self, ctx: Context):
         return np.array(self._fast(ctx.y, ctx.yd, ctx.duration), dtype=float)
-
-    def _check_velocities(self):
-        if self._velocities.shape != self._obstacles.shape:
-            raise InvalidInputError(
-                f"velocities have shape {self._velocities.shape}, the obstacles "
-                f"{self._obstacles.shape}: set both together"
-            )
 
     def _fast_lists(self, y, yd, tau):
         """:meth:`_fast` for ``y`` and ``yd`` given as lists of floats (the runner's nominal
@@ -349,14 +359,7 @@ class ObstacleAvoidance(_Obstacles):
         if self._velocities is not None:
             self._check_velocities()
             if len(self._flat) <= _FEW:  # each obstacle in floats with its relative velocity
-                yl, ydl = y.tolist(), yd.tolist()
-                acc = None
-                for row, vel in zip(self._flat, self._velocities.tolist(), strict=True):
-                    term = self._few(
-                        yl, [a - b for a, b in zip(ydl, vel, strict=True)], tau, (row,)
-                    )
-                    acc = term if acc is None else [a + b for a, b in zip(acc, term, strict=True)]
-                return np.zeros(len(yl)) if acc is None else acc
+                return self._moving_few(y.tolist(), yd.tolist(), tau)
             rel = tau * (yd - self._velocities)  # (M, D): velocity relative to each obstacle
             return sum(
                 steering_term(
@@ -538,16 +541,30 @@ class PotentialField(_Obstacles):
     LASA shapes and 3-D reaches (Park's ``lambda = 1`` assumes positions in metres on a
     movement of about a metre).
 
+    Moving obstacles (``velocities=``, see :attr:`velocities`): the field of obstacle ``j`` is
+    taken on the velocity relative to it, ``v_j = tau (dy/dt - do_j/dt)``, in ``U``, ``psi``
+    and ``|v|`` alike (Park's potential depends on the position and the velocity relative to
+    the obstacle; REFERENCES.md section 3 states it for an obstacle at rest), so that a
+    sphere crossing the path repels while it approaches and not once it has passed. Measured
+    on a 2-D reach of 1 unit (peak speed 1.9 units/s, ``strength = extent^2``) with a sphere of
+    radius 0.1 on a collision course, crossing at 0.5-4 units/s from 11 directions at 3 times
+    (tests/test_potential_moving.py has four of them): closest approach to its surface
+    0.031-0.137 with ``velocities=``, 0.005-0.135 with the sphere taken as at rest where it is.
+    The static field keeps more clearance only for some spheres no faster than the movement
+    (it speeds past ahead of them, where the relative field brakes and lets them pass).
+
     Parameters
     ----------
     obstacles : array_like, shape (M, D) or (D,)
     radius : float or array_like, default 0
     strength : float, default 1 (``lambda``)
     beta : float, default 2
+    velocities : array_like, shape (M, D) or (D,), optional
+        Velocities of moving obstacles (see :attr:`velocities`).
     """
 
-    def __init__(self, obstacles, radius=0.0, *, strength=1.0, beta=2.0):
-        super().__init__(obstacles, radius)
+    def __init__(self, obstacles, radius=0.0, *, strength=1.0, beta=2.0, velocities=None):
+        super().__init__(obstacles, radius, velocities)
         self.strength = positive(strength, "strength", allow_zero=True)
         self.beta = positive(beta, "beta")
 
@@ -557,23 +574,34 @@ class PotentialField(_Obstacles):
     def _fast_lists(self, y, yd, tau):
         """:meth:`_fast` for ``y`` and ``yd`` given as lists of floats."""
         if _kernels is not None:
-            return _kernels.potential(y, yd, tau, self._packed, self.strength, self.beta)
+            if self._velocities is None:
+                return _kernels.potential(y, yd, tau, self._packed, self.strength, self.beta)
+            self._check_velocities()
+            return _kernels.potential(
+                y, yd, tau, self._packed, self.strength, self.beta, self._packed_vel
+            )
         if len(self._flat) <= _FEW:
-            return self._few(y, yd, tau)
+            if self._velocities is None:
+                return self._few(y, yd, tau)
+            self._check_velocities()
+            return self._moving_few(y, yd, tau)
         return self._fast(np.array(y), np.array(yd), tau)
 
     def _fast(self, y, yd, tau):
         """The term from position and velocity arrays (the runner's shortcut, no Context):
         a sequence of D floats (few obstacles, no array built) or an array, shape (D,)."""
         if _kernels is not None:
-            return _kernels.potential(
-                y.tolist(), yd.tolist(), tau, self._packed, self.strength, self.beta
-            )
+            return self._fast_lists(y.tolist(), yd.tolist(), tau)
+        if self._velocities is not None:
+            self._check_velocities()
+            if len(self._flat) <= _FEW:
+                return self._moving_few(y.tolist(), yd.tolist(), tau)
+            return self._many(y, tau * (yd - self._velocities))
         if len(self._flat) <= _FEW:
             return self._few(y.tolist(), yd.tolist(), tau)
         return self._many(y, tau * yd)
 
-    def _few(self, y, v, tau=1.0):
+    def _few(self, y, v, tau=1.0, rows=None):
         """The term in plain floats for the velocity ``tau * v`` (lists; few obstacles). With
         ``theta'`` and ``alpha`` from their sines and cosines, ``cos psi = cos theta' cos alpha
         + sin theta' sin alpha`` and ``sin psi = sin theta' cos alpha - cos theta' sin alpha``
@@ -583,6 +611,8 @@ class PotentialField(_Obstacles):
         beta = self.beta
         pw = beta - 1.0
         sqrt = math.sqrt
+        if rows is None:
+            rows = self._flat
         # the 2-D loop is the 3-D one without its third coordinate, kept apart on purpose: one
         # loop with a zero third coordinate costs 16-25 % more per obstacle in 2-D
         if len(y) == 2:
@@ -596,7 +626,7 @@ class PotentialField(_Obstacles):
             inv = 1.0 / speed
             u0, u1 = v0 * inv, v1 * inv
             cu = e0 = e1 = 0.0  # coefficient of v / |v|; sum of (coefficient of e) * e
-            for o0, o1, radius in self._flat:
+            for o0, o1, radius in rows:
                 d0 = y0 - o0
                 d1 = y1 - o1
                 du = d0 * u0 + d1 * u1
@@ -644,7 +674,7 @@ class PotentialField(_Obstacles):
         inv = 1.0 / speed
         u0, u1, u2 = v0 * inv, v1 * inv, v2 * inv
         cu = e0 = e1 = e2 = 0.0
-        for o0, o1, o2, radius in self._flat:
+        for o0, o1, o2, radius in rows:
             d0 = y0 - o0
             d1 = y1 - o1
             d2 = y2 - o2
@@ -684,14 +714,26 @@ class PotentialField(_Obstacles):
         return (k * (cu * u0 + e0), k * (cu * u1 + e1), k * (cu * u2 + e2))
 
     def _many(self, y, v):
-        """The same term vectorized over many obstacles for one state (masks as arithmetic)."""
-        speed = math.sqrt(float(v @ v))
-        if speed < 1e-12:
-            return np.zeros_like(v)
+        """The same term vectorized over many obstacles for one state (masks as arithmetic).
+        ``v`` is the velocity (D,), or one per obstacle (M, D) for moving obstacles (each
+        obstacle's term on the velocity relative to it)."""
+        per = v.ndim == 2
+        if per:
+            speed = np.sqrt(np.sum(v * v, axis=1))  # (M,)
+            moving = speed >= 1e-12  # an obstacle moving with y contributes nothing
+            speed = np.where(moving, speed, 1.0)
+            proj = np.sum((y - self._obstacles) * v, axis=1)
+        else:
+            speed = math.sqrt(float(v @ v))
+            if speed < 1e-12:
+                return np.zeros_like(v)
+            proj = None
         d = y - self._obstacles  # (M, D) from each obstacle to y
         dist = np.sqrt((d * d) @ self._ones) + _TINY
         r = self._radius
-        ct = np.minimum(np.maximum((d @ v) / (dist * -speed), -1.0), 1.0)  # cos theta'
+        if proj is None:
+            proj = d @ v
+        ct = np.minimum(np.maximum(proj / (dist * -speed), -1.0), 1.0)  # cos theta'
         st = np.sqrt(1.0 - ct * ct)
         sa = np.minimum(r / dist, 1.0)
         ca = np.sqrt(1.0 - sa * sa)
@@ -708,6 +750,9 @@ class PotentialField(_Obstacles):
         # sp / st is finite where the term acts (st = 0 there only for r = 0, where sp = st)
         a_u = (self.beta * cpb) * sp / (p * dist * (st + _TINY))
         a_e = cpb * cp / (p * p) + a_u * (ct + np.where(ca > 0.0, ss / (ca + _TINY), 0.0))
+        if per:
+            k = self.strength * speed * moving  # (M,)
+            return (k * a_u) @ (v / speed[:, None]) + (k * a_e / dist) @ d
         return (self.strength * speed) * (a_u.sum() * (v / speed) + (a_e / dist) @ d)
 
 
