@@ -76,3 +76,42 @@ def test_baseline_of_any_sampling_and_length(offset, n, centre, periods):
     dmp = dk.RhythmicDMP(15).fit(dk.Trajectory(t, y), period=period)
     dt = t[1] - t[0]
     assert abs(dmp.baseline[0] - centre) < 0.7 * (2 * np.pi * dt / period) ** 2
+
+
+def test_online_changes_keep_the_documented_bounds_on_a_one_harmonic_orbit():
+    # the docstring said 1.15 and 1 % half a period after; measured 1.27 and 1.48 % on this
+    # orbit (16 phases): now stated as 1.3, 1.5 % at the ramp's end and 0.1 % 5 % later
+    period, dt = 1.3, 0.01
+    t = np.linspace(0, 3.7 * period, 1500)
+    ph = 2 * np.pi * t / period
+    model = dk.RhythmicDMP(50).fit(dk.Trajectory(t, np.c_[np.sin(ph), 0.5 * np.cos(ph)]), period)
+    orbit = model.rollout(period, dt)
+    dv_old = np.max(np.linalg.norm(np.diff(orbit.yd, axis=0), axis=1))
+    doubled = model.rollout(period, dt, amplitude=2.0)
+    dv_new = np.max(np.linalg.norm(np.diff(doubled.yd, axis=0), axis=1))
+    worst = {"ratio": 0.0, "end": 0.0, "later": 0.0}
+    for change in ("amplitude", "baseline"):
+        amp = 2.0 if change == "amplitude" else 1.0
+        base = model.baseline + (0.0 if change == "amplitude" else np.array([0.4, -0.24]))
+        v_new = np.max(np.abs(doubled.yd if change == "amplitude" else orbit.yd))
+        for k in range(6):
+            run = model.runner()
+            before = [run.step(dt) for _ in range(int(round((1 + k / 6) * period / dt)))]
+            if change == "amplitude":
+                run.amplitude = 2.0
+            else:
+                run.baseline = base
+            after = [run.step(dt) for _ in range(int(round(0.7 * period / dt)))]
+            yd = np.array([s.yd for s in before[-1:] + after])
+            dv = np.max(np.linalg.norm(np.diff(yd, axis=0), axis=1))
+            worst["ratio"] = max(worst["ratio"], dv / max(dv_old, dv_new))
+            for key, frac in (("end", 0.5), ("later", 0.55)):
+                late = [s for s in after if s.t - before[-1].t >= frac * period - 1e-9]
+                for s in late:
+                    y, v = model.steady_state(s.phase, amplitude=amp, baseline=base)
+                    off = max(np.max(np.abs(s.y - y)) / amp, np.max(np.abs(s.yd - v)) / v_new)
+                    worst[key] = max(worst[key], off)
+    assert worst["ratio"] <= 1.3
+    assert worst["end"] <= 0.015
+    assert worst["later"] <= 0.001
+    assert worst["ratio"] > 1.15 and worst["end"] > 0.01  # the old claim did not hold here

@@ -658,12 +658,16 @@ class RhythmicRunner:
     frequency ``1/tau`` is ramped and the phase advances by its exact integral); during a step
     the amplitude and baseline are held at their values at the middle of the step (second-order
     accurate). A baseline shift ``dg`` then adds at most ``5.8 dg / T^2`` to the acceleration.
-    With the default half period (measured on a two-harmonic orbit at dt = 1 and 10 ms,
-    doubling the amplitude, shifting the baseline by 40 % of the amplitude, or changing the
-    period by 30 %, at any phase): the per-step velocity change stays within 1.15 times the
-    larger of the old and new orbits' own, and the state is on the new orbit (within 1 % of
-    its amplitude and peak speed) half a period after the change. ``transition=0`` applies a
-    change at once.
+    With the default half period (measured at 16 phases of the change on a one-harmonic orbit
+    and two two-harmonic ones, at dt = 1 and 10 ms, doubling the amplitude, shifting the
+    baseline by 40 % of the amplitude, or changing the period by -30 % or +30 %): the per-step
+    velocity change stays within 1.3 times the larger of the old and new orbits' own (measured
+    up to 1.27 on the one-harmonic orbit, 1.12 on the two-harmonic ones, 1.00 for a period
+    change); when the ramp ends, half a period after the change, the state is within 1.5 % of
+    the new orbit (of its amplitude and peak speed; measured up to 1.48 % for the amplitude,
+    1.21 % for the baseline, 0 for the period), and within 0.1 % of it 5 % of a period later
+    (the lag decays with the transformation system's own time constant, ``2 / alpha`` rad of
+    phase). ``transition=0`` applies a change at once.
 
     **Phase stopping** (Ijspeert et al. 2013, section 3.2; slowing the whole system as the
     temporal coupling ``tau_a = tau (1 + k_c e^T e)`` of Karlsson et al. 2017): when
