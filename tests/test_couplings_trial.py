@@ -92,3 +92,31 @@ def test_force_slowdown_torque_indices_are_checked():
     run = dmp.runner(couplings=[slow])
     with pytest.raises(dk.InvalidInputError, match="torque_indices"):
         run.step(0.01, force=np.full(6, 5.0))
+
+
+def _reach_with_sphere_near_goal(strength_of):
+    """docs/scripts/accuracy.py's 3-D reach; a sphere of radius 15 % of the extent whose
+    surface is 10 % of the extent from the goal: distances from the goal (fractions of the
+    extent) over the last two durations of 12, and the closest approach to the surface."""
+    duration, goal = 1.5, np.array([0.4, 0.1, -0.2])
+    t = np.linspace(0, duration, 1000)
+    s = t / duration
+    y = np.outer(10 * s**3 - 15 * s**4 + 6 * s**5, goal)
+    y += 0.08 * (np.sin(np.pi * s) ** 2)[:, None] * np.sin(np.outer(2 * np.pi * s, [1, 2, 3]) + 0.3)
+    dmp = dk.DMP(50).fit(dk.Trajectory(t, y))
+    ext = dmp.extent
+    u = (y[750] - dmp.goal) / np.linalg.norm(y[750] - dmp.goal)
+    centre, radius, q = dmp.goal + 0.25 * ext * u, 0.15 * ext, 0.1 * ext
+    field = dk.PotentialField(centre, radius, strength=strength_of(ext, q, dmp.damping))
+    out = dmp.runner(couplings=[field]).run(0.01, end_time=12 * duration)
+    near = np.linalg.norm(out.y[-300:] - dmp.goal, axis=1) / ext
+    return near, (np.min(np.linalg.norm(out.y - centre, axis=1)) - radius) / ext
+
+
+def test_potential_field_near_a_goal_follows_the_documented_strength_rule():
+    # strength = extent^2 keeps circling 2.0-2.4 % of the extent from the goal (the
+    # velocity-dependent U makes -grad U do positive work); 2 D q^2 converges
+    near, _ = _reach_with_sphere_near_goal(lambda ext, q, d: ext**2)
+    assert 0.015 < near.min() and near.max() < 0.03
+    near, clearance = _reach_with_sphere_near_goal(lambda ext, q, d: min(ext**2, 2 * d * q**2))
+    assert near.max() < 1e-6 and clearance > 0.05

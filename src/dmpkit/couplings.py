@@ -541,6 +541,22 @@ class PotentialField(_Obstacles):
     LASA shapes and 3-D reaches (Park's ``lambda = 1`` assumes positions in metres on a
     movement of about a metre).
 
+    **A goal near a sphere.** ``U`` grows with the speed, so ``-grad_y U`` (Park's coupling)
+    is not a conservative force: it scales with ``|v|`` like a damping, and does positive work
+    on a movement passing the side of the sphere (where ``U`` falls along the motion). Near a
+    goal close to a sphere it can then outweigh the DMP's own damping ``D`` and keep the
+    movement circling: on a 3-D reach (docs/scripts/accuracy.py) with a sphere of radius 15 %
+    of the extent whose surface is 10 % of the extent from the goal, ``strength = extent^2``
+    settles into a cycle 2.0-2.4 % of the extent from the goal (at dt 10 and 1.5 ms alike;
+    the term's power reaches 1.17 times the damping's, and it is ``-grad_y U`` to 1e-9 by
+    finite differences: the equations, not their evaluation). It converged in every case
+    measured (sphere radius 5 % and 15 %, surface 5-30 % of the extent from the goal) with
+    ``strength <= 2 D q^2``, ``q`` the distance from the goal to the sphere's surface
+    (``D = dmp.damping``, 25 by default), and circled in some with ``4 D q^2`` or more. So
+    for an obstacle near the goal use ``strength = min(extent^2, 2 D q^2)`` (clearance then
+    drops: 6.7 % instead of 10 % of the extent in the case above), or
+    :class:`ObstacleAvoidance`, whose term is perpendicular to the velocity and does no work.
+
     Moving obstacles (``velocities=``, see :attr:`velocities`): the field of obstacle ``j`` is
     taken on the velocity relative to it, ``v_j = tau (dy/dt - do_j/dt)``, in ``U``, ``psi``
     and ``|v|`` alike (Park's potential depends on the position and the velocity relative to
