@@ -41,7 +41,7 @@ def test_rest_starts_at_rest_without_an_acceleration_step(dmp):
     for j in junctions:  # both sides of the junction at rest, exactly
         assert np.all(out.yd[j - 1] == 0) and np.all(out.ydd[j - 1] == 0)
     assert np.all(out.yd[-1] == 0) and np.all(out.ydd[-1] == 0)
-    assert np.linalg.norm(out.y[-1]) < 1e-5  # the goal is still reached
+    assert np.array_equal(out.y[-1], [0.0, 0.0, 0.0])  # the goal is reached exactly
 
 
 @settings(max_examples=6, deadline=None)
@@ -62,9 +62,7 @@ def test_rest_acceleration_is_continuous(pick, place, blend):
         jumps.append(da.max() / np.max(np.abs(out.ydd)))
         for j in junctions:
             assert np.all(out.yd[j - 1] == 0) and np.all(out.ydd[j - 1] == 0)
-            assert np.linalg.norm(out.y[j - 1] - seq.segments[junctions.index(j)].goal) < (
-                1e-3 * out.extent
-            )
+            assert np.array_equal(out.y[j - 1], seq.segments[junctions.index(j)].goal)
     assert jumps[1] < 0.35 * jumps[0]  # about a quarter: no step that stays
     assert jumps[0] < 0.25
 

@@ -14,7 +14,9 @@ Two schemes:
   ``W``). Then ``dy/dt = y'(sigma) sigma'`` and ``d2y/dt2 = y''(sigma) sigma'^2 +
   y'(sigma) sigma''`` are exactly zero at both ends, and continuous in between: the
   primitive's path is its own, only its timing at the start and the end changes (it starts
-  ``W / 2`` later and stops ``W / 2`` after it has settled). A first primitive given a non-zero
+  ``W / 2`` later and stops ``W / 2`` after it has settled). Over the last ``W`` the
+  settled primitive's residual to its goal (below ``1e-6`` of its extent) is closed along the
+  same smoothstep, so every sub-goal is reached exactly. A first primitive given a non-zero
   ``start_velocity`` starts in that state, without the onset.
 * ``"carry"``: each primitive starts from the previous one's position and velocity at the
   moment the previous one reaches its goal (``t = duration``, phase 1 %). A primitive
@@ -286,11 +288,17 @@ def _smooth_clock(seg, y0, v0, settle, ramp, dt, onset=True):
         start=y0, goal=seg.goal, duration=seg.duration, start_velocity=v0, t=times
     )
     y, yd, ydd = out.y[where], out.yd[where], out.ydd[where]
-    return (
-        y,
-        yd * rate[:, None],
-        ydd * (rate * rate)[:, None] + yd * drate[:, None],
-    )
+    yd, ydd = yd * rate[:, None], ydd * (rate * rate)[:, None] + yd * drate[:, None]
+    # the settled primitive is within ~1e-6 of its extent of the goal: the last W seconds
+    # close that residual along the smoothstep, so the sub-goal is reached exactly, still at
+    # rest (the smoothstep's rate and acceleration vanish at both ends of its window)
+    residual = seg.goal - y[-1]
+    w, wd, wdd = _smoothstep(1.0 - u)
+    y = y + w[:, None] * residual
+    yd = yd + (wd / ramp)[:, None] * residual
+    ydd = ydd + (wdd / ramp**2)[:, None] * residual
+    y[-1] = seg.goal
+    return y, yd, ydd
 
 
 def _towards(out, goal, n_own, dt):
