@@ -9,7 +9,7 @@ Two schemes:
   with the acceleration of its forcing term (``K f(1) / tau^2`` for Pastor's formulation),
   and a settled one still has a tiny one, so the primitive is played on a clock that starts
   and stops smoothly: the command is ``y(sigma(t))`` with ``sigma' = w(t / W)`` over the first
-  ``W = blend * duration`` seconds, ``1`` in between and ``w((L - t) / W)`` over the last ``W``
+  ``W = blend * duration`` seconds (rounded to an even number of steps), ``1`` in between and ``w((L - t) / W)`` over the last ``W``
   (``w`` the quintic smoothstep below, ``L`` the primitive's length: its settling time plus
   ``W``). Then ``dy/dt = y'(sigma) sigma'`` and ``d2y/dt2 = y''(sigma) sigma'^2 +
   y'(sigma) sigma''`` are exactly zero at both ends, and continuous in between: the
@@ -192,7 +192,7 @@ class Sequence:
             end = int(settled[0]) if settled.size else speed.size - 1
             onset = k > 0 or not np.any(v)  # a given start velocity is kept as it is
             y_c, yd_c, ydd_c = _smooth_clock(
-                seg, y, v, end * dt, self.blend * seg.duration, dt, onset
+                seg, out, end, y, v, self.blend * seg.duration, dt, onset
             )
             take = slice(0 if k == 0 else 1, None)  # the junction sample belongs to one part
             parts.append((y_c[take], yd_c[take], ydd_c[take]))
@@ -251,52 +251,52 @@ class Sequence:
         return parts, junctions
 
 
-def _smooth_clock(seg, y0, v0, settle, ramp, dt, onset=True):
+def _smooth_clock(seg, out, end, y0, v0, ramp, dt, onset=True):
     """The primitive ``seg`` from ``(y0, v0)`` played on the clock ``sigma(t)``: ``sigma' =
-    w(t / W)`` over the first ``W = ramp`` seconds (only when ``onset``), 1, then ``w((L - t) /
-    W)`` over the last ``W``, ``L`` the first grid time with ``sigma(L) >= settle``.
+    w(t / W)`` over the first ``W`` seconds (only when ``onset``), 1, then ``w((L - t) / W)``
+    over the last ``W``, with ``sigma(L) = end dt`` (``end`` the settled sample of ``out``, the
+    primitive's uniform rollout) and ``W`` the ramp rounded to an even number of steps, so that
+    between the ramps ``sigma`` falls on ``out``'s grid (only the ramps are evaluated anew).
 
     Returns ``y(sigma)``, ``y'(sigma) sigma'`` and ``y''(sigma) sigma'^2 + y'(sigma) sigma''``
     on the grid ``0, dt, ..., L``: the velocity and acceleration are zero at ``L`` (and at 0
-    with ``onset``), exactly.
+    with ``onset``), exactly; the residual to the goal is closed over the last ``W``.
     """
-    lead = ramp if onset else 0.0
-    n = int(math.ceil((settle + 0.5 * (lead + ramp)) / dt - 1e-9))
-    t = dt * np.arange(n + 1)
-    length = t[-1]
-    # the clock's rate and its derivative; sigma in closed form (integral of the smoothstep)
-    rate = np.ones_like(t)
-    drate = np.zeros_like(t)
-    sigma = t - 0.5 * lead
-    if lead:
-        u = np.minimum(t / lead, 1.0)
-        w, wd, _ = _smoothstep(u)
-        head = t < lead
-        rate[head] = w[head]
-        drate[head] = wd[head] / lead
-        sigma[head] = lead * (2.5 * u**4 - 3.0 * u**5 + u**6)[head]
-    u = np.minimum((length - t) / ramp, 1.0)
-    w, wd, _ = _smoothstep(u)
-    tail = length - t < ramp
-    rate[tail] *= w[tail]
-    drate[tail] = -wd[tail] / ramp  # (the tail never overlaps the head: W <= duration)
-    sigma[tail] = (length - 0.5 * lead - 0.5 * ramp) - ramp * (2.5 * u**4 - 3.0 * u**5 + u**6)[tail]
+    half = max(1, min(int(round(0.5 * ramp / dt)), end // 2))
+    ramp = 2 * half * dt
+    shift = half if onset else 0  # sigma = t - shift dt between the ramps
+    n = end + shift + half  # last sample: sigma(L) = (n - shift - half) dt = end dt
+    head = np.arange(2 * shift)  # samples on the starting ramp
+    tail = np.arange(n - 2 * half + 1, n + 1)  # samples on the stopping ramp
+    prim = lambda u: 2.5 * u**4 - 3.0 * u**5 + u**6  # noqa: E731  (integral of w)
+    u_head = head / (2.0 * half) if onset else head * 0.0
+    u_tail = (n - tail) / (2.0 * half)
+    w_h, wd_h, _ = _smoothstep(u_head)
+    w_t, wd_t, _ = _smoothstep(u_tail)
+    sig_h = ramp * prim(u_head)
+    sig_t = (n - shift - half) * dt - ramp * prim(u_tail)
     # sigma is non-decreasing (flat to rounding at the ends): evaluate each distinct time once
-    sigma = np.maximum.accumulate(np.maximum(sigma, 0.0))
+    sigma = np.maximum.accumulate(np.maximum(np.concatenate([sig_h, sig_t]), 0.0))
     times, where = np.unique(sigma, return_inverse=True)
-    out = seg.dmp.rollout(
+    ramps = seg.dmp.rollout(
         start=y0, goal=seg.goal, duration=seg.duration, start_velocity=v0, t=times
     )
-    y, yd, ydd = out.y[where], out.yd[where], out.ydd[where]
-    yd, ydd = yd * rate[:, None], ydd * (rate * rate)[:, None] + yd * drate[:, None]
+    rate = np.concatenate([w_h, w_t])[:, None]
+    drate = np.concatenate([wd_h, -wd_t])[:, None] / ramp
+    r_y, r_yd, r_ydd = ramps.y[where], ramps.yd[where], ramps.ydd[where]
+    r_yd, r_ydd = r_yd * rate, r_ydd * rate * rate + r_yd * drate
+    mid = slice(2 * shift - shift, n - 2 * half + 1 - shift)  # out's samples between the ramps
+    y = np.concatenate([r_y[: head.size], out.y[mid], r_y[head.size :]])
+    yd = np.concatenate([r_yd[: head.size], out.yd[mid], r_yd[head.size :]])
+    ydd = np.concatenate([r_ydd[: head.size], out.ydd[mid], r_ydd[head.size :]])
     # the settled primitive is within ~1e-6 of its extent of the goal: the last W seconds
     # close that residual along the smoothstep, so the sub-goal is reached exactly, still at
     # rest (the smoothstep's rate and acceleration vanish at both ends of its window)
     residual = seg.goal - y[-1]
-    w, wd, wdd = _smoothstep(1.0 - u)
-    y = y + w[:, None] * residual
-    yd = yd + (wd / ramp)[:, None] * residual
-    ydd = ydd + (wdd / ramp**2)[:, None] * residual
+    w, wd, wdd = _smoothstep(1.0 - u_tail)
+    y[-tail.size :] += w[:, None] * residual
+    yd[-tail.size :] += (wd / ramp)[:, None] * residual
+    ydd[-tail.size :] += (wdd / ramp**2)[:, None] * residual
     y[-1] = seg.goal
     return y, yd, ydd
 
