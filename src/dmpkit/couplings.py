@@ -42,6 +42,7 @@ that is ``psi >= pi/2``), where its term is zero.
 from __future__ import annotations
 
 import math
+import numbers
 
 import numpy as np
 
@@ -184,10 +185,54 @@ class _Obstacles(Coupling):
 
     _trusted = True  # returns finite (D,) arrays by construction
 
-    def __init__(self, obstacles, radius=0.0):
+    def __init__(self, obstacles, radius=0.0, velocities=None):
         pts = _points(obstacles, "obstacles")
         self._obstacles = pts
         self.radius = radius
+        self.velocities = velocities
+
+    @property
+    def velocities(self):
+        """Velocities of the obstacles (units of position per second), shape (M, D), or None
+        for obstacles at rest. Set them with :attr:`obstacles` for moving obstacles: the term
+        of each obstacle is then taken on the velocity relative to it,
+        ``v_j = tau (dy/dt - do_j/dt)`` (each obstacle's term in its own frame, summed), so
+        that a sphere crossing the path is avoided ahead of it, not where it was. A vector
+        (D,) gives every obstacle the same velocity."""
+        return self._velocities
+
+    @velocities.setter
+    def velocities(self, value) -> None:
+        if value is None:
+            self._velocities = None
+            self._packed_vel = None
+            return
+        vel = as_array(value, "velocities")
+        if vel.ndim == 1:
+            vel = np.broadcast_to(vel, self._obstacles.shape)
+        if vel.shape != self._obstacles.shape:
+            raise InvalidInputError(
+                f"velocities must have the obstacles' shape {self._obstacles.shape}, "
+                f"got {vel.shape}"
+            )
+        self._velocities = np.array(vel, dtype=float)
+        self._packed_vel = self._velocities.tobytes()
+
+    def _check_velocities(self):
+        if self._velocities.shape != self._obstacles.shape:
+            raise InvalidInputError(
+                f"velocities have shape {self._velocities.shape}, the obstacles "
+                f"{self._obstacles.shape}: set both together"
+            )
+
+    def _moving_few(self, y, yd, tau):
+        """The sum over the obstacles of each one's plain-float term on the velocity
+        relative to it (lists in, D floats out), in the order of the obstacles."""
+        acc = None
+        for row, vel in zip(self._flat, self._velocities.tolist(), strict=True):
+            term = self._few(y, [a - b for a, b in zip(yd, vel, strict=True)], tau, (row,))
+            acc = term if acc is None else [a + b for a, b in zip(acc, term, strict=True)]
+        return np.zeros(len(y)) if acc is None else acc
 
     @property
     def obstacles(self) -> np.ndarray:
@@ -275,49 +320,15 @@ class ObstacleAvoidance(_Obstacles):
         distance_scale=None,
         velocities=None,
     ):
-        super().__init__(obstacles, radius)
-        self.velocities = velocities
+        super().__init__(obstacles, radius, velocities)
         self.gamma = positive(gamma, "gamma", allow_zero=True)
         self.beta = positive(beta, "beta", allow_zero=True)
         self.distance_scale = (
             None if distance_scale is None else positive(distance_scale, "distance_scale")
         )
 
-    @property
-    def velocities(self):
-        """Velocities of the obstacles (units of position per second), shape (M, D), or None
-        for obstacles at rest. Set them with :attr:`obstacles` for moving obstacles: the
-        angle and the turn are then taken on the velocity relative to each obstacle
-        (Hoffmann et al. 2009), ``v_j = tau (dy/dt - do_j/dt)``, so that a sphere crossing
-        the path is avoided ahead of it, not where it was."""
-        return self._velocities
-
-    @velocities.setter
-    def velocities(self, value) -> None:
-        if value is None:
-            self._velocities = None
-            self._packed_vel = None
-            return
-        vel = as_array(value, "velocities")
-        if vel.ndim == 1:
-            vel = np.broadcast_to(vel, self._obstacles.shape)
-        if vel.shape != self._obstacles.shape:
-            raise InvalidInputError(
-                f"velocities must have the obstacles' shape {self._obstacles.shape}, "
-                f"got {vel.shape}"
-            )
-        self._velocities = np.array(vel, dtype=float)
-        self._packed_vel = self._velocities.tobytes()
-
     def acceleration(self, ctx: Context):
         return np.array(self._fast(ctx.y, ctx.yd, ctx.duration), dtype=float)
-
-    def _check_velocities(self):
-        if self._velocities.shape != self._obstacles.shape:
-            raise InvalidInputError(
-                f"velocities have shape {self._velocities.shape}, the obstacles "
-                f"{self._obstacles.shape}: set both together"
-            )
 
     def _fast_lists(self, y, yd, tau):
         """:meth:`_fast` for ``y`` and ``yd`` given as lists of floats (the runner's nominal
@@ -348,14 +359,7 @@ class ObstacleAvoidance(_Obstacles):
         if self._velocities is not None:
             self._check_velocities()
             if len(self._flat) <= _FEW:  # each obstacle in floats with its relative velocity
-                yl, ydl = y.tolist(), yd.tolist()
-                acc = None
-                for row, vel in zip(self._flat, self._velocities.tolist(), strict=True):
-                    term = self._few(
-                        yl, [a - b for a, b in zip(ydl, vel, strict=True)], tau, (row,)
-                    )
-                    acc = term if acc is None else [a + b for a, b in zip(acc, term, strict=True)]
-                return np.zeros(len(yl)) if acc is None else acc
+                return self._moving_few(y.tolist(), yd.tolist(), tau)
             rel = tau * (yd - self._velocities)  # (M, D): velocity relative to each obstacle
             return sum(
                 steering_term(
@@ -537,16 +541,46 @@ class PotentialField(_Obstacles):
     LASA shapes and 3-D reaches (Park's ``lambda = 1`` assumes positions in metres on a
     movement of about a metre).
 
+    **A goal near a sphere.** ``U`` grows with the speed, so ``-grad_y U`` (Park's coupling)
+    is not a conservative force: it scales with ``|v|`` like a damping, and does positive work
+    on a movement passing the side of the sphere (where ``U`` falls along the motion). Near a
+    goal close to a sphere it can then outweigh the DMP's own damping ``D`` and keep the
+    movement circling: on a 3-D reach (docs/scripts/accuracy.py) with a sphere of radius 15 %
+    of the extent whose surface is 10 % of the extent from the goal, ``strength = extent^2``
+    settles into a cycle 2.0-2.4 % of the extent from the goal (at dt 10 and 1.5 ms alike;
+    the term's power reaches 1.17 times the damping's, and it is ``-grad_y U`` to 1e-9 by
+    finite differences: the equations, not their evaluation). It converged in every case
+    measured (sphere radius 5 % and 15 %, surface 5-30 % of the extent from the goal) with
+    ``strength <= 2 D q^2``, ``q`` the distance from the goal to the sphere's surface
+    (``D = dmp.damping``, 25 by default), and circled in some with ``4 D q^2`` or more. So
+    for an obstacle near the goal use ``strength = min(extent^2, 2 D q^2)`` (clearance then
+    drops: 6.7 % instead of 10 % of the extent in the case above), or
+    :class:`ObstacleAvoidance`, whose term is perpendicular to the velocity and does no work.
+
+    Moving obstacles (``velocities=``, see :attr:`velocities`): the field of obstacle ``j`` is
+    taken on the velocity relative to it, ``v_j = tau (dy/dt - do_j/dt)``, in ``U``, ``psi``
+    and ``|v|`` alike (Park's potential depends on the position and the velocity relative to
+    the obstacle; REFERENCES.md section 3 states it for an obstacle at rest), so that a
+    sphere crossing the path repels while it approaches and not once it has passed. Measured
+    on a 2-D reach of 1 unit (peak speed 1.9 units/s, ``strength = extent^2``) with a sphere of
+    radius 0.1 on a collision course, crossing at 0.5-4 units/s from 11 directions at 3 times
+    (tests/test_potential_moving.py has four of them): closest approach to its surface
+    0.031-0.137 with ``velocities=``, 0.005-0.135 with the sphere taken as at rest where it is.
+    The static field keeps more clearance only for some spheres no faster than the movement
+    (it speeds past ahead of them, where the relative field brakes and lets them pass).
+
     Parameters
     ----------
     obstacles : array_like, shape (M, D) or (D,)
     radius : float or array_like, default 0
     strength : float, default 1 (``lambda``)
     beta : float, default 2
+    velocities : array_like, shape (M, D) or (D,), optional
+        Velocities of moving obstacles (see :attr:`velocities`).
     """
 
-    def __init__(self, obstacles, radius=0.0, *, strength=1.0, beta=2.0):
-        super().__init__(obstacles, radius)
+    def __init__(self, obstacles, radius=0.0, *, strength=1.0, beta=2.0, velocities=None):
+        super().__init__(obstacles, radius, velocities)
         self.strength = positive(strength, "strength", allow_zero=True)
         self.beta = positive(beta, "beta")
 
@@ -556,23 +590,34 @@ class PotentialField(_Obstacles):
     def _fast_lists(self, y, yd, tau):
         """:meth:`_fast` for ``y`` and ``yd`` given as lists of floats."""
         if _kernels is not None:
-            return _kernels.potential(y, yd, tau, self._packed, self.strength, self.beta)
+            if self._velocities is None:
+                return _kernels.potential(y, yd, tau, self._packed, self.strength, self.beta)
+            self._check_velocities()
+            return _kernels.potential(
+                y, yd, tau, self._packed, self.strength, self.beta, self._packed_vel
+            )
         if len(self._flat) <= _FEW:
-            return self._few(y, yd, tau)
+            if self._velocities is None:
+                return self._few(y, yd, tau)
+            self._check_velocities()
+            return self._moving_few(y, yd, tau)
         return self._fast(np.array(y), np.array(yd), tau)
 
     def _fast(self, y, yd, tau):
         """The term from position and velocity arrays (the runner's shortcut, no Context):
         a sequence of D floats (few obstacles, no array built) or an array, shape (D,)."""
         if _kernels is not None:
-            return _kernels.potential(
-                y.tolist(), yd.tolist(), tau, self._packed, self.strength, self.beta
-            )
+            return self._fast_lists(y.tolist(), yd.tolist(), tau)
+        if self._velocities is not None:
+            self._check_velocities()
+            if len(self._flat) <= _FEW:
+                return self._moving_few(y.tolist(), yd.tolist(), tau)
+            return self._many(y, tau * (yd - self._velocities))
         if len(self._flat) <= _FEW:
             return self._few(y.tolist(), yd.tolist(), tau)
         return self._many(y, tau * yd)
 
-    def _few(self, y, v, tau=1.0):
+    def _few(self, y, v, tau=1.0, rows=None):
         """The term in plain floats for the velocity ``tau * v`` (lists; few obstacles). With
         ``theta'`` and ``alpha`` from their sines and cosines, ``cos psi = cos theta' cos alpha
         + sin theta' sin alpha`` and ``sin psi = sin theta' cos alpha - cos theta' sin alpha``
@@ -582,6 +627,8 @@ class PotentialField(_Obstacles):
         beta = self.beta
         pw = beta - 1.0
         sqrt = math.sqrt
+        if rows is None:
+            rows = self._flat
         # the 2-D loop is the 3-D one without its third coordinate, kept apart on purpose: one
         # loop with a zero third coordinate costs 16-25 % more per obstacle in 2-D
         if len(y) == 2:
@@ -595,7 +642,7 @@ class PotentialField(_Obstacles):
             inv = 1.0 / speed
             u0, u1 = v0 * inv, v1 * inv
             cu = e0 = e1 = 0.0  # coefficient of v / |v|; sum of (coefficient of e) * e
-            for o0, o1, radius in self._flat:
+            for o0, o1, radius in rows:
                 d0 = y0 - o0
                 d1 = y1 - o1
                 du = d0 * u0 + d1 * u1
@@ -643,7 +690,7 @@ class PotentialField(_Obstacles):
         inv = 1.0 / speed
         u0, u1, u2 = v0 * inv, v1 * inv, v2 * inv
         cu = e0 = e1 = e2 = 0.0
-        for o0, o1, o2, radius in self._flat:
+        for o0, o1, o2, radius in rows:
             d0 = y0 - o0
             d1 = y1 - o1
             d2 = y2 - o2
@@ -683,14 +730,26 @@ class PotentialField(_Obstacles):
         return (k * (cu * u0 + e0), k * (cu * u1 + e1), k * (cu * u2 + e2))
 
     def _many(self, y, v):
-        """The same term vectorized over many obstacles for one state (masks as arithmetic)."""
-        speed = math.sqrt(float(v @ v))
-        if speed < 1e-12:
-            return np.zeros_like(v)
+        """The same term vectorized over many obstacles for one state (masks as arithmetic).
+        ``v`` is the velocity (D,), or one per obstacle (M, D) for moving obstacles (each
+        obstacle's term on the velocity relative to it)."""
+        per = v.ndim == 2
+        if per:
+            speed = np.sqrt(np.sum(v * v, axis=1))  # (M,)
+            moving = speed >= 1e-12  # an obstacle moving with y contributes nothing
+            speed = np.where(moving, speed, 1.0)
+            proj = np.sum((y - self._obstacles) * v, axis=1)
+        else:
+            speed = math.sqrt(float(v @ v))
+            if speed < 1e-12:
+                return np.zeros_like(v)
+            proj = None
         d = y - self._obstacles  # (M, D) from each obstacle to y
         dist = np.sqrt((d * d) @ self._ones) + _TINY
         r = self._radius
-        ct = np.minimum(np.maximum((d @ v) / (dist * -speed), -1.0), 1.0)  # cos theta'
+        if proj is None:
+            proj = d @ v
+        ct = np.minimum(np.maximum(proj / (dist * -speed), -1.0), 1.0)  # cos theta'
         st = np.sqrt(1.0 - ct * ct)
         sa = np.minimum(r / dist, 1.0)
         ca = np.sqrt(1.0 - sa * sa)
@@ -707,6 +766,9 @@ class PotentialField(_Obstacles):
         # sp / st is finite where the term acts (st = 0 there only for r = 0, where sp = st)
         a_u = (self.beta * cpb) * sp / (p * dist * (st + _TINY))
         a_e = cpb * cp / (p * p) + a_u * (ct + np.where(ca > 0.0, ss / (ca + _TINY), 0.0))
+        if per:
+            k = self.strength * speed * moving  # (M,)
+            return (k * a_u) @ (v / speed[:, None]) + (k * a_e / dist) @ d
         return (self.strength * speed) * (a_u.sum() * (v / speed) + (a_e / dist) @ d)
 
 
@@ -717,6 +779,11 @@ class ExpectedSignal:
     the expected wrench ``F_des`` of :class:`ForceFeedback` and to flag failures (a measurement
     outside ``mean +- n_std * std``). The mean and variance are ridge regressions on the same
     normalized Gaussian basis as the DMP's forcing term (without the factor ``x``).
+
+    Every phase is the discrete phase ``x`` in (0, 1] (the runner's ``state.phase``); a phase
+    outside it, NaN or infinite raises InvalidInputError, as do a signal of the wrong length
+    and an unfitted model. :class:`ForceFeedback` and :class:`ForceSlowdown` evaluate the mean
+    at the runner's own phase without these checks.
 
     Parameters
     ----------
@@ -732,36 +799,124 @@ class ExpectedSignal:
         self.mean_weights = None
         self.var_weights = None
 
+    @property
+    def is_fitted(self) -> bool:
+        return self.mean_weights is not None
+
+    def _require_fitted(self):
+        if self.mean_weights is None:
+            raise InvalidInputError(
+                "this ExpectedSignal is not fitted yet: call fit(phases, signals) first"
+            )
+
     def _design(self, phase):
         x = np.asarray(phase, dtype=float)
         return self.basis.features(x) / np.maximum(x, 1e-300)[..., None]  # normalized psi
 
+    def _mean_at(self, phase):
+        """The mean at a phase the runner computed (trusted: no checks but the fit)."""
+        if self.mean_weights is None:
+            raise InvalidInputError(
+                "expected is an ExpectedSignal that is not fitted yet: call fit(phases, signals)"
+            )
+        return self._design(phase) @ self.mean_weights
+
     def fit(self, phases, signals, regularization: float = 1e-8) -> ExpectedSignal:
-        """Fit from ``phases`` (list of (T_j,)) and ``signals`` (list of (T_j, S))."""
+        """Fit from ``phases`` (list of (T_j,), each in (0, 1]) and ``signals`` (list of
+        (T_j, S) or (T_j,)); one array each for a single execution."""
         from .regression import ridge
 
         if isinstance(phases, np.ndarray):
             phases, signals = [phases], [signals]
-        x = np.concatenate([as_array(p, "phases", ndim=1) for p in phases])
-        f = np.concatenate([np.atleast_2d(as_array(s, "signals").T).T for s in signals])
-        if f.shape[0] != x.shape[0]:
-            raise InvalidInputError("phases and signals must have the same number of samples")
+        try:
+            phases, signals = list(phases), list(signals)
+        except TypeError:
+            raise InvalidInputError(
+                "phases and signals must be lists of arrays (one per execution)"
+            ) from None
+        if not phases:
+            raise InvalidInputError("phases is empty: give at least one execution")
+        if len(phases) != len(signals):
+            raise InvalidInputError(f"phases has {len(phases)} executions, signals {len(signals)}")
+        xs, fs = [], []
+        for j, (p, sig) in enumerate(zip(phases, signals, strict=True)):
+            x = as_array(p, f"phases[{j}]", ndim=1)
+            if x.size == 0:
+                raise InvalidInputError(f"phases[{j}] is empty")
+            if np.any((x <= 0.0) | (x > 1.0)):
+                raise InvalidInputError(f"phases[{j}] must lie in (0, 1]")
+            f = as_array(sig, f"signals[{j}]", ndim=(1, 2))
+            f = f[:, None] if f.ndim == 1 else f
+            if f.shape[0] != x.shape[0]:
+                raise InvalidInputError(
+                    f"signals[{j}] has {f.shape[0]} samples, phases[{j}] {x.shape[0]}"
+                )
+            if fs and f.shape[1] != fs[0].shape[1]:
+                raise InvalidInputError(
+                    f"signals[{j}] has {f.shape[1]} components, signals[0] {fs[0].shape[1]}"
+                )
+            xs.append(x)
+            fs.append(f)
+        x, f = np.concatenate(xs), np.concatenate(fs)
+        regularization = positive(regularization, "regularization", allow_zero=True)
         design = self._design(x)
         self.mean_weights = ridge(design, f, regularization)
         resid = (f - design @ self.mean_weights) ** 2
         self.var_weights = ridge(design, resid, regularization)
         return self
 
+    def _phases(self, phase):
+        self._require_fitted()
+        x = as_array(phase, "phase")
+        if np.any((x <= 0.0) | (x > 1.0)):
+            bad = float(x[(x <= 0.0) | (x > 1.0)].flat[0])
+            raise InvalidInputError(f"phase must lie in (0, 1], got {bad!r}")
+        return x
+
     def mean(self, phase) -> np.ndarray:
-        return self._design(phase) @ self.mean_weights
+        """Expected signal at ``phase`` (in (0, 1], shape (...)): shape (..., S)."""
+        return self._design(self._phases(phase)) @ self.mean_weights
 
     def std(self, phase) -> np.ndarray:
-        return np.sqrt(np.maximum(self._design(phase) @ self.var_weights, 0.0))
+        """Standard deviation at ``phase`` (in (0, 1], shape (...)): shape (..., S)."""
+        design = self._design(self._phases(phase))
+        return np.sqrt(np.maximum(design @ self.var_weights, 0.0))
 
     def is_anomalous(self, phase, signal, n_std: float = 3.0) -> bool:
-        """True if ``signal`` leaves the band ``mean +- n_std * std`` at ``phase``."""
-        dev = np.abs(np.asarray(signal, dtype=float) - self.mean(phase))
-        return bool(np.any(dev > n_std * np.maximum(self.std(phase), 1e-12)))
+        """True if ``signal`` (shape (..., S), finite) leaves the band ``mean +- n_std * std``
+        at ``phase`` (in (0, 1])."""
+        x = self._phases(phase)
+        sig = as_array(signal, "signal")
+        n_sig = self.mean_weights.shape[1]
+        if sig.ndim == 0 and n_sig == 1:
+            sig = sig.reshape(1)
+        if sig.shape[-1:] != (n_sig,):
+            raise InvalidInputError(
+                f"signal must have {n_sig} components (the fitted signals'), got shape {sig.shape}"
+            )
+        n_std = positive(n_std, "n_std", allow_zero=True)
+        design = self._design(x)
+        dev = np.abs(sig - design @ self.mean_weights)
+        std = np.sqrt(np.maximum(design @ self.var_weights, 0.0))
+        return bool(np.any(dev > n_std * np.maximum(std, 1e-12)))
+
+
+def _expected_value(expected, phase, shape):
+    """``F_des`` of the force couplings at the runner's phase, shape ``shape``."""
+    if expected is None:
+        return np.zeros(shape)
+    if type(expected) is ExpectedSignal:  # the runner's phase: no checks needed
+        value = expected._mean_at(phase)
+    elif callable(getattr(expected, "mean", None)):  # SkillMemory and other models
+        value = np.asarray(expected.mean(phase), dtype=float)
+    else:
+        value = as_array(expected, "expected")
+    if value.shape != shape:
+        raise InvalidInputError(
+            f"expected has {value.shape[0] if value.ndim == 1 else value.shape} "
+            f"components, the measured force {shape[0]}"
+        )
+    return value
 
 
 class ForceFeedback(Coupling):
@@ -793,18 +948,7 @@ class ForceFeedback(Coupling):
         self.expected = expected
 
     def _expected(self, ctx, shape):
-        if self.expected is None:
-            return np.zeros(shape)
-        if callable(getattr(self.expected, "mean", None)):  # ExpectedSignal, SkillMemory
-            value = np.asarray(self.expected.mean(ctx.phase), dtype=float)
-        else:
-            value = as_array(self.expected, "expected")
-        if value.shape != shape:
-            raise InvalidInputError(
-                f"expected has {value.shape[0] if value.ndim == 1 else value.shape} "
-                f"components, the measured force {shape[0]}"
-            )
-        return value
+        return _expected_value(self.expected, ctx.phase, shape)
 
     def check(self, n_dims: int) -> None:
         """The gains' shapes must fit the DMP's ``n_dims`` (and, without a jacobian, the
@@ -852,6 +996,20 @@ class ForceFeedback(Coupling):
         return self.k1 @ err if self.k1.ndim == 2 else self.k1 * err
 
 
+def _indices(value, name):
+    """A tuple of distinct non-negative integers."""
+    if isinstance(value, str | bytes) or not hasattr(value, "__iter__"):
+        raise InvalidInputError(f"{name} must be a sequence of integers, got {value!r}")
+    out = []
+    for i in value:
+        if isinstance(i, bool) or not isinstance(i, numbers.Integral) or i < 0:
+            raise InvalidInputError(f"{name} must hold non-negative integers, got {i!r}")
+        out.append(int(i))
+    if len(set(out)) != len(out):
+        raise InvalidInputError(f"{name} has repeated indices: {out}")
+    return tuple(out)
+
+
 class ForceSlowdown(Coupling):
     """Slow the phase on force error with a dead band (Abu-Dakka et al. 2015, seed 003).
 
@@ -867,6 +1025,8 @@ class ForceSlowdown(Coupling):
         Dead band.
     expected : ExpectedSignal or array_like, optional
     torque_indices : sequence of int, default () (all components are forces)
+        Non-negative indices of the torque components of the measured force (each below its
+        length, checked at the first force).
     """
 
     reads = ("force",)
@@ -878,19 +1038,26 @@ class ForceSlowdown(Coupling):
         self.max_force = positive(max_force, "max_force", allow_zero=True)
         self.max_torque = positive(max_torque, "max_torque", allow_zero=True)
         self.expected = expected
-        self.torque_indices = tuple(int(i) for i in torque_indices)
+        self.torque_indices = _indices(torque_indices, "torque_indices")
+        self._mask = None
 
     def phase_rate(self, ctx: Context) -> float:
         force = ctx.measurements.get("force")
         if force is None:
             return 1.0
         force = as_array(force, "force", ndim=1)
-        if isinstance(self.expected, ExpectedSignal):
-            force = force - self.expected.mean(ctx.phase)
-        elif self.expected is not None:
-            force = force - as_array(self.expected, "expected")
-        mask = np.zeros(force.shape[0], dtype=bool)
-        mask[list(self.torque_indices)] = True
+        if self.expected is not None:
+            force = force - _expected_value(self.expected, ctx.phase, force.shape)
+        mask = self._mask
+        if mask is None or mask.shape[0] != force.shape[0]:
+            if self.torque_indices and max(self.torque_indices) >= force.shape[0]:
+                raise InvalidInputError(
+                    f"torque_indices {list(self.torque_indices)} do not fit a force of "
+                    f"{force.shape[0]} components"
+                )
+            mask = np.zeros(force.shape[0], dtype=bool)
+            mask[list(self.torque_indices)] = True
+            self._mask = mask
         f_part, t_part = np.abs(force[~mask]), np.abs(force[mask])
         inside = (f_part.size == 0 or f_part.max() < self.max_force) and (
             t_part.size == 0 or t_part.max() < self.max_torque

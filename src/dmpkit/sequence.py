@@ -2,9 +2,22 @@
 
 Two schemes:
 
-* ``"rest"``: every primitive starts and ends at rest. Each one runs from the previous one's
-  final position with zero start velocity until it has settled at its goal (speed below
-  ``1e-6`` of its typical speed), then the next one starts.
+* ``"rest"``: every primitive starts and ends at rest, with zero velocity *and* zero
+  acceleration (seed 000 3.3 (a); REFERENCES.md section 6(a)). Each one runs from the previous
+  one's final position with zero start velocity until it has settled at its goal (speed below
+  ``1e-6`` of its typical speed), then the next one starts. A DMP started at rest still starts
+  with the acceleration of its forcing term (``K f(1) / tau^2`` for Pastor's formulation),
+  and a settled one still has a tiny one, so the primitive is played on a clock that starts
+  and stops smoothly: the command is ``y(sigma(t))`` with ``sigma' = w(t / W)`` over the first
+  ``W = blend * duration`` seconds (rounded to an even number of steps), ``1`` in between and ``w((L - t) / W)`` over the last ``W``
+  (``w`` the quintic smoothstep below, ``L`` the primitive's length: its settling time plus
+  ``W``). Then ``dy/dt = y'(sigma) sigma'`` and ``d2y/dt2 = y''(sigma) sigma'^2 +
+  y'(sigma) sigma''`` are exactly zero at both ends, and continuous in between: the
+  primitive's path is its own, only its timing at the start and the end changes (it starts
+  ``W / 2`` later and stops ``W / 2`` after it has settled). Over the last ``W`` the
+  settled primitive's residual to its goal (below ``1e-6`` of its extent) is closed along the
+  same smoothstep, so every sub-goal is reached exactly. A first primitive given a non-zero
+  ``start_velocity`` starts in that state, without the onset.
 * ``"carry"``: each primitive starts from the previous one's position and velocity at the
   moment the previous one reaches its goal (``t = duration``, phase 1 %). A primitive
   reproducing its demonstration is at its goal then; one given another goal is not (it is still
@@ -16,12 +29,12 @@ Two schemes:
   at ``t = T``, with the primitive's own velocity and acceleration, and the correction adds at
   most ``1.875 |r| / T`` to the velocity. The next primitive's acceleration at the junction
   generally differs (a DMP's start acceleration is set by its own forcing term), so dmpkit blends
-  again: over a window of ``blend`` times the next duration, the command is
-  ``(1 - s) y_prev + s y_next`` with the same smoothstep ``s`` while both primitives keep
-  running. Position, velocity and acceleration are then continuous at every junction. This
-  is a simple form of the overlapping schemes of Kulvicius et al. 2012 (T-RO 28(1)) and
-  Nemec & Ude 2012 (Robotica 30(5)); unlike them it needs no change to the primitives
-  themselves.
+  again: over a window of ``blend`` times the next duration (``blend`` at most 1: a longer
+  window would run past the next junction), the command is ``(1 - s) y_prev + s y_next`` with
+  the same smoothstep ``s`` while both primitives keep running. Position, velocity and
+  acceleration are then continuous at every junction. This is a simple form of the
+  overlapping schemes of Kulvicius et al. 2012 (T-RO 28(1)) and Nemec & Ude 2012 (Robotica
+  30(5)); unlike them it needs no change to the primitives themselves.
 """
 
 from __future__ import annotations
@@ -70,8 +83,10 @@ class Sequence:
     segments : sequence of Segment (or (dmp, goal, duration) tuples)
         All DMPs fitted, with the same number of dimensions.
     scheme : {"carry", "rest"}, default "carry"
-    blend : float, default 0.3
-        Blend window of the ``"carry"`` scheme, as a fraction of the next primitive's duration.
+    blend : float in (0, 1], default 0.3
+        Blend window of the ``"carry"`` scheme, as a fraction of the next primitive's
+        duration; for ``"rest"``, the length ``W`` of the clock's smooth start and stop, as a
+        fraction of the primitive's own duration (see the module notes).
     """
 
     def __init__(self, segments, scheme: str = "carry", *, blend: float = 0.3):
@@ -111,6 +126,11 @@ class Sequence:
         self.segments = resolved
         self.scheme = choice(scheme, "scheme", SCHEMES)
         self.blend = positive(blend, "blend")
+        if self.blend > 1.0:  # the window would run past the next junction
+            raise InvalidInputError(
+                f"blend must lie in (0, 1] (a fraction of the next primitive's duration), "
+                f"got {self.blend}"
+            )
         self.n_dims = n
 
     def rollout(self, dt: float, start=None, start_velocity=None, *, return_junctions=False):
@@ -131,6 +151,12 @@ class Sequence:
         Trajectory, or (Trajectory, list of int)
         """
         dt = seconds(dt, "dt")
+        for k, seg in enumerate(self.segments):
+            if dt > 0.5 * seg.duration:
+                raise InvalidInputError(
+                    f"dt={dt:g} s is too long: segments[{k}] lasts {seg.duration:g} s and needs "
+                    "at least two steps"
+                )
         first = self.segments[0]
         y0 = first.dmp.start if start is None else as_vector(start, "start", self.n_dims)
         if start_velocity is None:
@@ -164,12 +190,16 @@ class Sequence:
             n_min = int(math.ceil(seg.duration / dt))
             settled = np.nonzero((speed < 1e-6 * typical) & (np.arange(speed.size) >= n_min))[0]
             end = int(settled[0]) if settled.size else speed.size - 1
-            take = slice(0 if k == 0 else 1, end + 1)  # the junction sample belongs to one part
-            parts.append((out.y[take], out.yd[take], out.ydd[take]))
+            onset = k > 0 or not np.any(v)  # a given start velocity is kept as it is
+            y_c, yd_c, ydd_c = _smooth_clock(
+                seg, out, end, y, v, self.blend * seg.duration, dt, onset
+            )
+            take = slice(0 if k == 0 else 1, None)  # the junction sample belongs to one part
+            parts.append((y_c[take], yd_c[take], ydd_c[take]))
             if k:
                 junctions.append(count)
             count += parts[-1][0].shape[0]
-            y, v = out.y[end], np.zeros(self.n_dims)
+            y, v = y_c[-1], np.zeros(self.n_dims)
         return parts, junctions
 
     def _carry(self, dt, y0, v0):
@@ -221,6 +251,56 @@ class Sequence:
         return parts, junctions
 
 
+def _smooth_clock(seg, out, end, y0, v0, ramp, dt, onset=True):
+    """The primitive ``seg`` from ``(y0, v0)`` played on the clock ``sigma(t)``: ``sigma' =
+    w(t / W)`` over the first ``W`` seconds (only when ``onset``), 1, then ``w((L - t) / W)``
+    over the last ``W``, with ``sigma(L) = end dt`` (``end`` the settled sample of ``out``, the
+    primitive's uniform rollout) and ``W`` the ramp rounded to an even number of steps, so that
+    between the ramps ``sigma`` falls on ``out``'s grid (only the ramps are evaluated anew).
+
+    Returns ``y(sigma)``, ``y'(sigma) sigma'`` and ``y''(sigma) sigma'^2 + y'(sigma) sigma''``
+    on the grid ``0, dt, ..., L``: the velocity and acceleration are zero at ``L`` (and at 0
+    with ``onset``), exactly; the residual to the goal is closed over the last ``W``.
+    """
+    half = max(1, min(int(round(0.5 * ramp / dt)), end // 2))
+    ramp = 2 * half * dt
+    shift = half if onset else 0  # sigma = t - shift dt between the ramps
+    n = end + shift + half  # last sample: sigma(L) = (n - shift - half) dt = end dt
+    head = np.arange(2 * shift)  # samples on the starting ramp
+    tail = np.arange(n - 2 * half + 1, n + 1)  # samples on the stopping ramp
+    prim = lambda u: 2.5 * u**4 - 3.0 * u**5 + u**6  # noqa: E731  (integral of w)
+    u_head = head / (2.0 * half) if onset else head * 0.0
+    u_tail = (n - tail) / (2.0 * half)
+    w_h, wd_h, _ = _smoothstep(u_head)
+    w_t, wd_t, _ = _smoothstep(u_tail)
+    sig_h = ramp * prim(u_head)
+    sig_t = (n - shift - half) * dt - ramp * prim(u_tail)
+    # sigma is non-decreasing (flat to rounding at the ends): evaluate each distinct time once
+    sigma = np.maximum.accumulate(np.maximum(np.concatenate([sig_h, sig_t]), 0.0))
+    times, where = np.unique(sigma, return_inverse=True)
+    ramps = seg.dmp.rollout(
+        start=y0, goal=seg.goal, duration=seg.duration, start_velocity=v0, t=times
+    )
+    rate = np.concatenate([w_h, w_t])[:, None]
+    drate = np.concatenate([wd_h, -wd_t])[:, None] / ramp
+    r_y, r_yd, r_ydd = ramps.y[where], ramps.yd[where], ramps.ydd[where]
+    r_yd, r_ydd = r_yd * rate, r_ydd * rate * rate + r_yd * drate
+    mid = slice(2 * shift - shift, n - 2 * half + 1 - shift)  # out's samples between the ramps
+    y = np.concatenate([r_y[: head.size], out.y[mid], r_y[head.size :]])
+    yd = np.concatenate([r_yd[: head.size], out.yd[mid], r_yd[head.size :]])
+    ydd = np.concatenate([r_ydd[: head.size], out.ydd[mid], r_ydd[head.size :]])
+    # the settled primitive is within ~1e-6 of its extent of the goal: the last W seconds
+    # close that residual along the smoothstep, so the sub-goal is reached exactly, still at
+    # rest (the smoothstep's rate and acceleration vanish at both ends of its window)
+    residual = seg.goal - y[-1]
+    w, wd, wdd = _smoothstep(1.0 - u_tail)
+    y[-tail.size :] += w[:, None] * residual
+    yd[-tail.size :] += (wd / ramp)[:, None] * residual
+    ydd[-tail.size :] += (wdd / ramp**2)[:, None] * residual
+    y[-1] = seg.goal
+    return y, yd, ydd
+
+
 def _towards(out, goal, n_own, dt):
     """``out`` (T, D) plus ``w(t / t_n) (goal - y_n)``, ``n = n_own``: at the goal at sample n.
 
@@ -269,6 +349,8 @@ def pick_and_place(
     ----------
     pick, place : array_like, shape (3,)
         Object and target positions (x, y, z), z up.
+    hover : float, default 0.1
+        Height above the object and the target (positive) where the approach and carry end.
     demonstrated : (array_like (3,), array_like (3,)), optional
         Object and target positions of the demonstrations the primitives are learned from
         (default: ``pick`` and ``place``, so every primitive reproduces its demonstration).
@@ -286,6 +368,7 @@ def pick_and_place(
             raise InvalidInputError("demonstrated must be a (pick, place) pair")
         demo_pick = as_vector(demonstrated[0], "demonstrated[0]", 3)
         demo_place = as_vector(demonstrated[1], "demonstrated[1]", 3)
+    hover = positive(hover, "hover")  # the approach and carry goals are above the objects
     up = np.array([0.0, 0.0, hover])
     home = np.array([0.0, 0.0, 0.5])
 
