@@ -55,3 +55,18 @@ def test_a_measurement_no_coupling_reads_is_an_error_without_couplings_too(dmp):
         run.step(0.001, y=run.state.y, force=[1.0, 2.0, 3.0])
     state = run.step(0.001)  # the runner is unharmed
     np.testing.assert_allclose(state.y, dmp.rollout(dt=0.001).y[1], rtol=0, atol=1e-12)
+
+
+def test_the_rhythmic_runner_refuses_unread_measurements_and_batches():
+    t = np.linspace(0.0, 2.0, 400)
+    orbit = np.stack([np.cos(2 * np.pi * t), np.sin(2 * np.pi * t)], 1)
+    rhythmic = dk.RhythmicDMP(20).fit(dk.Trajectory(t, orbit))
+    run = rhythmic.runner()
+    with pytest.raises(dk.InvalidInputError, match="measurement 'forces' is read by no coupling"):
+        run.step(0.001, forces=[1.0, 2.0])
+    with pytest.raises(dk.InvalidInputError, match="y must be one point"):
+        run.step(0.001, y=np.zeros((2, 2)))
+    with pytest.raises(dk.InvalidInputError, match="baseline must be one point"):
+        rhythmic.runner(baseline=np.zeros((3, 2)))
+    with pytest.raises(dk.InvalidInputError, match="samples, more than dmpkit builds"):
+        rhythmic.rollout(duration=1e6, dt=1e-3)

@@ -24,7 +24,17 @@ import numpy as np
 
 from . import modelformat as mf
 from . import regression
-from ._checks import as_array, as_vector, count, gain, positive, seconds, weights_like
+from ._checks import (
+    as_array,
+    as_point,
+    as_vector,
+    count,
+    gain,
+    positive,
+    samples,
+    seconds,
+    weights_like,
+)
 from .couplings import Context, Coupling, check_measurements, measurements_read
 from .dynamics import (
     Gains,
@@ -427,6 +437,7 @@ class RhythmicDMP(Gains):
         y0 = orbit_y if start is None else as_vector(start, "start", n)
         v0 = orbit_v if start_velocity is None else as_vector(start_velocity, "start_velocity", n)
         steps = int(math.floor(duration / dt + 1e-7))
+        samples(steps + 1, f"a rollout of {duration:g} s at dt={dt:g}")
         t = dt * np.arange(steps + 1)
         if couplings:
             if weights is not None:
@@ -736,7 +747,7 @@ class RhythmicRunner:
         period = dmp.period if period is None else seconds(period, "period")
         self._amp_user = dmp._amplitude(amplitude)
         amp = np.broadcast_to(np.asarray(self._amp_user, dtype=float), (n,)).copy()
-        g = dmp.baseline.copy() if baseline is None else as_vector(baseline, "baseline", n).copy()
+        g = dmp.baseline.copy() if baseline is None else as_point(baseline, "baseline", n).copy()
         self._phi = _phase(phase)
         self.transition = positive(transition, "transition", allow_zero=True)
         # the orbit's extent (at least 1 % of the demonstration's, for a vanishing amplitude)
@@ -767,11 +778,11 @@ class RhythmicRunner:
         self.couplings = list(couplings)
         tau = period / TWO_PI
         orbit = self._orbit(self._phi)
-        y0 = g + amp * orbit[0] if start is None else as_vector(start, "start", n).copy()
+        y0 = g + amp * orbit[0] if start is None else as_point(start, "start", n).copy()
         z0 = (
             amp * orbit[1]
             if start_velocity is None
-            else tau * as_vector(start_velocity, "start_velocity", n)
+            else tau * as_point(start_velocity, "start_velocity", n)
         )
         self._y = y0
         self._x = np.stack([y0 - g, z0])  # [y - g, z]
@@ -817,7 +828,7 @@ class RhythmicRunner:
 
     @baseline.setter
     def baseline(self, value) -> None:
-        g = as_vector(value, "baseline", self._n)
+        g = as_point(value, "baseline", self._n)
         self._g.set(g, self.t, self.transition * self.period)
         self._ramping = True
 
@@ -895,8 +906,10 @@ class RhythmicRunner:
                 and y.dtype == np.float64
                 and all(map(math.isfinite, y.tolist()))
             ):  # the common case costs no conversion
-                y = as_vector(y, "y", self._n)
+                y = as_point(y, "y", self._n)
             e = y - y_k
+        if measurements and not self.couplings:  # read by nothing: a typo, or a missing coupling
+            check_measurements(frozenset(), measurements)
         if self.couplings:
             if measurements:
                 check_measurements(measurements_read(self.couplings), measurements)
