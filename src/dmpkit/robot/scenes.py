@@ -198,19 +198,24 @@ def _run(
 ):
     """:func:`~dmpkit.robot.execute.execute` on the simulated arm every ``CONTROL_DT``.
 
-    With ``force`` the wrist force goes to the runner as ``force=`` and into ``log.wrench``.
+    With ``force`` the wrist force goes into ``log.wrench``, and to the runner as ``force=``
+    when one of its couplings reads it (a runner refuses a measurement nothing reads).
     ``end_time=None`` runs until the movement has settled: past the runner's duration, the
     commanded pose within ``tolerance`` (m, rad) of the goal and the measured one within it
     of the commanded one (at most six durations and 2 s: phase stopping may slow it).
     """
     from .execute import execute
 
+    from ..couplings import measurements_read
+
     forces = []
+    reads = measurements_read(getattr(runner, "couplings", ()))
+    passed = reads is None or "force" in reads
 
     def measure(robot):
         f = robot.wrench()[:3]
         forces.append(f)
-        return {"force": f}
+        return {"force": f} if passed else {}
 
     stop = callback
     if end_time is None:
