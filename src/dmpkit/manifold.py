@@ -61,7 +61,7 @@ from .spaces import (
     left_jacobian,
     make_sign_continuous,
     mandel,
-    spd_goal_filter_sample,
+    spd_goal_filter_step,
     spd_sample,
     unmandel,
 )
@@ -997,8 +997,8 @@ class ManifoldRunner:
         ``G_k = T^1/2 expm(c_k log(...)) T^1/2 = M diag(l^c_k) M^T``, ``M = T^1/2 P``,
         ``c_k`` the product of the decays (the geodesic filter of :meth:`_move_goal`, whose gap
         shrinks by exactly ``decay`` a step); then one ``eigh`` whitens ``G_k`` and one batched
-        ``eigh`` gives the point's and the start's tangent coordinates
-        (:func:`~dmpkit.spaces.spd_goal_filter_sample`). Returns False when a whitened matrix
+        ``eigh`` gives the point's and the start's tangent coordinates, all in
+        :func:`~dmpkit.spaces.spd_goal_filter_step`. Returns False when a whitened matrix
         is numerically singular (the general path then raises)."""
         sp, target = self.space, self._g_target
         f = self._spd_filter
@@ -1008,24 +1008,21 @@ class ManifoldRunner:
             if lam[0] <= 1e-15 * lam[-1]:
                 return False
             gap = float(np.max(np.abs(sp.to_tangent(self._g, target))))
-            f = self._spd_filter = [target, t_half @ vec, np.log(lam), gap, 1.0]
-        _, m, mu, gap, c = f
+            f = self._spd_filter = [target, t_half @ vec, 0.5 * np.log(lam), gap, 1.0]
+        _, m, mu_half, gap, c = f
         c *= decay
         f[4] = c
         state = self._state
         if gap * c < 1e-12:  # converged: the nominal path resumes at the target
             self._reanchor(target, state.y, state.yd)
             return True
-        new_g = (m * np.exp(c * mu)) @ m.T
-        new_g = 0.5 * (new_g + new_g.T)
-        inv_half, half, glam = sp.whitening(new_g)
-        lean = spd_goal_filter_sample(inv_half, state.y, self._start, state.yd)
+        lean = spd_goal_filter_step(m, mu_half, c, state.y, self._start, state.yd)
         if lean is None:
             return False
-        r, r0, rd = lean
+        new_g, inv_half, half, gmax, r, r0, rd = lean
         self._inner._reanchor_moving_floats(r, rd, r0, self._zero)
         self._g = new_g
-        self._spd_cache = (inv_half, half, max(abs(math.log(v)) for v in glam.tolist()))
+        self._spd_cache = (inv_half, half, gmax)
         self._spd_of = new_g
         return True
 

@@ -620,6 +620,69 @@ def spd_goal_filter_sample(inv_half, point, start, velocity):
     return (out.reshape(3, n * n)[:, flat] * mult).tolist()
 
 
+@lru_cache(maxsize=16)
+def _mandel_pick(n: int):
+    """``((flat index, multiplier), ...)`` of :func:`_mandel_gather` as plain numbers."""
+    flat, mult = _mandel_gather(n)
+    return tuple(zip(flat.tolist(), mult.tolist(), strict=True))
+
+
+def spd_goal_filter_step(m, mu_half, c, point, start, velocity):
+    """One step of the SPD goal filter: the moving goal, its whitening and the tangent
+    coordinates there of one point, of the start and of the point's velocity.
+
+    The goal ``G_k = T^1/2 expm(c log(T^-1/2 G_0 T^-1/2)) T^1/2 = L L^T`` with
+    ``L = M diag(e^(c mu / 2))``, ``M = T^1/2 P`` and ``T^-1/2 G_0 T^-1/2 = P diag(e^mu) P^T``
+    (the geodesic filter, ``c`` the product of the decays; ``L L^T`` is exactly symmetric);
+    ``G_k = V diag(g) V^T`` (one ``eigh``) gives ``G_k^-1/2`` and ``G_k^1/2``; then as
+    :func:`spd_goal_filter_sample`: one batched ``eigh`` of the whitened point and start,
+    ``r = mandel(V_p diag(log l) V_p^T)``, and the tangent velocity
+    ``U' = V_p ((V_p^T W' V_p) / F1) V_p^T``, ``W' = G_k^-1/2 X' G_k^-1/2`` (the inverse of the
+    Daleckii-Krein derivative, Bhatia 1997, Eq. V.15). Fewer numpy calls than the separate
+    :meth:`SPD.whitening` and :func:`spd_goal_filter_sample` (equal to rounding,
+    ``tests/test_goal_filter_floats.py``).
+
+    Parameters
+    ----------
+    m : ndarray, shape (n, n)
+        ``T^1/2 P``.
+    mu_half : ndarray, shape (n,)
+        ``mu / 2``.
+    c : float
+        Fraction of the initial gap left.
+    point, start, velocity : ndarray, shape (n, n)
+
+    Returns
+    -------
+    tuple or None
+        ``(G_k, G_k^-1/2, G_k^1/2, max |log g|, r, r0, rd)`` (the last three lists of floats),
+        or None when a whitened matrix is numerically singular.
+    """
+    n = m.shape[0]
+    low = m * np.exp(c * mu_half)
+    g = low @ low.T
+    glam, gvec = _eigh(g)
+    gvt = gvec.T
+    root = np.sqrt(glam)
+    inv_half = (gvec / root) @ gvt
+    half = (gvec * root) @ gvt
+    w = inv_half @ np.array((point, start, velocity)) @ inv_half
+    lam, vec = _eigh(w[:2])
+    (l0, l1) = lam.tolist()
+    if l0[0] <= 1e-15 * l0[-1] or l1[0] <= 1e-15 * l1[-1]:
+        return None
+    logs = np.log(lam)  # (2, n): the point's and the start's log-eigenvalues
+    _, first = _first_divided_floats([math.log(v) for v in l0])
+    v = vec[0]
+    out = np.empty((3, n, n))
+    np.matmul(vec * logs[:, None, :], vec.transpose(0, 2, 1), out=out[:2])
+    np.matmul(v @ ((v.T @ w[2] @ v) / np.array(first)), v.T, out=out[2])
+    pick = _mandel_pick(n)
+    r, r0, rd = ([row[i] * k for i, k in pick] for row in out.reshape(3, n * n).tolist())
+    gmax = max(map(abs, map(math.log, glam.tolist())))
+    return g, inv_half, half, gmax, r, r0, rd
+
+
 def spd_log_sample(inv_half, point):
     """``mandel(logm(G^-1/2 X G^-1/2))`` of one point (:meth:`SPD.to_tangent` with the
     whitening given), or None when the whitened matrix is numerically singular."""
