@@ -43,6 +43,8 @@ from .errors import InvalidInputError
 from .runner import State
 from .spaces import (
     MAX_CONDITION,
+    MEASURED_QUATERNION_TOLERANCE,
+    MEASURED_ROTATION_TOLERANCE,
     SO3,
     SPD,
     Euclidean,
@@ -56,6 +58,7 @@ from .spaces import (
     _sym_fn,
     angular_rates,
     as_quaternion,
+    check_measured_norm,
     expm_symmetric_derivative_inverse,
     expm_symmetric_derivatives,
     left_jacobian,
@@ -64,28 +67,24 @@ from .spaces import (
     spd_goal_filter_step,
     spd_sample,
     unmandel,
+    validate_measured,
 )
 from .spaces import quat_log_of_product as _log_of_product
 from .trajectory import Trajectory
 from .ude import UdeRunner, _exp_times, fit_ude, integrate
 
-__all__ = ["ManifoldDMP", "ManifoldTrajectory", "ManifoldRunner", "MANIFOLD_FORMULATIONS"]
+__all__ = [
+    "ManifoldDMP",
+    "ManifoldTrajectory",
+    "ManifoldRunner",
+    "MANIFOLD_FORMULATIONS",
+    "MEASURED_QUATERNION_TOLERANCE",
+    "MEASURED_ROTATION_TOLERANCE",
+]
 
 MANIFOLD_FORMULATIONS = ("goal_tangent", "ude")
 
-# a measured quaternion (sensor data) is normalized if its norm is within this of 1
-MEASURED_QUATERNION_TOLERANCE = 1e-2
 _LOW, _HIGH = 1.0 - MEASURED_QUATERNION_TOLERANCE, 1.0 + MEASURED_QUATERNION_TOLERANCE
-
-
-def _check_measured_norm(n: float, name: str = "y") -> None:
-    """InvalidInputError for a finite measured quaternion norm ``n`` off unit length by more
-    than the tolerance (a NaN is left to the space's validation, which names it)."""
-    if math.isfinite(n) and not _LOW < n < _HIGH:
-        raise InvalidInputError(
-            f"{name}: a measured quaternion must be unit within {MEASURED_QUATERNION_TOLERANCE:g} "
-            f"(it is normalized), got norm {n:.6g}"
-        )
 
 
 def _demo_arrays(demo, space, normalize, name="demonstrations"):
@@ -413,8 +412,15 @@ class ManifoldDMP:
         """A :class:`ManifoldRunner`, or a :class:`~dmpkit.ude.UdeRunner` for ``"ude"``.
 
         ``start`` and ``goal`` are validated (or, with ``normalize=True``, projected) as in
-        :meth:`rollout`; a new goal set on the runner and a measured point passed to its
-        ``step`` are validated the same way (without projection).
+        :meth:`rollout`; a new goal set on the runner is validated the same way (without
+        projection). A measured orientation passed to its ``step`` (``y``, sensor data) is
+        normalized when it is valid within 1e-2 and refused beyond, whatever ``normalize``
+        says: a quaternion (alone or in a pose) whose norm is within
+        :data:`~dmpkit.spaces.MEASURED_QUATERNION_TOLERANCE` of 1 is divided by its norm, a
+        rotation matrix with ``max |R^T R - I|`` within
+        :data:`~dmpkit.spaces.MEASURED_ROTATION_TOLERANCE` and ``det R > 0`` is projected
+        onto the nearest rotation (:func:`~dmpkit.spaces.validate_measured`); other measured
+        points (SPD matrices, positions) are validated as starts and goals are.
         """
         self._require_fitted()
         if start is not None:
@@ -872,7 +878,7 @@ class ManifoldRunner:
         else:
             r = self._measured_floats(y)
             if r is None:  # validated by the space
-                r = self.space.to_tangent(self.dmp._point(y, "y"), self._goal_point())
+                r = self.space.to_tangent(validate_measured(self.space, y), self._goal_point())
             else:  # phase stopping in floats
                 out = self._inner._step_measured_lists(dt, r)
                 if out is not None:
@@ -890,7 +896,7 @@ class ManifoldRunner:
         r = self._measured_floats(y)
         if r is not None:
             return np.array(r)
-        return self.space.to_tangent(self.dmp._point(y, "y"), self._goal_point())
+        return self.space.to_tangent(validate_measured(self.space, y), self._goal_point())
 
     def _measured_floats(self, y):
         """Tangent coordinates at the current goal of a measured point as floats (a sequence),
@@ -900,8 +906,9 @@ class ManifoldRunner:
         A point of a rotation space is checked and mapped in plain floats: a measured
         quaternion (alone or in a pose) must be finite and unit within
         ``MEASURED_QUATERNION_TOLERANCE`` (1e-2: sensor data drifts from unit length) and is
-        divided by its norm; a rotation matrix must be orthonormal within 1e-9
-        (:func:`~dmpkit.spaces._matrix_quaternion`); then ``Log(q conj(g))``
+        divided by its norm; a rotation matrix orthonormal within 1e-9 is mapped by
+        :func:`~dmpkit.spaces._matrix_quaternion` (one further from orthonormal takes
+        :func:`~dmpkit.spaces.validate_measured`, which projects it within 1e-2); then ``Log(q conj(g))``
         (:func:`~dmpkit.spaces.quat_log_of_product`). Lists and arrays are treated alike.
         An SPD matrix takes :meth:`_spd_measured`. Anything else: None.
         """
@@ -920,7 +927,7 @@ class ManifoldRunner:
                     if _LOW < n < _HIGH and math.isfinite(px + py + pz):
                         rx, ry, rz = _log_of_product((qw / n, qx / n, qy / n, qz / n), self._g_quat)
                         return (px, py, pz, rx, ry, rz)
-                    _check_measured_norm(n, "y (quaternion part)")
+                    check_measured_norm(n, "y (quaternion part)")
             elif self._so3:
                 if shape == (3, 3):
                     q = _matrix_quaternion(y.tolist())
@@ -931,7 +938,7 @@ class ManifoldRunner:
                 n = math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
                 if _LOW < n < _HIGH:
                     return _log_of_product((qw / n, qx / n, qy / n, qz / n), self._g_quat)
-                _check_measured_norm(n)
+                check_measured_norm(n)
         if self._spd and type(y) is np.ndarray and y.shape == self.space.point_shape:
             r = self._spd_measured(y)
             if r is not None:

@@ -1218,6 +1218,68 @@ class Pose(_Space):
         return "Pose()"
 
 
+#: a measured orientation (sensor data: a quaternion alone or in a pose, or a rotation matrix)
+#: is normalized (projected) when it is valid within this: the quaternion's norm within it of
+#: 1, the matrix's ``max |R^T R - I|`` within it (and ``det R > 0``); refused beyond
+MEASURED_QUATERNION_TOLERANCE = 1e-2
+#: the same tolerance for a measured rotation matrix (``max |R^T R - I|``)
+MEASURED_ROTATION_TOLERANCE = MEASURED_QUATERNION_TOLERANCE
+
+
+def check_measured_norm(n: float, name: str = "y") -> None:
+    """InvalidInputError for a finite measured quaternion norm ``n`` off unit length by more
+    than :data:`MEASURED_QUATERNION_TOLERANCE` (a NaN is left to the space's validation,
+    which names it)."""
+    tol = MEASURED_QUATERNION_TOLERANCE
+    if math.isfinite(n) and not 1.0 - tol < n < 1.0 + tol:
+        raise InvalidInputError(
+            f"{name}: a measured quaternion must be unit within {tol:g} (it is normalized), "
+            f"got norm {n:.6g}"
+        )
+
+
+def validate_measured(space, y, name: str = "y") -> np.ndarray:
+    """One measured point (sensor data, ``runner.step(dt, y=...)``) of ``space``, validated.
+
+    A measured orientation drifts from valid: a quaternion (alone or in a pose) whose norm is
+    within :data:`MEASURED_QUATERNION_TOLERANCE` of 1 is divided by its norm, a rotation
+    matrix with ``max |R^T R - I| <= MEASURED_ROTATION_TOLERANCE`` and ``det R > 0`` is
+    projected onto the nearest rotation (the polar factor, :func:`nearest_rotation`); beyond
+    the tolerance :class:`~dmpkit.errors.InvalidInputError` naming ``name``. Points of other
+    spaces are validated by the space as starts and goals are.
+    """
+    if not isinstance(space, UnitQuaternion | Pose | SO3):
+        p = space.validate(y, name)
+    else:
+        p = as_array(y, name)
+        if p.shape != space.point_shape:
+            raise InvalidInputError(
+                f"{name} must be one point of shape {space.point_shape}, got {p.shape}"
+            )
+        if isinstance(space, SO3):
+            with np.errstate(over="ignore", invalid="ignore"):
+                err = float(np.abs(p.T @ p - np.eye(3)).max())
+                det = float(np.linalg.det(p))
+            tol = MEASURED_ROTATION_TOLERANCE
+            if not (err <= tol and det > 0.0):
+                raise InvalidInputError(
+                    f"{name}: a measured rotation matrix must be orthonormal within {tol:g} "
+                    f"(max |R^T R - I|) with det R > 0 (it is projected onto the nearest "
+                    f"rotation), got max |R^T R - I| = {err:.3g}, det R = {det:.3g}"
+                )
+            return nearest_rotation(p, name)
+        pose = isinstance(space, Pose)
+        with np.errstate(over="ignore"):
+            n = float(np.linalg.norm(p[3:] if pose else p))
+        check_measured_norm(n, f"{name} (quaternion part)" if pose else name)
+        p = space.validate(p, name, normalize=True)
+    if p.shape != space.point_shape:
+        raise InvalidInputError(
+            f"{name} must be one point of shape {space.point_shape}, got {p.shape}"
+        )
+    return p
+
+
 def as_quaternion(point, so3: bool) -> np.ndarray:
     """The unit quaternion ``(w, x, y, z)`` of a point of :class:`UnitQuaternion` (itself) or
     of :class:`SO3` (a rotation matrix), shape (4,)."""

@@ -30,6 +30,7 @@ from ._checks import as_array, seconds
 from .errors import InvalidInputError
 from .runner import State, feedback_gains, recovery, steps_until
 from .spaces import (
+    MEASURED_QUATERNION_TOLERANCE,
     SO3,
     UNIT_TOLERANCE,
     ManifoldTrajectory,
@@ -43,6 +44,7 @@ from .spaces import (
     quat_exp,
     quat_log,
     quat_multiply,
+    validate_measured,
 )
 from .spaces import quat_log_of_product as _log_of_product
 
@@ -431,9 +433,12 @@ class UdeRunner:
     def _measured(self, y):
         """The measured orientation as a quaternion (4 floats), validated. A float64 point is
         checked in plain floats: a unit quaternion within :data:`~dmpkit.spaces.UNIT_TOLERANCE`
-        (taken as it is, as validation returns it), a rotation matrix orthonormal within
-        1e-12 (its quaternion by Shepperd's method, equal to the validating path's to
-        rounding); anything else goes through the space's validation."""
+        (taken as it is, as validation returns it) or within
+        :data:`~dmpkit.spaces.MEASURED_QUATERNION_TOLERANCE` (sensor data: divided by its
+        norm), a rotation matrix orthonormal within 1e-12 (its quaternion by Shepperd's
+        method, equal to the validating path's to rounding); anything else goes through
+        :func:`~dmpkit.spaces.validate_measured` (normalized or projected within 1e-2,
+        refused beyond)."""
         if type(y) is np.ndarray and y.dtype == np.float64:
             if self._so3:
                 if y.shape == (3, 3):
@@ -443,9 +448,12 @@ class UdeRunner:
             elif y.shape == (4,):
                 q = y.tolist()
                 w, x, v, z = q
-                if abs(math.sqrt(w * w + x * x + v * v + z * z) - 1.0) <= UNIT_TOLERANCE:
+                n = math.sqrt(w * w + x * x + v * v + z * z)
+                if abs(n - 1.0) <= UNIT_TOLERANCE:
                     return q
-        return as_quaternion(self.dmp._point(y, "y"), self._so3).tolist()
+                if 1.0 - MEASURED_QUATERNION_TOLERANCE < n < 1.0 + MEASURED_QUATERNION_TOLERANCE:
+                    return [w / n, x / n, v / n, z / n]
+        return as_quaternion(validate_measured(self.dmp.space, y), self._so3).tolist()
 
     def _make_state(self, forcing=None):
         """The state; ``forcing`` (3 floats) is ``f`` at the current phase when known."""
