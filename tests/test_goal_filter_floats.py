@@ -283,3 +283,96 @@ def test_lean_phase_stopping_step_equals_general_step(name, phase_at, state, dt,
         _assert_close(
             lean.step(dt, y=lean.state.y + 0.5 * meas), ref.step(dt, y=ref.state.y + 0.5 * meas)
         )
+
+
+def test_spd_goal_filter_trajectory_equals_vectorized_filter():
+    """The SPD goal filter in one call (:func:`~dmpkit.spaces.spd_goal_filter_step`: the goal
+    as ``L L^T``, its whitening by ``dsyev``, the point's, start's and velocity's tangent
+    coordinates) against the vectorized filter of ``ManifoldRunner._move_goal`` (the geodesic
+    ``from_tangent(decay * to_tangent(G, T), T)``, ``SPD.to_tangent``, the Daleckii-Krein
+    inverse) on 700 steps with two goal changes, one while the filter moves, a measured
+    stretch while it moves and a change of the control period: the same states to 1e-12 of
+    their peaks (velocity and acceleration 1e-11), and the lean filter carried every step."""
+    dmp = _DMPS["spd"]
+    lean, ref = dmp.runner(), dmp.runner()
+    ref._move_spd_goal = lambda decay: False  # the vectorized filter of _move_goal
+    calls = []
+    move = lean._move_spd_goal
+
+    def counted(decay):
+        calls.append(decay)
+        return move(decay)
+
+    lean._move_spd_goal = counted
+    goals = {
+        5: _turned("spd", dmp.goal, [0.0, 0.5, 0.2], 0.1),
+        60: _turned("spd", dmp.goal, [0.3, -0.2, 0.1], -0.05),
+    }
+    got, want = [], []
+    for k in range(700):
+        dt = 0.002 if k < 300 else 0.003
+        if k in goals:
+            lean.goal = ref.goal = goals[k]
+        y = None
+        if 100 <= k < 120:
+            y = _turned("spd", ref.state.y, [0.004, 0.0, -0.002], 0.001)
+        got.append(lean.step(dt, y=y))
+        want.append(ref.step(dt, y=y))
+    for part, tol in enumerate((TOL, TOL, TOL, 10 * TOL, 10 * TOL)):
+        a = np.array([np.ravel(s[part]) for s in got])
+        b = np.array([np.ravel(s[part]) for s in want])
+        np.testing.assert_allclose(a, b, rtol=0, atol=tol * max(np.abs(b).max(), 1.0))
+    assert len(calls) > 600  # the filter moved the goal on (almost) every step
+
+
+def _spd_from(v, scale):
+    """An SPD matrix ``expm(scale * unmandel(v))``."""
+    from dmpkit.spaces import expm_symmetric_derivatives, unmandel
+
+    u = scale * unmandel(np.array(v), 3)
+    return expm_symmetric_derivatives(u, 0 * u, 0 * u)[0]
+
+
+@settings(max_examples=100, deadline=None)
+@given(
+    vals=st.lists(_floats, min_size=30, max_size=30),
+    c=st.floats(1e-6, 1.0),
+    scale=st.sampled_from([0.05, 0.5, 1.5]),
+)
+def test_spd_goal_filter_step_equals_vectorized_formula(vals, c, scale):
+    """:func:`~dmpkit.spaces.spd_goal_filter_step` for any target, initial goal, point, start,
+    velocity and filter fraction ``c``: the goal ``T^1/2 expm(c log(T^-1/2 G0 T^-1/2)) T^1/2``
+    (``SPD.exp``/``SPD.log``), its whitening (``SPD.whitening``), ``SPD.to_tangent`` of the
+    point and the start and the tangent velocity
+    (:func:`~dmpkit.spaces.expm_symmetric_derivative_inverse`) to 1e-12."""
+    from dmpkit.spaces import (
+        expm_symmetric_derivative_inverse,
+        mandel,
+        spd_goal_filter_step,
+        unmandel,
+    )
+
+    sp = SPD(3)
+    target, g0, point, start = (_spd_from(vals[k * 6 : k * 6 + 6], scale) for k in range(4))
+    velocity = unmandel(np.array(vals[24:30]), 3)
+    t_inv, t_half, _ = sp.whitening(target)
+    lam, vec = np.linalg.eigh(t_inv @ g0 @ t_inv)
+    out = spd_goal_filter_step(
+        t_half @ vec, (0.5 * np.log(lam)).tolist(), c, point, start, velocity
+    )
+    assert out is not None
+    g, inv_half, half, gmax, r, r0, rd = out
+    want_g = sp.exp(target, c * sp.log(target, g0))
+    np.testing.assert_allclose(g, want_g, rtol=0, atol=TOL * np.abs(want_g).max())
+    np.testing.assert_array_equal(g, g.T)  # exactly symmetric
+    w_inv, w_half, w_lam = sp.whitening(want_g)
+    for got, want in ((inv_half, w_inv), (half, w_half)):
+        np.testing.assert_allclose(got, want, rtol=0, atol=TOL * np.abs(want).max())
+    assert abs(gmax - np.max(np.abs(np.log(w_lam)))) <= TOL * max(gmax, 1.0)
+    want_r = sp.to_tangent(point, want_g)
+    want_r0 = sp.to_tangent(start, want_g)
+    want_rd = mandel(
+        expm_symmetric_derivative_inverse(unmandel(want_r, 3), w_inv @ velocity @ w_inv)
+    )
+    for got, want in ((r, want_r), (r0, want_r0), (rd, want_rd)):
+        np.testing.assert_allclose(got, want, rtol=0, atol=TOL * max(np.abs(want).max(), 1.0))

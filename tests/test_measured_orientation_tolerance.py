@@ -98,7 +98,9 @@ def test_measured_orientation_beyond_tolerance_is_refused_by_name(name, scale):
 @pytest.mark.parametrize("name", _SO3)
 def test_measured_reflection_is_refused(name):
     a, _ = _pair(name)
-    with pytest.raises(InvalidInputError, match=r"^y: .*det R > 0"):
+    with pytest.raises(
+        InvalidInputError, match=r"^y must be a rotation matrix .*det R > 0.*a reflection"
+    ):
         a.step(DT, y=-a.state.y)
 
 

@@ -1015,7 +1015,7 @@ class ManifoldRunner:
             if lam[0] <= 1e-15 * lam[-1]:
                 return False
             gap = float(np.max(np.abs(sp.to_tangent(self._g, target))))
-            f = self._spd_filter = [target, t_half @ vec, 0.5 * np.log(lam), gap, 1.0]
+            f = self._spd_filter = [target, t_half @ vec, (0.5 * np.log(lam)).tolist(), gap, 1.0]
         _, m, mu_half, gap, c = f
         c *= decay
         f[4] = c

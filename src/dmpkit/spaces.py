@@ -620,6 +620,26 @@ def spd_goal_filter_sample(inv_half, point, start, velocity):
     return (out.reshape(3, n * n)[:, flat] * mult).tolist()
 
 
+@lru_cache(maxsize=1)
+def _syev():
+    """LAPACK's ``dsyev`` (the QR algorithm) through scipy, imported on first use."""
+    from scipy.linalg import lapack
+
+    return lapack.dsyev
+
+
+def _eigh_qr(m):
+    """``eigh`` of one small finite symmetric matrix (lower triangle) by ``dsyev``: the same
+    tridiagonal reduction as ``np.linalg.eigh``'s ``dsyevd``, then the implicit QL/QR
+    iteration instead of divide and conquer, whose workspace handling costs about twice as
+    much on a 3 x 3 (results equal to rounding); ``np.linalg.eigh`` if LAPACK reports a
+    failure."""
+    lam, vec, info = _syev()(m, 1, 1)  # compute_v, lower
+    if info:  # pragma: no cover - no convergence
+        return _eigh(m)
+    return lam, vec
+
+
 @lru_cache(maxsize=16)
 def _mandel_pick(n: int):
     """``((flat index, multiplier), ...)`` of :func:`_mandel_gather` as plain numbers."""
@@ -646,7 +666,7 @@ def spd_goal_filter_step(m, mu_half, c, point, start, velocity):
     ----------
     m : ndarray, shape (n, n)
         ``T^1/2 P``.
-    mu_half : ndarray, shape (n,)
+    mu_half : sequence of n floats
         ``mu / 2``.
     c : float
         Fraction of the initial gap left.
@@ -659,9 +679,9 @@ def spd_goal_filter_step(m, mu_half, c, point, start, velocity):
         or None when a whitened matrix is numerically singular.
     """
     n = m.shape[0]
-    low = m * np.exp(c * mu_half)
+    low = m * [math.exp(c * v) for v in mu_half]
     g = low @ low.T
-    glam, gvec = _eigh(g)
+    glam, gvec = _eigh_qr(g)
     gvt = gvec.T
     root = np.sqrt(glam)
     inv_half = (gvec / root) @ gvt
@@ -679,7 +699,8 @@ def spd_goal_filter_step(m, mu_half, c, point, start, velocity):
     np.matmul(v @ ((v.T @ w[2] @ v) / np.array(first)), v.T, out=out[2])
     pick = _mandel_pick(n)
     r, r0, rd = ([row[i] * k for i, k in pick] for row in out.reshape(3, n * n).tolist())
-    gmax = max(map(abs, map(math.log, glam.tolist())))
+    g_lo, *_, g_hi = glam.tolist()  # ascending: max |log g| is at an end
+    gmax = max(math.log(g_hi), -math.log(g_lo))
     return g, inv_half, half, gmax, r, r0, rd
 
 
@@ -1262,10 +1283,12 @@ def validate_measured(space, y, name: str = "y") -> np.ndarray:
                 det = float(np.linalg.det(p))
             tol = MEASURED_ROTATION_TOLERANCE
             if not (err <= tol and det > 0.0):
+                what = "a reflection" if det < 0.0 and err <= tol else "not a rotation"
                 raise InvalidInputError(
-                    f"{name}: a measured rotation matrix must be orthonormal within {tol:g} "
-                    f"(max |R^T R - I|) with det R > 0 (it is projected onto the nearest "
-                    f"rotation), got max |R^T R - I| = {err:.3g}, det R = {det:.3g}"
+                    f"{name} must be a rotation matrix within {tol:g} (a measured rotation "
+                    f"with max |R^T R - I| <= {tol:g} and det R > 0 is projected onto the "
+                    f"nearest rotation), got {what}: max |R^T R - I| = {err:.3g}, "
+                    f"det R = {det:.3g}"
                 )
             return nearest_rotation(p, name)
         pose = isinstance(space, Pose)
