@@ -287,7 +287,7 @@ def test_lean_phase_stopping_step_equals_general_step(name, phase_at, state, dt,
 
 def test_spd_goal_filter_trajectory_equals_vectorized_filter():
     """The SPD goal filter in one call (:func:`~dmpkit.spaces.spd_goal_filter_step`: the goal
-    as ``L L^T``, its whitening by ``dsyev``, the point's, start's and velocity's tangent
+    as ``L L^T``, its whitening, the point's, start's and velocity's tangent
     coordinates) against the vectorized filter of ``ManifoldRunner._move_goal`` (the geodesic
     ``from_tangent(decay * to_tangent(G, T), T)``, ``SPD.to_tangent``, the Daleckii-Krein
     inverse) on 700 steps with two goal changes, one while the filter moves, a measured

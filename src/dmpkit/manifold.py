@@ -722,7 +722,7 @@ class ManifoldRunner:
         self._so3 = isinstance(sp, SO3)
         self._spd = isinstance(sp, SPD)
         self._spd_of = None  # the goal _spd_goal was computed for
-        self._spd_filter = None  # [target, T^1/2 P, log l, max |gap|, decay product]
+        self._spd_filter = None  # [target, T^1/2 P, log l / 2, max |gap|, decay product]
         self._rot_filter = None  # [target, rotation gap, position gap, position, size, c]
         self._zero = np.zeros(sp.n_tangent)  # the tangent goal (never written to)
         self._decay_dt = self._decay = None  # the goal filter's decay per step, for this dt

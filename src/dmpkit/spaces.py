@@ -620,26 +620,6 @@ def spd_goal_filter_sample(inv_half, point, start, velocity):
     return (out.reshape(3, n * n)[:, flat] * mult).tolist()
 
 
-@lru_cache(maxsize=1)
-def _syev():
-    """LAPACK's ``dsyev`` (the QR algorithm) through scipy, imported on first use."""
-    from scipy.linalg import lapack
-
-    return lapack.dsyev
-
-
-def _eigh_qr(m):
-    """``eigh`` of one small finite symmetric matrix (lower triangle) by ``dsyev``: the same
-    tridiagonal reduction as ``np.linalg.eigh``'s ``dsyevd``, then the implicit QL/QR
-    iteration instead of divide and conquer, whose workspace handling costs about twice as
-    much on a 3 x 3 (results equal to rounding); ``np.linalg.eigh`` if LAPACK reports a
-    failure."""
-    lam, vec, info = _syev()(m, 1, 1)  # compute_v, lower
-    if info:  # pragma: no cover - no convergence
-        return _eigh(m)
-    return lam, vec
-
-
 @lru_cache(maxsize=16)
 def _mandel_pick(n: int):
     """``((flat index, multiplier), ...)`` of :func:`_mandel_gather` as plain numbers."""
@@ -681,7 +661,7 @@ def spd_goal_filter_step(m, mu_half, c, point, start, velocity):
     n = m.shape[0]
     low = m * [math.exp(c * v) for v in mu_half]
     g = low @ low.T
-    glam, gvec = _eigh_qr(g)
+    glam, gvec = _eigh(g)
     gvt = gvec.T
     root = np.sqrt(glam)
     inv_half = (gvec / root) @ gvt
