@@ -43,6 +43,8 @@ from .errors import InvalidInputError
 from .runner import State
 from .spaces import (
     MAX_CONDITION,
+    MEASURED_QUATERNION_TOLERANCE,
+    MEASURED_ROTATION_TOLERANCE,
     SO3,
     SPD,
     Euclidean,
@@ -56,36 +58,33 @@ from .spaces import (
     _sym_fn,
     angular_rates,
     as_quaternion,
+    check_measured_norm,
     expm_symmetric_derivative_inverse,
     expm_symmetric_derivatives,
     left_jacobian,
     make_sign_continuous,
     mandel,
-    spd_goal_filter_sample,
+    spd_goal_filter_step,
     spd_sample,
     unmandel,
+    validate_measured,
 )
 from .spaces import quat_log_of_product as _log_of_product
 from .trajectory import Trajectory
 from .ude import UdeRunner, _exp_times, fit_ude, integrate
 
-__all__ = ["ManifoldDMP", "ManifoldTrajectory", "ManifoldRunner", "MANIFOLD_FORMULATIONS"]
+__all__ = [
+    "ManifoldDMP",
+    "ManifoldTrajectory",
+    "ManifoldRunner",
+    "MANIFOLD_FORMULATIONS",
+    "MEASURED_QUATERNION_TOLERANCE",
+    "MEASURED_ROTATION_TOLERANCE",
+]
 
 MANIFOLD_FORMULATIONS = ("goal_tangent", "ude")
 
-# a measured quaternion (sensor data) is normalized if its norm is within this of 1
-MEASURED_QUATERNION_TOLERANCE = 1e-2
 _LOW, _HIGH = 1.0 - MEASURED_QUATERNION_TOLERANCE, 1.0 + MEASURED_QUATERNION_TOLERANCE
-
-
-def _check_measured_norm(n: float, name: str = "y") -> None:
-    """InvalidInputError for a finite measured quaternion norm ``n`` off unit length by more
-    than the tolerance (a NaN is left to the space's validation, which names it)."""
-    if math.isfinite(n) and not _LOW < n < _HIGH:
-        raise InvalidInputError(
-            f"{name}: a measured quaternion must be unit within {MEASURED_QUATERNION_TOLERANCE:g} "
-            f"(it is normalized), got norm {n:.6g}"
-        )
 
 
 def _demo_arrays(demo, space, normalize, name="demonstrations"):
@@ -413,8 +412,15 @@ class ManifoldDMP:
         """A :class:`ManifoldRunner`, or a :class:`~dmpkit.ude.UdeRunner` for ``"ude"``.
 
         ``start`` and ``goal`` are validated (or, with ``normalize=True``, projected) as in
-        :meth:`rollout`; a new goal set on the runner and a measured point passed to its
-        ``step`` are validated the same way (without projection).
+        :meth:`rollout`; a new goal set on the runner is validated the same way (without
+        projection). A measured orientation passed to its ``step`` (``y``, sensor data) is
+        normalized when it is valid within 1e-2 and refused beyond, whatever ``normalize``
+        says: a quaternion (alone or in a pose) whose norm is within
+        :data:`~dmpkit.spaces.MEASURED_QUATERNION_TOLERANCE` of 1 is divided by its norm, a
+        rotation matrix with ``max |R^T R - I|`` within
+        :data:`~dmpkit.spaces.MEASURED_ROTATION_TOLERANCE` and ``det R > 0`` is projected
+        onto the nearest rotation (:func:`~dmpkit.spaces.validate_measured`); other measured
+        points (SPD matrices, positions) are validated as starts and goals are.
         """
         self._require_fitted()
         if start is not None:
@@ -716,7 +722,7 @@ class ManifoldRunner:
         self._so3 = isinstance(sp, SO3)
         self._spd = isinstance(sp, SPD)
         self._spd_of = None  # the goal _spd_goal was computed for
-        self._spd_filter = None  # [target, T^1/2 P, log l, max |gap|, decay product]
+        self._spd_filter = None  # [target, T^1/2 P, log l / 2, max |gap|, decay product]
         self._rot_filter = None  # [target, rotation gap, position gap, position, size, c]
         self._zero = np.zeros(sp.n_tangent)  # the tangent goal (never written to)
         self._decay_dt = self._decay = None  # the goal filter's decay per step, for this dt
@@ -872,7 +878,7 @@ class ManifoldRunner:
         else:
             r = self._measured_floats(y)
             if r is None:  # validated by the space
-                r = self.space.to_tangent(self.dmp._point(y, "y"), self._goal_point())
+                r = self.space.to_tangent(validate_measured(self.space, y), self._goal_point())
             else:  # phase stopping in floats
                 out = self._inner._step_measured_lists(dt, r)
                 if out is not None:
@@ -890,7 +896,7 @@ class ManifoldRunner:
         r = self._measured_floats(y)
         if r is not None:
             return np.array(r)
-        return self.space.to_tangent(self.dmp._point(y, "y"), self._goal_point())
+        return self.space.to_tangent(validate_measured(self.space, y), self._goal_point())
 
     def _measured_floats(self, y):
         """Tangent coordinates at the current goal of a measured point as floats (a sequence),
@@ -900,8 +906,9 @@ class ManifoldRunner:
         A point of a rotation space is checked and mapped in plain floats: a measured
         quaternion (alone or in a pose) must be finite and unit within
         ``MEASURED_QUATERNION_TOLERANCE`` (1e-2: sensor data drifts from unit length) and is
-        divided by its norm; a rotation matrix must be orthonormal within 1e-9
-        (:func:`~dmpkit.spaces._matrix_quaternion`); then ``Log(q conj(g))``
+        divided by its norm; a rotation matrix orthonormal within 1e-9 is mapped by
+        :func:`~dmpkit.spaces._matrix_quaternion` (one further from orthonormal takes
+        :func:`~dmpkit.spaces.validate_measured`, which projects it within 1e-2); then ``Log(q conj(g))``
         (:func:`~dmpkit.spaces.quat_log_of_product`). Lists and arrays are treated alike.
         An SPD matrix takes :meth:`_spd_measured`. Anything else: None.
         """
@@ -920,7 +927,7 @@ class ManifoldRunner:
                     if _LOW < n < _HIGH and math.isfinite(px + py + pz):
                         rx, ry, rz = _log_of_product((qw / n, qx / n, qy / n, qz / n), self._g_quat)
                         return (px, py, pz, rx, ry, rz)
-                    _check_measured_norm(n, "y (quaternion part)")
+                    check_measured_norm(n, "y (quaternion part)")
             elif self._so3:
                 if shape == (3, 3):
                     q = _matrix_quaternion(y.tolist())
@@ -931,7 +938,7 @@ class ManifoldRunner:
                 n = math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
                 if _LOW < n < _HIGH:
                     return _log_of_product((qw / n, qx / n, qy / n, qz / n), self._g_quat)
-                _check_measured_norm(n)
+                check_measured_norm(n)
         if self._spd and type(y) is np.ndarray and y.shape == self.space.point_shape:
             r = self._spd_measured(y)
             if r is not None:
@@ -997,8 +1004,8 @@ class ManifoldRunner:
         ``G_k = T^1/2 expm(c_k log(...)) T^1/2 = M diag(l^c_k) M^T``, ``M = T^1/2 P``,
         ``c_k`` the product of the decays (the geodesic filter of :meth:`_move_goal`, whose gap
         shrinks by exactly ``decay`` a step); then one ``eigh`` whitens ``G_k`` and one batched
-        ``eigh`` gives the point's and the start's tangent coordinates
-        (:func:`~dmpkit.spaces.spd_goal_filter_sample`). Returns False when a whitened matrix
+        ``eigh`` gives the point's and the start's tangent coordinates, all in
+        :func:`~dmpkit.spaces.spd_goal_filter_step`. Returns False when a whitened matrix
         is numerically singular (the general path then raises)."""
         sp, target = self.space, self._g_target
         f = self._spd_filter
@@ -1008,24 +1015,21 @@ class ManifoldRunner:
             if lam[0] <= 1e-15 * lam[-1]:
                 return False
             gap = float(np.max(np.abs(sp.to_tangent(self._g, target))))
-            f = self._spd_filter = [target, t_half @ vec, np.log(lam), gap, 1.0]
-        _, m, mu, gap, c = f
+            f = self._spd_filter = [target, t_half @ vec, (0.5 * np.log(lam)).tolist(), gap, 1.0]
+        _, m, mu_half, gap, c = f
         c *= decay
         f[4] = c
         state = self._state
         if gap * c < 1e-12:  # converged: the nominal path resumes at the target
             self._reanchor(target, state.y, state.yd)
             return True
-        new_g = (m * np.exp(c * mu)) @ m.T
-        new_g = 0.5 * (new_g + new_g.T)
-        inv_half, half, glam = sp.whitening(new_g)
-        lean = spd_goal_filter_sample(inv_half, state.y, self._start, state.yd)
+        lean = spd_goal_filter_step(m, mu_half, c, state.y, self._start, state.yd)
         if lean is None:
             return False
-        r, r0, rd = lean
+        new_g, inv_half, half, gmax, r, r0, rd = lean
         self._inner._reanchor_moving_floats(r, rd, r0, self._zero)
         self._g = new_g
-        self._spd_cache = (inv_half, half, max(abs(math.log(v)) for v in glam.tolist()))
+        self._spd_cache = (inv_half, half, gmax)
         self._spd_of = new_g
         return True
 
