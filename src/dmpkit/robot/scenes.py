@@ -204,9 +204,8 @@ def _run(
     commanded pose within ``tolerance`` (m, rad) of the goal and the measured one within it
     of the commanded one (at most six durations and 2 s: phase stopping may slow it).
     """
-    from .execute import execute
-
     from ..couplings import measurements_read
+    from .execute import execute
 
     forces = []
     reads = measurements_read(getattr(runner, "couplings", ()))
