@@ -133,3 +133,25 @@ def test_runner_docstring_states_the_measurement_rule():
     assert "without projection)." not in doc.replace("\n", " ").split("measured")[-1]
     assert "MEASURED_QUATERNION_TOLERANCE" in doc and "MEASURED_ROTATION_TOLERANCE" in doc
     assert MEASURED_QUATERNION_TOLERANCE == MEASURED_ROTATION_TOLERANCE == 1e-2
+
+
+def test_the_goal_setter_gives_advice_it_can_take():
+    # it said "pass normalize=True", which the setter does not have
+    import dmpkit as dk
+    from dmpkit.spaces import nearest_rotation
+
+    t = np.linspace(0.0, 1.0, 100)
+    angles = 0.8 * t
+    rotations = np.array(
+        [
+            [[np.cos(a), -np.sin(a), 0.0], [np.sin(a), np.cos(a), 0.0], [0.0, 0.0, 1.0]]
+            for a in angles
+        ]
+    )
+    run = dk.DMP(10, space=dk.SO3()).fit((t, rotations)).runner()
+    bad = rotations[-1] * 1.001
+    with pytest.raises(dk.InvalidInputError, match="goal setter does not project") as info:
+        run.goal = bad
+    assert "normalize=True" not in str(info.value)
+    run.goal = nearest_rotation(bad)  # what the message says to do works
+    np.testing.assert_allclose(run.goal, rotations[-1], atol=1e-9)

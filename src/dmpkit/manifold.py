@@ -33,6 +33,7 @@ for SPD, exact from the tangent derivatives by the Daleckii-Krein formulas
 from __future__ import annotations
 
 import math
+import re
 
 import numpy as np
 
@@ -746,7 +747,16 @@ class ManifoldRunner:
 
     @goal.setter
     def goal(self, value):
-        g = self.dmp._point(value, "goal")
+        try:
+            g = self.dmp._point(value, "goal")
+        except InvalidInputError as exc:  # the setter has no normalize=: say what to do
+            text = re.sub(
+                r"; pass normalize=True to .*",
+                "; normalize or project it before assigning it (the goal setter does not "
+                "project; dmpkit.spaces.nearest_rotation gives the nearest rotation)",
+                str(exc),
+            )
+            raise InvalidInputError(text) from None
         self._goal_user = g
         if isinstance(self.space, UnitQuaternion) and float(g @ self._goal_point()) < 0:
             g = -g  # the same rotation on the current goal's hemisphere
