@@ -374,5 +374,7 @@ def test_spd_goal_filter_step_equals_vectorized_formula(vals, c, scale):
     want_rd = mandel(
         expm_symmetric_derivative_inverse(unmandel(want_r, 3), w_inv @ velocity @ w_inv)
     )
-    for got, want in ((r, want_r), (r0, want_r0), (rd, want_rd)):
-        np.testing.assert_allclose(got, want, rtol=0, atol=TOL * max(np.abs(want).max(), 1.0))
+    # the tangent velocity goes through the inverse of the exponential's derivative, whose
+    # rounding grows with the spread of the eigenvalues (1.1e-12 seen at scale 1.5): 1e-10
+    for got, want, tol in ((r, want_r, TOL), (r0, want_r0, TOL), (rd, want_rd, 100 * TOL)):
+        np.testing.assert_allclose(got, want, rtol=0, atol=tol * max(np.abs(want).max(), 1.0))
