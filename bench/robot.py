@@ -524,7 +524,9 @@ def run() -> list[str]:
     ]
     for key, v in res.items():
         if (
-            key.startswith(("mp ", "ours ", "tick /", "IK side /", "split"))
+            key.startswith(
+                ("mp ", "ours ", "tick /", "tick without feedback /", "IK side /", "split")
+            )
             or key == "movement_primitives"
         ):
             continue
