@@ -79,11 +79,13 @@ as_tuple(const double *values, Py_ssize_t n)
 }
 
 /* One steering-angle evaluation: out = gamma * (cv v - |v|^2 c) over rows [0, m). */
+/* params: gamma, beta, inv_scale */
 static void
 steering_core(int n, const double *y, const double *vin, double tau, const double *rows,
-              Py_ssize_t m, double gamma, double beta, double inv_scale, double *out)
+              Py_ssize_t m, const double *params, double *out)
 {
-    double v[3], c[3] = {0.0, 0.0, 0.0}, d[3];
+    double gamma = params[0], beta = params[1], inv_scale = params[2];
+    double v[3] = {0.0, 0.0, 0.0}, c[3] = {0.0, 0.0, 0.0}, d[3];
     double speed2 = 0.0, cv = 0.0;
     for (int k = 0; k < n; k++) {
         v[k] = vin[k] * tau;
@@ -134,65 +136,14 @@ steering_core(int n, const double *y, const double *vin, double tau, const doubl
         out[k] = gamma * (cv * v[k] - speed2 * c[k]);
 }
 
-/* steering(y, yd, tau, rows, gamma, beta, inv_scale[, velocities]) -> tuple of D floats */
-static PyObject *
-steering(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
-{
-    (void)self;
-    if (nargs != 7 && nargs != 8) {
-        PyErr_SetString(PyExc_TypeError, "steering takes 7 or 8 arguments");
-        return NULL;
-    }
-    Py_ssize_t n = PyObject_Length(args[0]);
-    if (n < 0)
-        return NULL;
-    if (n != 2 && n != 3) {
-        PyErr_SetString(PyExc_ValueError, "y must have 2 or 3 numbers");
-        return NULL;
-    }
-    double y[3], yd[3], out[3] = {0.0, 0.0, 0.0};
-    if (read_vector(args[0], y, n, "y") < 0 || read_vector(args[1], yd, n, "yd") < 0)
-        return NULL;
-    double tau = PyFloat_AsDouble(args[2]);
-    double gamma = PyFloat_AsDouble(args[4]);
-    double beta = PyFloat_AsDouble(args[5]);
-    double inv_scale = PyFloat_AsDouble(args[6]);
-    if (PyErr_Occurred())
-        return NULL;
-    const double *rows;
-    Py_ssize_t m = read_rows(args[3], &rows, n + 1);
-    if (m < 0)
-        return NULL;
-    if (nargs == 7 || args[7] == Py_None) {
-        steering_core((int)n, y, yd, tau, rows, m, gamma, beta, inv_scale, out);
-        return as_tuple(out, n);
-    }
-    /* moving obstacles: each with the velocity relative to it, summed term by term */
-    const double *vel;
-    Py_ssize_t mv = read_rows(args[7], &vel, n);
-    if (mv < 0)
-        return NULL;
-    if (mv != m) {
-        PyErr_SetString(PyExc_ValueError, "one velocity per obstacle");
-        return NULL;
-    }
-    for (Py_ssize_t j = 0; j < m; j++) {
-        double rel[3], term[3];
-        for (int k = 0; k < n; k++)
-            rel[k] = yd[k] - vel[j * n + k];
-        steering_core((int)n, y, rel, tau, rows + j * (n + 1), 1, gamma, beta, inv_scale, term);
-        for (int k = 0; k < n; k++)
-            out[k] = j == 0 ? term[k] : out[k] + term[k];
-    }
-    return as_tuple(out, n);
-}
-
 /* One potential-field evaluation for the velocity tau * vin over rows [0, m) into out. */
+/* params: strength, beta */
 static void
 potential_core(int n, const double *y, const double *vin, double tau, const double *rows,
-               Py_ssize_t m, double strength, double beta, double *out)
+               Py_ssize_t m, const double *params, double *out)
 {
-    double v[3], u[3], d[3], e[3] = {0.0, 0.0, 0.0};
+    double strength = params[0], beta = params[1];
+    double v[3] = {0.0, 0.0, 0.0}, u[3], d[3], e[3] = {0.0, 0.0, 0.0};
     double pw = beta - 1.0;
     for (int k = 0; k < n; k++) {
         v[k] = vin[k] * tau;
@@ -260,13 +211,19 @@ potential_core(int n, const double *y, const double *vin, double tau, const doub
         out[k] = gain * (cu * u[k] + e[k]);
 }
 
-/* potential(y, yd, tau, rows, strength, beta[, velocities]) -> tuple of D floats */
+typedef void (*obstacle_core)(int, const double *, const double *, double, const double *,
+                              Py_ssize_t, const double *, double *);
+
+/* The calling convention of both terms: (y, yd, tau, rows, p_1, ..., p_np[, velocities]),
+ * the term of `core` over all obstacles, or with velocities the sum, obstacle by obstacle,
+ * of each one's term on the velocity relative to it (tau (yd - v_j)). */
 static PyObject *
-potential(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
+obstacle_term(obstacle_core core, int n_params, const char *name, PyObject *const *args,
+              Py_ssize_t nargs)
 {
-    (void)self;
-    if (nargs != 6 && nargs != 7) {
-        PyErr_SetString(PyExc_TypeError, "potential takes 6 or 7 arguments");
+    if (nargs != 4 + n_params && nargs != 5 + n_params) {
+        PyErr_Format(PyExc_TypeError, "%s takes %d or %d arguments", name, 4 + n_params,
+                     5 + n_params);
         return NULL;
     }
     Py_ssize_t n = PyObject_Length(args[0]);
@@ -276,25 +233,25 @@ potential(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
         PyErr_SetString(PyExc_ValueError, "y must have 2 or 3 numbers");
         return NULL;
     }
-    double y[3], yd[3], out[3] = {0.0, 0.0, 0.0};
+    double y[3], yd[3], out[3] = {0.0, 0.0, 0.0}, params[3];
     if (read_vector(args[0], y, n, "y") < 0 || read_vector(args[1], yd, n, "yd") < 0)
         return NULL;
     double tau = PyFloat_AsDouble(args[2]);
-    double strength = PyFloat_AsDouble(args[4]);
-    double beta = PyFloat_AsDouble(args[5]);
+    for (int k = 0; k < n_params; k++)
+        params[k] = PyFloat_AsDouble(args[4 + k]);
     if (PyErr_Occurred())
         return NULL;
     const double *rows;
     Py_ssize_t m = read_rows(args[3], &rows, n + 1);
     if (m < 0)
         return NULL;
-    if (nargs == 6 || args[6] == Py_None) {
-        potential_core((int)n, y, yd, tau, rows, m, strength, beta, out);
+    PyObject *velocities = nargs == 5 + n_params ? args[4 + n_params] : Py_None;
+    if (velocities == Py_None) {
+        core((int)n, y, yd, tau, rows, m, params, out);
         return as_tuple(out, n);
     }
-    /* moving obstacles: each with the velocity relative to it, summed term by term */
     const double *vel;
-    Py_ssize_t mv = read_rows(args[6], &vel, n);
+    Py_ssize_t mv = read_rows(velocities, &vel, n);
     if (mv < 0)
         return NULL;
     if (mv != m) {
@@ -305,11 +262,27 @@ potential(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
         double rel[3], term[3];
         for (int k = 0; k < n; k++)
             rel[k] = yd[k] - vel[j * n + k];
-        potential_core((int)n, y, rel, tau, rows + j * (n + 1), 1, strength, beta, term);
+        core((int)n, y, rel, tau, rows + j * (n + 1), 1, params, term);
         for (int k = 0; k < n; k++)
             out[k] = j == 0 ? term[k] : out[k] + term[k];
     }
     return as_tuple(out, n);
+}
+
+/* steering(y, yd, tau, rows, gamma, beta, inv_scale[, velocities]) -> tuple of D floats */
+static PyObject *
+steering(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    (void)self;
+    return obstacle_term(steering_core, 3, "steering", args, nargs);
+}
+
+/* potential(y, yd, tau, rows, strength, beta[, velocities]) -> tuple of D floats */
+static PyObject *
+potential(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    (void)self;
+    return obstacle_term(potential_core, 2, "potential", args, nargs);
 }
 
 static PyMethodDef methods[] = {
@@ -327,7 +300,7 @@ static PyMethodDef methods[] = {
 static struct PyModuleDef module = {
     PyModuleDef_HEAD_INIT, "dmpkit._kernels",
     "Compiled control-step kernels (obstacle terms); plain-Python twins in dmpkit.couplings.",
-    -1, methods,
+    -1, methods, NULL, NULL, NULL, NULL,
 };
 
 PyMODINIT_FUNC
