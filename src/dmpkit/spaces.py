@@ -591,35 +591,6 @@ def _mandel_gather(n: int):
     return flat, mult
 
 
-def spd_goal_filter_sample(inv_half, point, start, velocity):
-    """Tangent coordinates at a goal ``G`` of one point, of the start and of the point's
-    velocity, for the SPD goal filter (whitening ``G^-1/2`` given).
-
-    ``r = mandel(logm(G^-1/2 X G^-1/2))`` (:meth:`SPD.to_tangent`) for the point and the start
-    from one batched ``eigh``; the tangent velocity inverts the Daleckii-Krein derivative as
-    :func:`expm_symmetric_derivative_inverse`, ``U' = V ((V^T W' V) / F1) V^T`` with
-    ``W' = G^-1/2 X' G^-1/2``, reusing the point's eigenbasis (``U = V diag(log l) V^T``) and the
-    first divided differences in plain floats. Returns ``(r, r0, rd)`` as lists of floats, or
-    None when a whitened matrix is numerically singular (the caller then takes the validating
-    path, which raises).
-    """
-    n = inv_half.shape[0]
-    w = inv_half @ np.array((point, start, velocity)) @ inv_half
-    lam, vec = _eigh(w[:2])
-    (l0, l1) = lam.tolist()
-    if l0[0] <= 1e-15 * l0[-1] or l1[0] <= 1e-15 * l1[-1]:
-        return None
-    logs = np.log(lam)  # (2, n): the point's and the start's log-eigenvalues
-    _, first = _first_divided_floats(logs[0].tolist())
-    v = vec[0]
-    # U = V diag(log l) V^T for the point and the start, U' = V ((V^T W' V) / F1) V^T
-    out = np.empty((3, n, n))
-    np.matmul(vec * logs[:, None, :], vec.transpose(0, 2, 1), out=out[:2])
-    np.matmul(v @ ((v.T @ w[2] @ v) / np.array(first)), v.T, out=out[2])
-    flat, mult = _mandel_gather(n)
-    return (out.reshape(3, n * n)[:, flat] * mult).tolist()
-
-
 @lru_cache(maxsize=16)
 def _mandel_pick(n: int):
     """``((flat index, multiplier), ...)`` of :func:`_mandel_gather` as plain numbers."""
@@ -634,13 +605,13 @@ def spd_goal_filter_step(m, mu_half, c, point, start, velocity):
     The goal ``G_k = T^1/2 expm(c log(T^-1/2 G_0 T^-1/2)) T^1/2 = L L^T`` with
     ``L = M diag(e^(c mu / 2))``, ``M = T^1/2 P`` and ``T^-1/2 G_0 T^-1/2 = P diag(e^mu) P^T``
     (the geodesic filter, ``c`` the product of the decays; ``L L^T`` is exactly symmetric);
-    ``G_k = V diag(g) V^T`` (one ``eigh``) gives ``G_k^-1/2`` and ``G_k^1/2``; then as
-    :func:`spd_goal_filter_sample`: one batched ``eigh`` of the whitened point and start,
+    ``G_k = V diag(g) V^T`` (one ``eigh``) gives ``G_k^-1/2`` and ``G_k^1/2``; then one
+    batched ``eigh`` of the whitened point and start (:meth:`SPD.to_tangent`),
     ``r = mandel(V_p diag(log l) V_p^T)``, and the tangent velocity
     ``U' = V_p ((V_p^T W' V_p) / F1) V_p^T``, ``W' = G_k^-1/2 X' G_k^-1/2`` (the inverse of the
-    Daleckii-Krein derivative, Bhatia 1997, Eq. V.15). Fewer numpy calls than the separate
-    :meth:`SPD.whitening` and :func:`spd_goal_filter_sample` (equal to rounding,
-    ``tests/test_goal_filter_floats.py``).
+    Daleckii-Krein derivative, Bhatia 1997, Eq. V.15), reusing the point's eigenbasis and the
+    first divided differences in plain floats. Fewer numpy calls than :meth:`SPD.whitening`
+    and :meth:`SPD.to_tangent` apart (equal to rounding, ``tests/test_goal_filter_floats.py``).
 
     Parameters
     ----------

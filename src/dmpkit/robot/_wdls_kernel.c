@@ -619,27 +619,52 @@ run(const double *ctx, double *state, PyObject *qo, PyObject *jo, const double *
     return f;
 }
 
+/* The opening of solve/tick/measure: `nargs` is `base` or, with a trailing row index,
+ * `base + 1` (when `with_row`); *row gets that index (-1 without), *ctx the checked context
+ * and *state the state (args[0], args[1]). 0, or -1 with a Python error set. */
+static int
+open_call(PyObject *const *args, Py_ssize_t nargs, Py_ssize_t base, int with_row,
+          const char *name, Py_ssize_t *row, const double **ctx, double **state)
+{
+    if (nargs != base && !(with_row && nargs == base + 1)) {
+        if (with_row)
+            PyErr_Format(PyExc_TypeError, "%s takes %zd or %zd arguments", name, base, base + 1);
+        else
+            PyErr_Format(PyExc_TypeError, "%s takes %zd arguments", name, base);
+        return -1;
+    }
+    *row = -1;
+    if (nargs == base + 1) {
+        *row = PyLong_AsSsize_t(args[base]);
+        if (*row == -1 && PyErr_Occurred())
+            return -1;
+        if (*row < 0) {
+            PyErr_SetString(PyExc_ValueError, "row must be >= 0");
+            return -1;
+        }
+    }
+    *ctx = get_ctx(args[0]);
+    if (*ctx == NULL)
+        return -1;
+    *state = bytearray_doubles(args[1], S_LEN((int)(*ctx)[C_N]));
+    return *state == NULL ? -1 : 0;
+}
+
 /* solve(ctx, state, q, jacobian, xdot, dt, rotation, posture, qd_out, qn_out) -> int */
 static PyObject *
 solve(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
 {
     (void)self;
-    if (nargs != 10) {
-        PyErr_SetString(PyExc_TypeError, "solve takes 10 arguments");
-        return NULL;
-    }
-    const double *ctx = get_ctx(args[0]);
-    if (ctx == NULL)
-        return NULL;
-    int n = (int)ctx[C_N];
-    double *state = bytearray_doubles(args[1], S_LEN(n));
-    if (state == NULL)
+    Py_ssize_t row;
+    const double *ctx;
+    double *state;
+    if (open_call(args, nargs, 10, 0, "solve", &row, &ctx, &state) < 0)
         return NULL;
     double xdot[MAXM];
     if (read_vec(args[4], xdot, (Py_ssize_t)ctx[C_M]) < 0)
         return PyLong_FromLong(E_XDOT);
     int f = run(ctx, state, args[2], args[3], xdot, args[5], args[6], args[7], args[8], args[9],
-                -1);
+                row);
     if (f == -100)
         return NULL;
     return PyLong_FromLong(f);
@@ -653,27 +678,12 @@ static PyObject *
 tick(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
 {
     (void)self;
-    if (nargs != 12 && nargs != 13) {
-        PyErr_SetString(PyExc_TypeError, "tick takes 12 or 13 arguments");
-        return NULL;
-    }
-    Py_ssize_t row = -1;
-    if (nargs == 13) {
-        row = PyLong_AsSsize_t(args[12]);
-        if (row == -1 && PyErr_Occurred())
-            return NULL;
-        if (row < 0) {
-            PyErr_SetString(PyExc_ValueError, "row must be >= 0");
-            return NULL;
-        }
-    }
-    const double *ctx = get_ctx(args[0]);
-    if (ctx == NULL)
+    Py_ssize_t row;
+    const double *ctx;
+    double *state;
+    if (open_call(args, nargs, 12, 1, "tick", &row, &ctx, &state) < 0)
         return NULL;
     int n = (int)ctx[C_N], m = (int)ctx[C_M];
-    double *state = bytearray_doubles(args[1], S_LEN(n));
-    if (state == NULL)
-        return NULL;
     double a[MAXM], b[MAXM], xdot[MAXM];
     if (read_vec(args[4], a, m) < 0 || read_vec(args[5], b, m) < 0)
         return PyLong_FromLong(E_XDOT);
@@ -728,27 +738,12 @@ static PyObject *
 measure(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
 {
     (void)self;
-    if (nargs != 6 && nargs != 7) {
-        PyErr_SetString(PyExc_TypeError, "measure takes 6 or 7 arguments");
-        return NULL;
-    }
-    Py_ssize_t row = -1;
-    if (nargs == 7) {
-        row = PyLong_AsSsize_t(args[6]);
-        if (row == -1 && PyErr_Occurred())
-            return NULL;
-        if (row < 0) {
-            PyErr_SetString(PyExc_ValueError, "row must be >= 0");
-            return NULL;
-        }
-    }
-    const double *ctx = get_ctx(args[0]);
-    if (ctx == NULL)
+    Py_ssize_t row;
+    const double *ctx;
+    double *state;
+    if (open_call(args, nargs, 6, 1, "measure", &row, &ctx, &state) < 0)
         return NULL;
     int n = (int)ctx[C_N], m = (int)ctx[C_M];
-    double *state = bytearray_doubles(args[1], S_LEN(n));
-    if (state == NULL)
-        return NULL;
     long mode = PyLong_AsLong(args[5]);
     if (mode == -1 && PyErr_Occurred())
         return NULL;
