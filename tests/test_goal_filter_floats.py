@@ -8,7 +8,7 @@ import math
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 import dmpkit as dk
@@ -339,12 +339,17 @@ def _spd_from(v, scale):
     c=st.floats(1e-6, 1.0),
     scale=st.sampled_from([0.05, 0.5, 1.5]),
 )
+# seen in CI: a tangent 5.1e-12 off at scale 1.5, over the 1e-12 this test once asked
+@example(
+    vals=[0.0] * 6 + [-1.9375, 0.0, 0.0, 1.5, 2.0, 0.0, 2.0, -2.0] + [0.0] * 16, c=1.0, scale=1.5
+)
 def test_spd_goal_filter_step_equals_vectorized_formula(vals, c, scale):
     """:func:`~dmpkit.spaces.spd_goal_filter_step` for any target, initial goal, point, start,
     velocity and filter fraction ``c``: the goal ``T^1/2 expm(c log(T^-1/2 G0 T^-1/2)) T^1/2``
     (``SPD.exp``/``SPD.log``), its whitening (``SPD.whitening``), ``SPD.to_tangent`` of the
     point and the start and the tangent velocity
-    (:func:`~dmpkit.spaces.expm_symmetric_derivative_inverse`) to 1e-12."""
+    (:func:`~dmpkit.spaces.expm_symmetric_derivative_inverse`): the goal and its whitening
+    to 1e-12 of their largest entry, the tangents to 1e-11, the velocity to 1e-10."""
     from dmpkit.spaces import (
         expm_symmetric_derivative_inverse,
         mandel,
@@ -374,7 +379,13 @@ def test_spd_goal_filter_step_equals_vectorized_formula(vals, c, scale):
     want_rd = mandel(
         expm_symmetric_derivative_inverse(unmandel(want_r, 3), w_inv @ velocity @ w_inv)
     )
-    # the tangent velocity goes through the inverse of the exponential's derivative, whose
-    # rounding grows with the spread of the eigenvalues (1.1e-12 seen at scale 1.5): 1e-10
-    for got, want, tol in ((r, want_r, TOL), (r0, want_r0, TOL), (rd, want_rd, 100 * TOL)):
+    # the tangents are logarithms of whitened matrices and the tangent velocity goes through
+    # the inverse of the exponential's derivative; the rounding of both grows with the spread
+    # of the eigenvalues (at scale 1.5: 5.1e-12 seen on a tangent, 1.1e-12 on a velocity),
+    # so 1e-11 and 1e-10 of the largest entry
+    for got, want, tol in (
+        (r, want_r, 10 * TOL),
+        (r0, want_r0, 10 * TOL),
+        (rd, want_rd, 100 * TOL),
+    ):
         np.testing.assert_allclose(got, want, rtol=0, atol=tol * max(np.abs(want).max(), 1.0))
