@@ -96,12 +96,22 @@ def _plain(run):
 
 
 def _compare(lean, plain, steps, measured=None, dt=0.002):
+    """Step both runners alike: the same states to 1e-9 while both take the same kind of
+    step. The two decide that the goal filter has converged (gap below 1e-12) from gaps
+    rounded differently (the lean one keeps the first gap times the decays, the general one
+    takes the logarithm every step), so they may resume the nominal path one step apart: from
+    then on they differ by the nominal table's interpolation of the forced response against
+    the general step's integration of the input (seen 9e-9 at dt = 0.01), so 1e-7."""
+    tol, switched = 1e-9, 0
     for k in range(steps):
         y = None if measured is None else measured(k, lean.state.y)
         a, b = lean.step(dt, y=y), plain.step(dt, y=y)
+        if (lean._g is lean._g_target) != (plain._g is plain._g_target):
+            tol, switched = 1e-7, switched + 1
         for u, v in zip(a[2:], b[2:], strict=True):
-            np.testing.assert_allclose(u, v, rtol=0, atol=1e-9 * max(np.abs(v).max(), 1.0))
+            np.testing.assert_allclose(u, v, rtol=0, atol=tol * max(np.abs(v).max(), 1.0))
         assert abs(a.phase - b.phase) <= 1e-12
+    assert switched <= 1  # one step apart at most
 
 
 def test_spd_goal_filter_lean_equals_general():
