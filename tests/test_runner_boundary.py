@@ -70,3 +70,23 @@ def test_the_rhythmic_runner_refuses_unread_measurements_and_batches():
         rhythmic.runner(baseline=np.zeros((3, 2)))
     with pytest.raises(dk.InvalidInputError, match="samples, more than dmpkit builds"):
         rhythmic.rollout(duration=1e6, dt=1e-3)
+
+
+@pytest.mark.parametrize(
+    "bad, says",
+    [([1, "2", 3], "got text"), ([b"1", 2, 3], "got text"), ([1, None, 3], "got None")],
+)
+def test_a_point_given_as_text_is_refused_not_parsed(dmp, bad, says):
+    # numpy's float conversion parsed [1, "2", 3] as the goal (1, 2, 3) and ran with it
+    with pytest.raises(dk.InvalidInputError, match=f"goal must be numbers, {says}"):
+        dmp.rollout(goal=bad)
+    run = dmp.runner()
+    with pytest.raises(dk.InvalidInputError, match=f"goal must be numbers, {says}"):
+        run.goal = bad
+    with pytest.raises(dk.InvalidInputError, match=f"y must be numbers, {says}"):
+        run.step(0.001, y=bad)
+    from fractions import Fraction
+
+    # numbers of other kinds are numbers
+    got = dmp.rollout(goal=[Fraction(1, 2), 1, np.float32(2)]).y
+    assert np.array_equal(got, dmp.rollout(goal=np.array([0.5, 1.0, 2.0])).y)

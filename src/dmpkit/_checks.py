@@ -21,9 +21,25 @@ def as_array(value, name: str, *, ndim: int | tuple[int, ...] | None = None) -> 
     magnitude, naming ``name`` in any error."""
     if isinstance(value, str | bytes):
         raise InvalidInputError(f"{name} must be numeric, got a string")
-    if isinstance(value, np.ndarray) and value.dtype.kind not in "biuf":
-        kind = "complex" if value.dtype.kind == "c" else f"of dtype {value.dtype}"
-        raise InvalidInputError(f"{name} must be real numbers, got an array {kind}")
+    if isinstance(value, np.ndarray):
+        if value.dtype.kind not in "biuf":
+            kind = "complex" if value.dtype.kind == "c" else f"of dtype {value.dtype}"
+            raise InvalidInputError(f"{name} must be real numbers, got an array {kind}")
+    elif isinstance(value, list | tuple):
+        # numpy's float conversion parses strings ("2" -> 2.0): a list holding text is refused
+        try:
+            raw = np.asarray(value)
+        except (TypeError, ValueError) as exc:
+            raise InvalidInputError(f"{name} must be numeric: {exc}") from None
+        kind = raw.dtype.kind
+        if kind in "USa" or (
+            kind == "O" and any(isinstance(v, str | bytes) for v in raw.reshape(-1).tolist())
+        ):
+            raise InvalidInputError(f"{name} must be numbers, got text in {value!r:.80}")
+        if kind == "c":
+            raise InvalidInputError(f"{name} must be real numbers, got complex numbers")
+        if kind == "O" and any(v is None for v in raw.reshape(-1).tolist()):
+            raise InvalidInputError(f"{name} must be numbers, got None in {value!r:.80}")
     try:
         arr = np.asarray(value, dtype=float)
     except (TypeError, ValueError) as exc:
