@@ -278,11 +278,13 @@ def rhythmic_sequence_scene(plt, out, n_basis=50):
         ax2.text(ts[k], 1.9, label, fontsize=7)
     ax2.set_title("online period, amplitude, baseline changes", fontsize=9)
     ax3 = fig.add_subplot(1, 3, 3, projection="3d")
-    ax3.plot(*rest.y.T, color="0.7", lw=2.0, label="rest-to-rest")
-    ax3.plot(*task.y.T, lw=1.2, label="carry-over (blended)")
+    # the two schemes take the same path (within 2 mm here) at different speeds: the grey
+    # line is drawn wider so that it shows around the blue one, the durations in the title
+    ax3.plot(*rest.y.T, color="0.7", lw=4.0, label=f"rest-to-rest ({rest.t[-1]:.1f} s)")
+    ax3.plot(*task.y.T, lw=1.2, label=f"carry-over, blended ({task.t[-1]:.1f} s)")
     for sg in seq.segments:
         ax3.scatter(*sg.goal, color="k", s=12)
-    ax3.set_title("pick and place: 5 primitives", fontsize=9)
+    ax3.set_title("pick and place: 5 primitives, one path", fontsize=9)
     ax3.legend(fontsize=7)
     save_figure(plt, fig, out / "rhythmic_sequence.png")
     return rows
