@@ -9,7 +9,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 import dmpkit as dk
-from dmpkit import couplings
+from dmpkit import couplings, spaces
 from dmpkit.couplings import ObstacleAvoidance, PotentialField, steering_term
 
 
@@ -154,6 +154,10 @@ def test_compiled_kernels_are_built():
     # make test installs with a C compiler: the control step must run the compiled terms
     assert couplings._kernels is not None, (
         "dmpkit._kernels was not built (pip install -e . needs a C compiler and Python.h)"
+    )
+    # and the SPD goal filter step (dmpkit.spaces.spd_goal_filter_step)
+    assert spaces._spd_kernel is not None, (
+        "dmpkit._spd_kernel was not built (pip install -e . needs a C compiler and Python.h)"
     )
 
 

@@ -44,6 +44,11 @@ import numpy as np
 from ._checks import as_array, count
 from .errors import InvalidInputError
 
+try:  # the SPD goal filter step in C (optional: the numpy twin below runs without it)
+    from . import _spd_kernel
+except ImportError:  # pragma: no cover - built without a C compiler
+    _spd_kernel = None
+
 __all__ = [
     "Euclidean",
     "UnitQuaternion",
@@ -613,6 +618,14 @@ def spd_goal_filter_step(m, mu_half, c, point, start, velocity):
     first divided differences in plain floats. Fewer numpy calls than :meth:`SPD.whitening`
     and :meth:`SPD.to_tangent` apart (equal to rounding, ``tests/test_goal_filter_floats.py``).
 
+    With the compiled kernel (``dmpkit._spd_kernel``, ``n <= 6``) the whole step is one C
+    call: the same formulas, with cyclic Jacobi eigendecompositions (Demmel & Veselic 1992)
+    instead of LAPACK's and ``G_k^-1/2``, ``G_k^1/2`` exactly symmetric; it agrees with the
+    numpy twin (:func:`_spd_goal_filter_step_numpy`) to the rounding of the decompositions,
+    which grows with the condition of ``G_k`` and of the whitened point
+    (``tests/test_spd_kernel.py`` states the tolerance). ``G_k``, ``G_k^-1/2`` and ``G_k^1/2``
+    are then views of one new ``(3, n, n)`` array.
+
     Parameters
     ----------
     m : ndarray, shape (n, n)
@@ -627,8 +640,24 @@ def spd_goal_filter_step(m, mu_half, c, point, start, velocity):
     -------
     tuple or None
         ``(G_k, G_k^-1/2, G_k^1/2, max |log g|, r, r0, rd)`` (the last three lists of floats),
-        or None when a whitened matrix is numerically singular.
+        or None when a whitened matrix is numerically singular (``l_min <= 1e-15 l_max``; the
+        kernel also when ``G_k`` has no positive eigenvalues in floating point, where the twin
+        would take square roots of negative numbers).
     """
+    n = m.shape[0]
+    if _spd_kernel is not None and n <= 6:
+        out = np.empty((3, n, n))
+        got = _spd_kernel.goal_filter_step(m, mu_half, c, point, start, velocity, out)
+        if got is None:
+            return None
+        gmax, r, r0, rd = got
+        return out[0], out[1], out[2], gmax, r, r0, rd
+    return _spd_goal_filter_step_numpy(m, mu_half, c, point, start, velocity)
+
+
+def _spd_goal_filter_step_numpy(m, mu_half, c, point, start, velocity):
+    """:func:`spd_goal_filter_step` in numpy (LAPACK's ``eigh``): the twin of the compiled
+    kernel and the step when ``dmpkit._spd_kernel`` is not built."""
     n = m.shape[0]
     low = m * [math.exp(c * v) for v in mu_half]
     g = low @ low.T
