@@ -16,7 +16,8 @@ repeated eigenvalues, conditions log-uniform up to 1e12): kernel against twin at
 11 eps kappa (2.4e-15 kappa); reference identities at most 25 eps (``G^1/2 G^1/2 = G``),
 13 eps sqrt(cond G) (``G^-1/2 G^1/2 = I``), 13 eps kappa (``G^-1/2 G G^-1/2 = I``), 10 eps
 kappa (``G^1/2 expm(U) G^1/2`` = the point), 4 eps kappa (the tangent velocity of ``X' = X``
-is the identity). ``KAPPA_TOL = 5e-14`` (225 eps) leaves 20 times that.
+is the identity). ``KAPPA_TOL = 5e-14`` (225 eps): the checks of the tests below came to at
+most 6.3% of it in 3000 random draws of their arguments.
 """
 
 import inspect
@@ -62,8 +63,7 @@ def _spd(rng, n, cond, spacing):
 def _case(n, seed, log_g, log_w, log_s, spacing, scale):
     """Kernel arguments: ``m``, ``mu/2`` and ``c`` giving a goal ``G`` of condition
     ``10^log_g`` (times ``10^scale``), a point and a start whose whitened forms have
-    conditions ``10^log_w``, ``10^log_s`` (their Daleckii-Krein velocity: a symmetric
-    random one)."""
+    conditions ``10^log_w``, ``10^log_s``, and a random symmetric velocity."""
     rng = np.random.default_rng(seed)
     g = _spd(rng, n, 10.0**log_g, spacing) * 10.0**scale
     lam, vec = np.linalg.eigh(g)
