@@ -1,7 +1,10 @@
 """Build of dmpkit's optional compiled kernels; everything else is in pyproject.toml.
 
-The extension is optional: without a C compiler dmpkit installs and runs its plain-Python
-twins of the same kernels (``dmpkit.kernels_built()`` tells which).
+The extensions are optional: without a C compiler dmpkit installs and runs the plain-Python
+twins of the same kernels (a module whose extension was not built imports as None in its
+caller, e.g. ``dmpkit.couplings._kernels``; docs/architecture.md, "Compiled kernels"). Build
+through pip (``pip install -e .``), not ``python setup.py``, which older setuptools refuse
+for the project table of pyproject.toml.
 """
 
 import sys
