@@ -175,7 +175,8 @@ def test_save_open_list_stay_inside_the_folder(client, fitted, folder, tmp_path)
     assert dmpkit.load(folder / "reach_1.json").n_basis == 30
     # no overwrite unless asked
     r = client.post("/api/save", json={"name": "reach_1", "model": m})
-    assert r.status_code == 422 and "exists" in r.json()["detail"]
+    assert r.status_code == 409 and "exists" in r.json()["detail"]
+    assert '"overwrite": true' in r.json()["detail"]  # the JSON API's spelling, not Python's
     before = {p for p in tmp_path.rglob("*")}
     for name in ["../evil", "/tmp/evil", "a/b", "..", "", "x" * 65, "a.json", None, 3]:
         r = client.post("/api/save", json={"name": name, "model": m})
@@ -427,6 +428,6 @@ def test_save_overwrite_must_be_a_json_boolean(client, fitted, folder):
         assert r.status_code == 400 and "overwrite" in r.json()["detail"], (flag, r.text)
         assert (folder / "keep.json").read_text() == before
     r = client.post("/api/save", json={"name": "keep", "model": other, "overwrite": False})
-    assert r.status_code == 422 and (folder / "keep.json").read_text() == before
+    assert r.status_code == 409 and (folder / "keep.json").read_text() == before
     r = client.post("/api/save", json={"name": "keep", "model": other, "overwrite": True})
     assert r.status_code == 200 and dmpkit.load(folder / "keep.json").n_basis == 5

@@ -1,6 +1,8 @@
 """The studio's JSON API and static page (FastAPI).
 
-Endpoints (all bodies JSON, every bad input a 4xx with ``{"detail": message}``):
+Endpoints (all bodies JSON objects, every bad input a 4xx with ``{"detail": message}``, one
+message naming the field, also for a bad query parameter; a body key an endpoint does not know
+is a 422 naming it):
 
 * ``POST /api/fit``: ``{t, y, n_basis, formulation, method, smoothing, samples, points}``
   with raw, irregular samples (``t`` seconds, ``y`` of shape (T, D), D = 1..3) -> the
@@ -10,12 +12,18 @@ Endpoints (all bodies JSON, every bad input a 4xx with ``{"detail": message}``):
 * ``POST /api/rollout``: ``{model, start, goal, duration, dt, obstacles, goal_change,
   integrator}`` -> the rollout (``obstacles``: ``[{kind: "steering"|"potential", center,
   radius}]``, integrated by :func:`dmpkit.studio.compute.coupled_rollout`; ``goal_change``:
-  ``{time, goal}`` switches the goal mid-movement through the runner's goal filter).
+  ``{time, goal}`` switches the goal mid-movement through the runner's goal filter). A result
+  that is not finite or leaves the box of :data:`BOX_EXTENTS` extents around the demonstration
+  and the requested start and goals is a 422 (``the movement diverged ...``).
 * ``POST /api/model``: the fit parameters -> the model JSON text (``dmpkit.load`` reads it).
 * ``POST /api/export``: ``{t, y}`` -> CSV.
-* ``POST /api/save`` ``{name, model}``, ``GET /api/open?name=``, ``GET /api/list``: model files
-  in the folder the studio was given; names are ``[A-Za-z0-9_-]{1,64}`` and the resolved path
-  must lie inside the folder, so nothing is ever written outside it.
+* ``POST /api/save`` ``{name, model, overwrite}``, ``GET /api/open?name=``, ``GET /api/list``:
+  model files in the folder the studio was given; names are ``[A-Za-z0-9_-]{1,64}`` and the
+  resolved path must lie inside the folder, so nothing is ever written outside it. An existing
+  model file is a 409 unless ``"overwrite": true``; an existing file that is not a dmpkit model
+  file (its text does not begin with the format marker ``{"format": "dmpkit...."``) is never
+  replaced (422 naming it). ``/api/list`` lists the files that begin with the marker of a DMP
+  (``"dmpkit.dmp"``), the only ones the studio opens.
 * ``GET /api/config``: ``{library: bool}``; with a library (``--library FILE``):
   ``POST /api/library/save`` ``{name, tags, model}``, ``GET /api/library/list?tag=``,
   ``GET /api/library/open?name=&version=`` through :class:`dmpkit.memory.Library`'s public
@@ -45,12 +53,13 @@ from pathlib import Path
 
 import numpy as np
 from fastapi import FastAPI, Request
+from fastapi.exceptions import RequestValidationError
 from fastapi.responses import FileResponse, JSONResponse, PlainTextResponse, Response
 
 from .. import io as dio
 from ..couplings import ObstacleAvoidance, PotentialField
 from ..dmp import DMP
-from ..errors import DmpkitError
+from ..errors import DmpkitError, InvalidInputError
 from ..trajectory import Trajectory
 from . import compute
 
@@ -61,6 +70,17 @@ MAX_RESAMPLED = 5_000
 MAX_BASIS = 200  # keeps the exact integrator's response table small (see dmpkit.study)
 MAX_ROLLOUT_STEPS = 20_000
 MAX_OBSTACLES = 20
+BOX_EXTENTS = 100  # a rollout leaving start/goal +- this many extents is refused as diverged
+FIT_KEYS = ("t", "y", "n_basis", "formulation", "method", "smoothing", "samples", "points")
+ROLLOUT_KEYS = (
+    "model", "start", "goal", "duration", "dt", "end_time", "obstacles", "goal_change",
+    "integrator",
+)  # fmt: skip
+OBSTACLE_KEYS = ("kind", "center", "radius")
+GOAL_CHANGE_KEYS = ("time", "goal")
+EXPORT_KEYS = ("t", "y")
+SAVE_KEYS = ("name", "model", "overwrite")
+LIBRARY_SAVE_KEYS = ("name", "tags", "model")
 DRAW_POINTS = 200  # samples of the fitted curve a fit sends back (the page's resolution)
 STATIC = Path(__file__).resolve().parent / "static"
 _NAME = re.compile(r"^[A-Za-z0-9_-]{1,64}$")
@@ -71,6 +91,9 @@ MAX_DEPTH = 32  # nesting of a body's arrays and objects (a model is 3 deep)
 MAX_COORD = 1e100  # |coordinate| bound: squares and sums of squares stay finite
 _STRING = re.compile(rb'"(?:[^"\\]|\\.)*"')  # a JSON string literal
 _NOT_BRACKET = bytes(b for b in range(256) if b not in b"[]{}")
+# how every file dmpkit.save writes begins (modelformat.envelope: "format" is the first key)
+_MARKER = re.compile(rb'\A\s*\{\s*"format"\s*:\s*"(dmpkit\.[A-Za-z0-9_.]{1,64})"')
+_VERSION = re.compile(r"^[0-9]{1,9}$")
 log = logging.getLogger("dmpkit.studio")
 
 
@@ -97,7 +120,22 @@ def _depth(body: bytes) -> int:
     return int(np.cumsum(steps).max())
 
 
-async def _json_body(request: Request) -> dict:
+def _known_keys(data: dict, known, where: str = "body") -> None:
+    """Refuse the keys of ``data`` that are not in ``known`` (422 naming them): a misspelt or
+    unsupported option must not be silently ignored."""
+    unknown = [k for k in data if k not in known]
+    if unknown:
+        names = ", ".join(repr(k if len(k) <= 40 else k[:40] + "...") for k in unknown[:5])
+        more = f" and {len(unknown) - 5} more" if len(unknown) > 5 else ""
+        s = "s" if len(unknown) > 1 else ""
+        raise BadRequest(
+            f"{where} has unknown key{s} {names}{more} (known: {', '.join(known)})", 422
+        )
+
+
+async def _json_body(request: Request, known) -> dict:
+    """The request's JSON object (size, depth and strictness checked); a key not in ``known``
+    is a 422 naming it."""
     length = request.headers.get("content-length")
     if length is not None and length.isdigit() and int(length) > MAX_BODY:
         raise BadRequest(f"request body larger than {MAX_BODY} bytes", 413)
@@ -118,6 +156,7 @@ async def _json_body(request: Request) -> dict:
         raise BadRequest(f"body is not valid JSON: {str(exc)[:120]}") from None
     if not isinstance(data, dict):
         raise BadRequest("body must be a JSON object")
+    _known_keys(data, known)
     return data
 
 
@@ -287,6 +326,7 @@ def _obstacles(data, n_dims, extent):
     for j, o in enumerate(obs):
         if not isinstance(o, dict):
             raise BadRequest(f"obstacles[{j}] must be an object")
+        _known_keys(o, OBSTACLE_KEYS, f"obstacles[{j}]")
         kind = _choice(o, "kind", "steering", ("steering", "potential"))
         c = _array(o, "center", f"({n_dims},)", ndim=1, dims=n_dims)
         r = _number(o, "radius", 0.0, lo=0, hi=1e6)
@@ -311,11 +351,13 @@ def _rollout(data, cache=None):
     change = data.get("goal_change")
     integrator = _choice(data, "integrator", "heun", compute.INTEGRATORS)
     if change is None:  # exact; with couplings by superposition (see dmpkit.studio.compute)
-        return compute.coupled_rollout(
+        ts, ys = compute.coupled_rollout(
             dmp, start, goal, duration, dt, end_time, couplings, integrator
         )
+        return _bounded(ts, ys, dmp, (start, goal))
     if not isinstance(change, dict):
         raise BadRequest("goal_change must be an object {time, goal}")
+    _known_keys(change, GOAL_CHANGE_KEYS, "goal_change")
     t_change = _number(change, "time", lo=0, hi=end_time)
     new_goal = _array(change, "goal", f"({n},)", ndim=1, dims=n)
     runner = dmp.runner(start, goal, duration, couplings=couplings)
@@ -328,7 +370,38 @@ def _rollout(data, cache=None):
         s = runner.step(dt)
         ts.append(s.t)
         ys.append(s.y)
-    return np.array(ts), np.array(ys)
+    return _bounded(np.array(ts), np.array(ys), dmp, (start, goal, new_goal))
+
+
+def _bounded(t, y, dmp, points):
+    """``(t, y)`` if the movement is finite and stays in the box of :data:`BOX_EXTENTS`
+    extents around the demonstration (its start and goal) and the requested ``points``
+    (start, goals); else a 422 saying it diverged.
+
+    The box is ``[min(P) - m, max(P) + m]`` per dimension, ``P`` the demonstration's start and
+    goal and ``points``, ``m = BOX_EXTENTS * max(extent, largest range of P)``: a movement a
+    hundred times its own size away from everything it was asked to do is a numerical
+    failure (a potential field over the start pushed a rollout of extent 2 to (-29, 833)),
+    not an answer to draw.
+    """
+    if not np.all(np.isfinite(y)):
+        raise BadRequest("the movement diverged (NaN or infinite positions)", 422)
+    p = np.array([dmp.start, dmp.goal, *points], dtype=float)
+    lo, hi = p.min(axis=0), p.max(axis=0)
+    scale = max(float(dmp.extent), float(np.max(hi - lo)))
+    if scale > 0:
+        margin = BOX_EXTENTS * scale
+        outside = np.any((y < lo - margin) | (y > hi + margin), axis=1)
+        if outside.any():
+            k = int(np.argmax(outside))
+            far = float(np.max(np.maximum(lo - y[k], y[k] - hi)))
+            raise BadRequest(
+                f"the movement diverged: at t = {t[k]:.3g} s it is {far:.3g} away from its "
+                f"start and goal, more than {BOX_EXTENTS} times the movement's size "
+                f"({scale:.3g}); an obstacle over the start or the goal? Move or shrink it",
+                422,
+            )
+    return t, y
 
 
 _NOT_FINITE = "the fit is not finite (coordinates too large?)"
@@ -367,6 +440,45 @@ def _entry_json(entry) -> dict:
     }
 
 
+def _drawable(model, name) -> None:
+    """Refuse (422, naming its kind) a model the page cannot draw and roll out."""
+    if not isinstance(model, DMP) or model.n_basis > MAX_BASIS:
+        raise BadRequest(
+            f"{name!r} is a {type(model).__name__}: the studio opens Euclidean DMPs with at "
+            f"most {MAX_BASIS} basis functions",
+            422,
+        )
+
+
+def _model_format(path: Path) -> str | None:
+    """The format name a file begins with (``{"format": "dmpkit.dmp"``, as every file
+    :func:`dmpkit.save` writes), or None: not a regular file, unreadable, or anything else (the
+    user's own data). Reads the first 256 bytes only; a FIFO or a folder is never opened."""
+    try:
+        if not path.is_file():
+            return None
+        with path.open("rb") as f:
+            head = f.read(256)
+    except OSError:
+        return None
+    m = _MARKER.match(head)
+    return m.group(1).decode() if m else None
+
+
+def _validation_message(errors) -> str:
+    """FastAPI's list of validation errors -> one message naming the field."""
+    if not errors:
+        return "invalid request"
+    e = errors[0]
+    loc = [str(p) for p in e.get("loc", ()) if p not in ("query", "body", "path", "header")]
+    text = f"{'.'.join(loc) or 'request'}: {e.get('msg', 'invalid value')}"
+    if "input" in e and not isinstance(e["input"], dict | list):
+        text += f", got {_short(repr(e['input']))}"
+    if len(errors) > 1:
+        text += f" (and {len(errors) - 1} more)"
+    return text
+
+
 class _LastResort:
     """ASGI middleware: an exception no handler turned into a reply (a bug, never a bad body,
     which is always a 4xx) is logged with its traceback and answered with a JSON 500
@@ -401,15 +513,25 @@ def create_app(folder=".", *, library=None) -> FastAPI:
 
     Parameters
     ----------
-    folder : path, default "."
+    folder : path, default "." (the current directory)
         Saved model files go into this folder (created if absent), never elsewhere
-        (``/api/save``, ``/api/open``, ``/api/list``).
+        (``/api/save``, ``/api/open``, ``/api/list``); a file in it that is not a dmpkit model
+        file is never replaced, nor listed. An existing file (or a path through one) is an
+        InvalidInputError saying so.
     library : path, optional
         A motion library file (:class:`dmpkit.memory.Library`, created if absent) for
         ``/api/library/save``, ``/api/library/list`` and ``/api/library/open``; the page then
         saves into and opens from it. Without it those endpoints answer 404.
     """
     root = Path(folder).resolve()
+    for p in (root, *root.parents):  # "folder" or one above it may be an existing file
+        if p.exists():
+            if not p.is_dir():
+                what = "is a file, not a folder" if p == root else f"is in {str(p)!r}, a file"
+                raise InvalidInputError(
+                    f"folder {str(folder)!r} {what}: pass a folder for the saved models"
+                )
+            break
     root.mkdir(parents=True, exist_ok=True)
     lib = None
     if library is not None:
@@ -430,6 +552,11 @@ def create_app(folder=".", *, library=None) -> FastAPI:
     @app.exception_handler(DmpkitError)
     async def _dmpkit(request, exc: DmpkitError):
         return JSONResponse({"detail": str(exc)}, status_code=422)
+
+    @app.exception_handler(RequestValidationError)
+    async def _invalid(request, exc: RequestValidationError):
+        # FastAPI's own reply is a list of error objects; ours is one message, as everywhere
+        return JSONResponse({"detail": _validation_message(exc.errors())}, status_code=400)
 
     def path_of(name) -> Path:
         if not isinstance(name, str) or not _NAME.match(name):
@@ -458,7 +585,7 @@ def create_app(folder=".", *, library=None) -> FastAPI:
 
     @app.post("/api/fit")
     async def fit(request: Request):
-        dmp, demo, idx, (t, y), err, used = _fit(await _json_body(request), cache)
+        dmp, demo, idx, (t, y), err, used = _fit(await _json_body(request, FIT_KEYS), cache)
         try:  # strict JSON: a non-finite number would make the page's JSON.parse fail
             rest = compute.dumps({"error": err, "smoothing": used, "model": dmp.to_dict()})
         except ValueError:
@@ -475,12 +602,12 @@ def create_app(folder=".", *, library=None) -> FastAPI:
 
     @app.post("/api/rollout")
     async def rollout(request: Request):
-        t, y = _rollout(await _json_body(request), cache)
+        t, y = _rollout(await _json_body(request, ROLLOUT_KEYS), cache)
         return Response(_curve(t, y), media_type="application/json")
 
     @app.post("/api/model")
     async def model(request: Request):
-        dmp = _fit(await _json_body(request), cache)[0]
+        dmp = _fit(await _json_body(request, FIT_KEYS), cache)[0]
         try:
             compute.dumps(dmp.to_dict())  # strict JSON check (dio.dumps writes the file text)
         except ValueError:
@@ -489,7 +616,7 @@ def create_app(folder=".", *, library=None) -> FastAPI:
 
     @app.post("/api/export")
     async def export(request: Request):
-        data = await _json_body(request)
+        data = await _json_body(request, EXPORT_KEYS)
         t = _array(data, "t", "(T,)", ndim=1)
         y = _array(data, "y", "(T, D) with D = 1..3", ndim=2)
         if y.shape[0] != t.shape[0]:
@@ -502,10 +629,25 @@ def create_app(folder=".", *, library=None) -> FastAPI:
 
     @app.post("/api/save")
     async def save(request: Request):
-        data = await _json_body(request)
+        data = await _json_body(request, SAVE_KEYS)
         path = path_of(data.get("name"))
         dmp = _model(data)
-        dio.save(dmp, path, overwrite=_flag(data, "overwrite"))
+        overwrite = _flag(data, "overwrite")
+        exists = f'{path.name} exists in the studio folder; send "overwrite": true to replace it'
+        # no await from the check to the write: no other request of this event loop runs between
+        if path.exists() or path.is_symlink():
+            if _model_format(path) is None:  # the user's own file: never replaced
+                raise BadRequest(
+                    f"{path.name} exists in the studio folder and is not a dmpkit model "
+                    f"file: it is never replaced; choose another name",
+                    422,
+                )
+            if not overwrite:
+                raise BadRequest(exists, 409)
+        try:
+            dio.save(dmp, path, overwrite=overwrite)
+        except InvalidInputError:  # created by someone else since the check above
+            raise BadRequest(exists, 409) from None
         return {"saved": path.name}
 
     @app.get("/api/open")
@@ -514,17 +656,29 @@ def create_app(folder=".", *, library=None) -> FastAPI:
         if not path.is_file():
             raise BadRequest(f"no model named {name!r}", 404)
         try:
-            return dio.load(path).to_dict()
+            model = dio.load(path)
         except DmpkitError as exc:
             raise BadRequest(f"{name}: {exc}", 422) from None
+        _drawable(model, name)
+        return model.to_dict()
 
     @app.get("/api/list")
     def list_():
-        return {"models": sorted(p.stem for p in root.glob("*.json") if _NAME.match(p.stem))}
+        # only what /api/open opens: files beginning with the marker of a DMP (cheap: the
+        # first bytes), inside the folder (a symlink out of it is skipped)
+        return {
+            "models": sorted(
+                p.stem
+                for p in root.glob("*.json")
+                if _NAME.match(p.stem)
+                and _model_format(p) == "dmpkit.dmp"
+                and p.resolve().parent == root
+            )
+        }
 
     @app.post("/api/library/save")
     async def library_save(request: Request):
-        data = await _json_body(request)
+        data = await _json_body(request, LIBRARY_SAVE_KEYS)
         store = need_library()
         name = data.get("name")
         if not isinstance(name, str) or not _LABEL.match(name):
@@ -543,24 +697,21 @@ def create_app(folder=".", *, library=None) -> FastAPI:
         return {"entries": [_entry_json(e) for e in entries]}
 
     @app.get("/api/library/open")
-    def library_open(name: str = "", version: int | None = None):
+    def library_open(name: str = "", version: str | None = None):
         store = need_library()
         if not _LABEL.match(name):
             raise BadRequest("name must be 1-64 printable characters")
-        if version is not None and version < 1:
-            raise BadRequest(f"version must be a positive integer, got {version}")
+        if version is not None:
+            if not _VERSION.match(version) or int(version) < 1:
+                raise BadRequest(f"version must be a positive integer, got {_short(repr(version))}")
+            version = int(version)
         try:
             with lib_lock:
                 model = store.get(name, version)
         except KeyError:
             which = name if version is None else f"{name}@{version}"
             raise BadRequest(f"the library has no entry {which!r}", 404) from None
-        if not isinstance(model, DMP) or model.n_basis > MAX_BASIS:
-            raise BadRequest(
-                f"{name!r} is a {type(model).__name__}: the studio opens Euclidean DMPs with at "
-                f"most {MAX_BASIS} basis functions",
-                422,
-            )
+        _drawable(model, name)
         return model.to_dict()
 
     return app
@@ -588,6 +739,8 @@ def serve(folder=".", *, host: str = "127.0.0.1", port: int = DEFAULT_PORT, libr
     """
     import uvicorn
 
+    if isinstance(port, bool) or not isinstance(port, int) or not 0 <= port <= 65535:
+        raise InvalidInputError(f"port must be an integer in 0..65535, got {port!r}")
     app = create_app(folder, library=library)  # a bad library file fails before listening
     sock = listening_socket()
     try:

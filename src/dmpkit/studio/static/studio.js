@@ -16,7 +16,10 @@ function d(points) { return points.length ? "M" + points.map((p) => p[0].toFixed
 async function api(url, body, raw) {
   const r = await fetch(url, body === undefined ? {} : { method: "POST", headers: { "content-type": "application/json" }, body: JSON.stringify(body) });
   const text = await r.text();
-  if (!r.ok) { let m = text; try { m = JSON.parse(text).detail; } catch (e) {} throw new Error(r.status + ": " + m); }
+  if (!r.ok) {
+    let m = text; try { m = JSON.parse(text).detail; } catch (e) {}
+    const err = new Error(r.status + ": " + m); err.status = r.status; throw err;
+  }
   return !raw && r.headers.get("content-type").includes("json") ? JSON.parse(text) : text;
 }
 function setPt(el, p) { el.setAttribute("cx", p[0]); el.setAttribute("cy", p[1]); }
@@ -24,7 +27,8 @@ function draw() {
   $("raw").setAttribute("d", d(raw.map((s) => s.slice(1))));
   $("demo").setAttribute("d", demo ? d(demo.y) : "");
   $("fit").setAttribute("d", path ? d(path.y) : "");
-  if (start) setPt($("start"), start); if (goal) setPt($("goal"), goal);
+  [["start", start], ["goal", goal]].forEach(([id, p]) => { // hidden until there is a movement
+    $(id).style.display = p ? "" : "none"; if (p) setPt($(id), p); });
   const g = $("obstacles"); g.innerHTML = "";
   obstacles.forEach((o, i) => {
     const c = document.createElementNS("http://www.w3.org/2000/svg", "circle");
@@ -60,7 +64,7 @@ async function rollout() {
   if (pending) { again = true; return; }
   pending = true;
   try { path = await api("/api/rollout", rolloutBody()); msg(""); draw(); }
-  catch (e) { msg(e.message); }
+  catch (e) { path = null; draw(); msg(e.message); } // no stale path beside the refusal
   finally { pending = false; if (again) { again = false; rollout(); } }
 }
 function ik(p) { // analytic 2-link inverse kinematics (elbow down), clamped to the workspace
@@ -112,9 +116,9 @@ function download(name, text, type) {
 }
 svg.addEventListener("pointerdown", (ev) => {
   const p = toWorld(ev);
-  if (ev.target.classList.contains("obs")) drag = { obs: +ev.target.dataset.i };
+  if (recording) { raw = [[0, p[0], p[1]]]; t0 = ev.timeStamp; drag = { rec: true }; } // R: draw, even over a handle
+  else if (ev.target.classList.contains("obs")) drag = { obs: +ev.target.dataset.i };
   else if (ev.target.id === "start" || ev.target.id === "goal") drag = { pt: ev.target.id };
-  else if (recording) { raw = [[0, p[0], p[1]]]; t0 = ev.timeStamp; drag = { rec: true }; }
   if (drag) svg.setPointerCapture(ev.pointerId);
 });
 svg.addEventListener("pointermove", (ev) => {
@@ -131,7 +135,7 @@ svg.addEventListener("wheel", (ev) => {
   ev.preventDefault(); const o = obstacles[+ev.target.dataset.i];
   o.radius = Math.max(0.02, o.radius * (ev.deltaY < 0 ? 1.1 : 0.9)); draw(); rollout();
 });
-function clear() { raw = []; model = demo = path = null; recording = false; obstacles = []; draw(); msg(""); }
+function clear() { raw = []; model = demo = path = start = goal = null; recording = false; obstacles = []; draw(); msg(""); }
 function record() { recording = true; msg("recording: drag in the figure"); }
 document.addEventListener("keydown", (ev) => {
   if (ev.target.tagName === "INPUT") return;
@@ -188,11 +192,17 @@ async function entries() {
   } catch (e) { msg(e.message); }
 }
 $("entries").addEventListener("change", () => { const e = JSON.parse($("entries").value); $("name").value = e.name; });
+async function saveFile(name) { // never replaces a file without asking (the server: 409)
+  try { const r = await api("/api/save", { name, model }); msg("saved " + r.saved); return true; }
+  catch (e) { if (e.status !== 409) throw e; }
+  if (!confirm(name + ".json exists in the studio folder. Replace it?")) { msg("not saved: " + name + ".json kept"); return false; }
+  const r = await api("/api/save", { name, model, overwrite: true }); msg("replaced " + r.saved); return true;
+}
 $("bSave").onclick = async () => {
   if (!model) { msg("learn a movement first"); return; }
   try {
     if (library) { const e = await api("/api/library/save", { name: $("name").value, tags: $("tags").value, model }); msg("saved " + e.name + "@" + e.version + " in the library"); }
-    else { await api("/api/save", { name: $("name").value, model, overwrite: true }); msg("saved " + $("name").value); }
+    else if (!(await saveFile($("name").value))) return;
     await entries();
   } catch (e) { msg(e.message); }
 };
