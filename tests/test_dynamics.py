@@ -92,13 +92,58 @@ def test_rollout_on_fresh_grids_equals_the_cached_map(formulation):
     dmp = dk.DMP(30, formulation).fit(smooth_demo())
     batch = 20  # 20 x 3 columns: the batch goes through the (cached) linear map
     for duration, dt, end in [(1.5, None, None), (1.234567, 0.0013, 2.5), (0.7, 0.002, 9.0)]:
-        one = dmp.rollout(duration=duration, dt=dt, end_time=end)  # new grid: no map
-        twice = dmp.rollout(duration=duration, dt=dt, end_time=end)  # used again: its map
+        one = dmp.rollout(duration=duration, dt=dt, end_time=end)  # new grid: its map, built
+        twice = dmp.rollout(duration=duration, dt=dt, end_time=end)  # used again: cached
+        for q in ("y", "yd", "ydd"):  # the first rollout on a grid is no different
+            np.testing.assert_array_equal(getattr(one, q), getattr(twice, q))
         many = dmp.rollout(
             duration=duration, dt=dt, end_time=end, weights=np.repeat(dmp.weights[None], batch, 0)
         )
-        again = dmp.rollout(duration=duration, t=one.t)  # the same times as a fresh t array
+        again = dmp.rollout(duration=duration, t=one.t)  # explicit t: the map-free path
         for got in (one, twice, again):
             for q in ("y", "yd", "ydd"):
                 want = getattr(many, q)[7]
                 assert np.max(np.abs(getattr(got, q) - want)) <= 1e-13 * np.max(np.abs(want))
+
+
+_FIRST_AND_SECOND = """
+import numpy as np
+import dmpkit as dk
+from dmpkit.learning import ViaPoint
+
+t = np.linspace(0.0, 1.0, 101)
+y = np.stack([np.sin(2 * t), t**2 - 0.5 * t], axis=1)
+d = dk.DMP(n_basis=10).fit(dk.Trajectory(t, y))
+a, b = d.rollout(), d.rollout()
+w = d.weights + 0.1 * np.arange(11.0)[:, None, None]  # 11 x 2 columns
+c, e = d.rollout(weights=w, duration=1.3), d.rollout(weights=w, duration=1.3)
+task = ViaPoint()
+theta = task.initial + 0.01 * np.arange(task.initial.size)
+first, second = task(theta), task(theta)
+batch = np.stack([theta, task.initial])
+costs1, costs2 = task.costs(batch), task.costs(batch)
+bad = [name for name, u, v in [
+    ("y", a.y, b.y), ("yd", a.yd, b.yd), ("ydd", a.ydd, b.ydd), ("batch y", c.y, e.y),
+    ("batch ydd", c.ydd, e.ydd), ("cost", first, second), ("batched costs", costs1, costs2),
+] if not np.array_equal(u, v)]
+print("differ:", bad, np.max(np.abs(a.y - b.y)), repr(first), repr(second))
+"""
+
+
+def test_first_rollout_in_a_fresh_process_equals_the_second():
+    """Nothing cached yet (response table, linear maps): the first rollout on a grid and the
+    first ViaPoint cost are bit for bit the later ones. They used to take a map-free path on
+    the first call (2-3e-16 apart), so a search through worker processes, whose copies roll
+    out for the first time, agreed with a serial one only when the serial one ran first."""
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    src = str(Path(dk.__file__).resolve().parent.parent)
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([src, os.environ.get("PYTHONPATH", "")])}
+    out = subprocess.run(
+        [sys.executable, "-c", _FIRST_AND_SECOND], capture_output=True, text=True, env=env
+    )
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.startswith("differ: [] "), out.stdout

@@ -1,6 +1,7 @@
 """Policy improvement: PoWER, PI-BB, CMA-ES on dmpbbo's via-point task; executors, retries,
 saved and resumed searches, bad input."""
 
+import json
 import os
 import time
 from concurrent.futures import ProcessPoolExecutor
@@ -64,9 +65,10 @@ def test_saved_state_resumes_the_same_search(tmp_path, method):
     assert resumed.n_updates == 15
     rest = optimize(resumed, TASK.costs, 15, batched=True)
     np.testing.assert_array_equal(rest.mean, full.mean)
-    # the curve survives the resume (the costs to rounding: numpy's sums may round in another
-    # order when their arrays sit at other addresses, as in a test run alone)
-    np.testing.assert_allclose(rest.costs, full.costs, rtol=1e-12, atol=1e-15)
+    # the curve survives the resume, bit for bit (a rollout no longer depends on whether it
+    # is the first on its grid: that was what made a test run alone differ, by ~1e-16)
+    np.testing.assert_array_equal(rest.costs, full.costs)
+    np.testing.assert_array_equal(rest.mean_curve, full.mean_curve)
 
 
 def test_state_rejects_other_json():
@@ -119,7 +121,79 @@ def test_process_pool_gives_exactly_the_serial_result(pool, tmp_path):
     parallel = optimize(MAKERS["pibb"](11), TASK, 8, executor=pool)
     np.testing.assert_array_equal(parallel.mean, serial.mean)
     np.testing.assert_array_equal(parallel.costs, serial.costs)
-    assert parallel.retried == [] and parallel.n_evaluations == 8 * 11
+    assert parallel.retried == [] and parallel.n_evaluations == 8 * 11 + 1  # + the final mean
+
+
+def test_process_pool_equals_the_serial_search_whatever_ran_before(pool):
+    """A task never rolled out before goes to the workers first (each evaluation unpickles a
+    fresh copy, so every rollout there is the first on its grid), then runs serially. The
+    first rollout on a grid used to take another path (equal to rounding, ~1e-16), so the
+    order of the two searches decided whether they agreed bit for bit."""
+    task = ViaPoint()
+    parallel = optimize(PIBB(task.initial, 1.0, 10, decay=0.9, seed=3), task, 5, executor=pool)
+    serial = optimize(PIBB(task.initial, 1.0, 10, decay=0.9, seed=3), task, 5)
+    np.testing.assert_array_equal(parallel.costs, serial.costs)
+    np.testing.assert_array_equal(parallel.mean_curve, serial.mean_curve)
+    np.testing.assert_array_equal(parallel.mean, serial.mean)
+
+
+class FailAt:
+    """The task's cost, raising on its ``n``-th call (counted in this process)."""
+
+    def __init__(self, n):
+        self.n, self.calls = n, 0
+
+    def __call__(self, theta):
+        self.calls += 1
+        if self.calls == self.n:
+            raise RuntimeError("simulation crashed")
+        return TASK(theta)
+
+
+def _makers_with_cma():
+    makers = dict(MAKERS)
+    try:
+        import cma  # noqa: F401
+    except ImportError:
+        return makers
+    makers["cmaes-cma"] = lambda seed: CMAES(
+        TASK.initial, 1.0, 10, decay=0.9, seed=seed, mu=2, backend="cma"
+    )
+    return makers
+
+
+MAKERS_ALL = _makers_with_cma()
+
+
+@pytest.mark.parametrize("method", sorted(MAKERS_ALL))
+def test_evaluation_error_state_resumes_the_same_search(method):
+    """optimize documents: the error's state is the one before the failed update, and a
+    resumed optimizer runs ``n_updates`` more updates. 11 evaluations per update (10 samples
+    and the mean), so call 25 fails in update 2 (numbered from 0), after 2 updates done:
+    resuming for 3 more gives the 5-update search, bit for bit."""
+    make = MAKERS_ALL[method]
+    with pytest.raises(EvaluationError, match="update 2: sample 2") as info:
+        optimize(make(0), FailAt(25), 5, retries=0)
+    state = info.value.state
+    assert state["n_updates"] == 2 and len(state["history"]) == 2
+    state = json.loads(json.dumps(state))  # what a file would give back
+    resumed = optimize(optimizer_from_state(state), TASK, 3)
+    reference = optimize(make(0), TASK, 5)
+    assert resumed.optimizer.n_updates == 5 == reference.optimizer.n_updates
+    assert resumed.costs.shape == (5, 10)
+    np.testing.assert_array_equal(resumed.mean, reference.mean)
+    np.testing.assert_array_equal(resumed.costs, reference.costs)
+    np.testing.assert_array_equal(resumed.mean_curve, reference.mean_curve)
+    assert resumed.n_evaluations == 3 * 11 + 1
+
+
+def test_a_failed_final_mean_is_reported_with_the_finished_state():
+    # 2 updates: 22 evaluations, then the final mean's (call 23) fails
+    with pytest.raises(EvaluationError, match="final mean .after 2 updates") as info:
+        optimize(MAKERS["pibb"](0), FailAt(23), 2, retries=0)
+    assert info.value.state["n_updates"] == 2 and list(info.value.failures) == [-1]
+    done = optimizer_from_state(info.value.state)
+    np.testing.assert_array_equal(done.mean, optimize(MAKERS["pibb"](0), TASK, 2).mean)
 
 
 def test_failed_rollouts_are_retried_and_reported(pool, tmp_path):
@@ -128,7 +202,7 @@ def test_failed_rollouts_are_retried_and_reported(pool, tmp_path):
     assert flaky.retried, "some evaluations failed once"
     assert all(r.attempt == 1 and "simulation crashed" in r.error for r in flaky.retried)
     np.testing.assert_array_equal(flaky.mean, serial.mean)  # a retried cost is the real one
-    assert flaky.n_evaluations == 6 * 11 + len(flaky.retried)
+    assert flaky.n_evaluations == 6 * 11 + 1 + len(flaky.retried)
     # the same in-process
     (tmp_path / "b").mkdir()
     inproc = optimize(MAKERS["power"](5), Flaky(tmp_path / "b"), 6)
@@ -209,6 +283,31 @@ def test_learning_curve_figure(tmp_path):
     plt.close(fig)
 
 
+def test_learning_curve_ends_at_the_final_mean_on_integer_ticks():
+    pytest.importorskip("matplotlib")
+    from dmpkit.learning import plot_learning_curve
+    from dmpkit.plotting import require_matplotlib
+
+    plt = require_matplotlib()
+    result = optimize(MAKERS["pibb"](0), TASK.costs, 3, batched=True)
+    ax = plot_learning_curve(result, label="PI-BB")
+    line = ax.get_lines()[-1]
+    np.testing.assert_array_equal(line.get_xdata(), [0, 1, 2, 3])  # updates done
+    np.testing.assert_array_equal(line.get_ydata(), result.mean_curve)
+    assert line.get_ydata()[-1] == TASK.costs(result.mean[None])[0]  # the final mean
+    assert line.get_label() == "PI-BB: mean"
+    ax.figure.canvas.draw()
+    ticks = [t for t in ax.get_xticks() if ax.get_xlim()[0] <= t <= ax.get_xlim()[1]]
+    assert ticks and all(float(t).is_integer() for t in ticks)  # 3 updates: 0.5 steps before
+    plt.close(ax.figure)
+    no_mean = optimize(MAKERS["pibb"](0), TASK.costs, 3, batched=True, evaluate_mean=False)
+    ax = plot_learning_curve(no_mean)
+    line = ax.get_lines()[-1]
+    assert line.get_label() == "PIBB: best sample"
+    np.testing.assert_array_equal(line.get_ydata(), no_mean.costs.min(axis=1))
+    plt.close(ax.figure)
+
+
 # -- saving over an existing file ------------------------------------------------------------
 
 
@@ -258,14 +357,26 @@ def test_resuming_into_the_same_file_is_allowed(tmp_path, method):
 
 
 def test_progress_bar_written_to_a_stream():
+    """Line n shows the cost of the mean after n updates; the last one the final mean's."""
     import io
 
     stream = io.StringIO()
-    optimize(MAKERS["pibb"](0), TASK.costs, 5, batched=True, progress=stream)
+    result = optimize(MAKERS["pibb"](0), TASK.costs, 5, batched=True, progress=stream)
     lines = stream.getvalue().splitlines()
     assert len(lines) == 5  # not a terminal: one line per update
-    assert lines[0].startswith("[") and "1/5 update 1: cost" in lines[0]
+    assert lines[0].startswith("[") and "1/5 update 1: mean's cost" in lines[0]
     assert "5/5 update 5" in lines[-1] and "#" * 24 in lines[-1]
+    final = TASK.costs(result.mean[None])[0]
+    assert result.final_mean_cost == final
+    for n, line in enumerate(lines, start=1):
+        assert line.endswith(f"update {n}: mean's cost {result.mean_curve[n]:.3g}")
+    assert lines[-1].endswith(f"{final:.3g}")
+    stream = io.StringIO()  # without the mean: each update's best sample, said so
+    result = optimize(MAKERS["pibb"](0), TASK.costs, 2, batched=True, progress=stream,
+                      evaluate_mean=False)  # fmt: skip
+    last = stream.getvalue().splitlines()[-1]
+    assert last.endswith(f"update 2: best sample's cost {result.costs[1].min():.3g}")
+    assert np.isnan(result.final_mean_cost) and result.n_evaluations == 20
 
 
 def test_progress_bar_redraws_one_line_on_a_terminal_and_is_off_by_default(capsys):
@@ -369,6 +480,19 @@ def test_bad_search_space_input():
 
     with pytest.raises(InvalidInputError, match="min_duration"):
         DMPSearchSpace(TASK.dmp, duration=True, min_duration=0.0)
+    # the floor must lie below the DMP's duration (1 s), where the search starts
+    for floor in (5.0, 1.0):
+        with pytest.raises(InvalidInputError, match="min_duration must be below the DMP's"):
+            DMPSearchSpace(TASK.dmp, duration=True, min_duration=floor)
+    with pytest.raises(InvalidInputError, match="min_duration must be below"):
+        ViaPoint(search_duration=True, min_duration=2.0)
+    assert DMPSearchSpace(TASK.dmp, duration=True, min_duration=0.999).min_duration == 0.999
+    # arguments of a part that is not searched would be ignored: refused, naming them
+    for kwargs in ({"min_duration": 0.1}, {"duration_sigma": 0.1}):
+        with pytest.raises(InvalidInputError, match=f"{next(iter(kwargs))}.*duration=True"):
+            DMPSearchSpace(TASK.dmp, **kwargs)
+    with pytest.raises(InvalidInputError, match="goal_sigma.*search_goal=True"):
+        ViaPoint(goal_sigma=0.1)
     with pytest.raises(InvalidInputError, match="goal_sigma"):
         DMPSearchSpace(TASK.dmp, goal=True, goal_sigma=-1.0)
     with pytest.raises(InvalidInputError, match="duration_sigma"):

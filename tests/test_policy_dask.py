@@ -85,6 +85,19 @@ def test_cluster_and_process_pool_give_exactly_the_serial_result(client, serial)
     assert TASK.distance(on_cluster.mean) < TASK.distance(TASK.initial)
 
 
+def test_cluster_equals_the_serial_search_when_it_runs_first(client):
+    """A task never rolled out here goes to the cluster before the serial search: the
+    workers' first rollouts on the grid are the serial ones bit for bit (they took a
+    map-free path, 2e-15 apart after 5 updates, so this held only in the other order)."""
+    task = ViaPoint()
+    make3 = lambda: PIBB(task.initial, 1, 10, seed=3, decay=0.9)  # noqa: E731
+    on_cluster = optimize(make3(), task, 5, executor=client.get_executor())
+    alone = optimize(make3(), task, 5)
+    np.testing.assert_array_equal(on_cluster.costs, alone.costs)
+    np.testing.assert_array_equal(on_cluster.mean_curve, alone.mean_curve)
+    np.testing.assert_array_equal(on_cluster.mean, alone.mean)
+
+
 def test_search_survives_a_killed_worker_and_reports_it(client, serial, tmp_path):
     pids = set(client.run(os.getpid).values())
     assert len(pids) == 4
@@ -96,6 +109,7 @@ def test_search_survives_a_killed_worker_and_reports_it(client, serial, tmp_path
     assert {r.update for r in result.retried} == {1}
     assert all("KilledWorker" in r.error or "died" in r.error.lower() for r in result.retried)
     # and nothing was lost: the killed worker's rollouts ran again in a fresh process, whose
-    # first rollout on the grid skips the cached linear map (same result to rounding)
-    np.testing.assert_allclose(result.mean, serial.mean, rtol=1e-12, atol=1e-12)
-    assert result.n_evaluations == N_UPDATES * 11 + len(result.retried)
+    # first rollout on the grid is the same product as any other: the same search exactly
+    np.testing.assert_array_equal(result.mean, serial.mean)
+    np.testing.assert_array_equal(result.costs, serial.costs)
+    assert result.n_evaluations == N_UPDATES * 11 + 1 + len(result.retried)  # + final mean

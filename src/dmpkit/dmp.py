@@ -45,7 +45,8 @@ __all__ = ["DMP", "METHODS", "register_space_model"]
 METHODS = ("trajectory", "ridge", "lwr")
 
 _MAP_CACHE_SIZE = 8
-#: rollouts of at most this many columns (batch x dimensions) skip the linear map
+#: rollouts on an explicit grid `t` of at most this many columns (batch x dimensions) skip
+#: the linear map (a uniform grid always uses its cached map: see DMP.rollout)
 _DIRECT_COLUMNS = 32
 
 
@@ -145,7 +146,6 @@ class DMP(Gains):
         _check_table_size(self)
         self._weights: np.ndarray | None = None
         self._maps: OrderedDict = OrderedDict()
-        self._seen: OrderedDict = OrderedDict()  # uniform grids rolled out once without a map
 
     # -- hyperparameter-derived quantities ---------------------------------------------
     @property
@@ -405,17 +405,6 @@ class DMP(Gains):
         samples(n, f"a rollout of {end:g} s at dt={dt:g}")
         return dt * np.arange(n)
 
-    def _repeat(self, key) -> bool:
-        """True when the uniform grid ``key`` was rolled out on before (records it)."""
-        if key is None:
-            return False
-        if key in self._seen:
-            return True
-        self._seen[key] = None
-        if len(self._seen) > 4 * _MAP_CACHE_SIZE:
-            self._seen.popitem(last=False)
-        return False
-
     def _map(self, t, duration, key):
         if key is not None and key in self._maps:
             self._maps.move_to_end(key)
@@ -448,6 +437,11 @@ class DMP(Gains):
         uniformly sampled demonstration has the demonstration's samples. Computed exactly
         (up to the tabulated forcing term) for any ``dt`` and ``duration``; leading batch
         dimensions of ``start``, ``goal``, ``start_velocity`` and ``weights`` broadcast.
+        On a uniform grid the rollout is a product with that grid's linear map, built on the
+        first call and cached: the same arguments give the same trajectory bit for bit,
+        whatever was rolled out before (in this process or another); an explicit ``t`` of at
+        most 32 columns (batch x dimensions) is interpolated from the table without a map
+        (:func:`~dmpkit.dynamics.rollout_response`).
 
         Parameters
         ----------
@@ -545,9 +539,11 @@ class DMP(Gains):
             duration,
         )
         n_t = grid.size
-        if nb * n_dims <= _DIRECT_COLUMNS and key not in self._maps and not self._repeat(key):
-            # a few columns on a new grid: no map (a grid used again gets one: a product is
-            # cheaper than interpolating the table anew)
+        if key is None and nb * n_dims <= _DIRECT_COLUMNS:
+            # a few columns on an explicit grid (never cached): no map. A uniform grid always
+            # goes through its cached map, built on the first call: the first rollout on a
+            # grid is then the same product as every later one, bit for bit, whatever the
+            # call history (the map-free path agrees with it only to rounding, ~1e-16)
             cols = coef.transpose(1, 0, 2).reshape(self.n_basis + 4, nb * n_dims)
             out = rollout_response(self.table, grid, duration, cols)  # (3, T, B D)
             out = np.moveaxis(out.reshape(3, n_t, nb, n_dims), 2, 0)

@@ -21,7 +21,8 @@ cubic Hermite interpolation. Past the table's end the phase is below 1e-15 and t
 the closed-form homogeneous one. An open-loop rollout on any time grid is then a product of a
 ``(3T, N + 4)`` matrix (:func:`linear_map`) with the per-dimension coefficients, or, without
 building that matrix, the table combined with the coefficients first and interpolated at the
-grid (:func:`rollout_response`: what a single rollout on a new grid costs).
+grid (:func:`rollout_response`: what a single rollout on an explicit time grid costs; the
+two orders agree to rounding, not bit for bit, so a given kind of call always takes one).
 """
 
 from __future__ import annotations

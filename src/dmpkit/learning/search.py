@@ -16,8 +16,9 @@ Two kinds of cost, one driver (:func:`optimize`):
 An evaluation that raises (a crashed simulation, a killed worker) or exceeds ``timeout`` is
 submitted again, at most ``retries`` times; every retry is recorded in
 :attr:`SearchResult.retried`. An evaluation that still fails raises :class:`EvaluationError`,
-which names the samples and carries the optimizer's state before that update: a failed
-rollout is never dropped nor counted as a good cost. A cost that is NaN, infinite or of the
+which names the samples and carries the optimizer's state before that update (resuming from
+it continues the same search, bit for bit): a failed rollout is never dropped nor counted as
+a good cost. A cost that is NaN, infinite or of the
 wrong shape raises :class:`~dmpkit.errors.InvalidInputError` at once (a bug, not bad luck).
 """
 
@@ -32,7 +33,7 @@ import numpy as np
 
 from .._checks import count, positive
 from ..errors import DmpkitError, InvalidInputError
-from .optimizers import Optimizer, _check_costs
+from .optimizers import Optimizer, _check_costs, _rng_state
 
 __all__ = ["optimize", "evaluate", "SearchResult", "Retry", "EvaluationError"]
 
@@ -214,18 +215,26 @@ def evaluate(
 class SearchResult:
     """What :func:`optimize` returns.
 
+    Updates are numbered from 0 over the optimizer's whole history: update ``u`` starts from
+    the mean after ``u`` updates, draws its samples around it and moves the mean.
+
     Attributes
     ----------
     optimizer : Optimizer
-        In its final state (``optimizer.mean`` is the learned parameter vector).
+        In its final state (``optimizer.mean`` is the learned parameter vector,
+        ``optimizer.n_updates`` the number of updates done, ``U``).
     costs : ndarray, shape (U, K)
-        The samples' costs of every update (over the optimizer's whole history).
+        ``costs[u]``: the samples' costs of update ``u`` (over the whole history).
     mean_costs : ndarray, shape (U,)
-        Cost of the distribution's mean before each update (NaN where not evaluated).
+        ``mean_costs[u]``: cost of the mean update ``u`` started from, i.e. after ``u``
+        updates (NaN where not evaluated).
     retried : list of Retry
         Evaluations that failed and were submitted again (in this call).
     n_evaluations : int
-        Cost evaluations in this call, retries included.
+        Cost evaluations in this call, retries and the final mean's included.
+    final_mean_cost : float
+        Cost of the final mean (after all ``U`` updates), evaluated once at the end of the
+        call (NaN with ``evaluate_mean=False`` or when the call ran no update).
     """
 
     optimizer: Optimizer
@@ -233,10 +242,17 @@ class SearchResult:
     mean_costs: np.ndarray
     retried: list = field(default_factory=list)
     n_evaluations: int = 0
+    final_mean_cost: float = float("nan")
 
     @property
     def mean(self) -> np.ndarray:
         return self.optimizer.mean
+
+    @property
+    def mean_curve(self) -> np.ndarray:
+        """Cost of the mean after 0, 1, ..., U updates, shape (U + 1,): :attr:`mean_costs`
+        followed by :attr:`final_mean_cost` (what the learning curve draws)."""
+        return np.append(self.mean_costs, self.final_mean_cost)
 
     def plot(self, path=None, ax=None, label=None, *, overwrite=False):
         """The learning curve (see :func:`~dmpkit.learning.plot_learning_curve`); an existing
@@ -281,10 +297,16 @@ def optimize(
     Parameters
     ----------
     optimizer : PoWER, PIBB or CMAES
-        Fresh, or resumed from a saved state (then ``n_updates`` more updates are run).
+        Fresh, or resumed from a saved state (:func:`~dmpkit.learning.load_optimizer`, or
+        the ``state`` of an :class:`EvaluationError` through
+        :func:`~dmpkit.learning.optimizer_from_state`): then ``n_updates`` *more* updates
+        are run, numbered on from ``optimizer.n_updates`` (the updates done so far), and the
+        continued search is the uninterrupted one, bit for bit (for a deterministic cost).
     cost : callable
         ``batched=True``: samples (K, P) -> costs (K,); else theta (P,) -> float.
     n_updates : int
+        Updates to run in this call (``optimizer.n_updates`` grows by as many, unless the
+        callback stops early).
     batched : bool, default False
     executor : concurrent.futures.Executor, optional
         Evaluates per-vector costs in parallel (not with ``batched=True``).
@@ -292,9 +314,11 @@ def optimize(
         See :func:`evaluate`.
     evaluate_mean : bool, default True
         Also evaluate the distribution's mean each update, for the learning curve (with a
-        batched cost, as one more row of the same product).
+        batched cost, as one more row of the same product), and the final mean once after the
+        last update (:attr:`SearchResult.final_mean_cost`: one more evaluation per call).
     callback : callable (optimizer, update) -> bool, optional
-        Called after every update; return True to stop early.
+        Called after every update with the number of the update just done (from 0, so
+        ``update + 1 == optimizer.n_updates``); return True to stop early.
     state_path : path, optional
         Save the search state there (JSON) after every update, to resume after a crash with
         ``optimize(load_optimizer(state_path), ..., state_path=state_path)``. An existing file
@@ -303,14 +327,27 @@ def optimize(
     overwrite : bool, default False
         Replace an existing ``state_path`` whatever it holds.
     progress : bool or text stream, default False
-        A progress bar (:class:`dmpkit.progress.Progress`), one step per update with the
-        mean's cost: True writes to stderr (one line redrawn on a terminal, a line per
-        update otherwise), a stream (``sys.stdout``, a file) writes there. Off by default so
-        that library calls stay quiet.
+        A progress bar (:class:`dmpkit.progress.Progress`), one step per update of this
+        call: ``update n: mean's cost c`` is the cost of the mean after ``n`` updates (shown
+        once that mean is evaluated: with the next update's samples, or, for the last, the
+        final mean's evaluation); with ``evaluate_mean=False``, ``update n: best sample's
+        cost c`` (of that update's samples). True writes to stderr (one line redrawn on a
+        terminal, a line per update otherwise), a stream (``sys.stdout``, a file) writes
+        there. Off by default so that library calls stay quiet.
 
     Returns
     -------
     SearchResult
+
+    Raises
+    ------
+    EvaluationError
+        An evaluation failed ``retries + 1`` times. Its ``state`` is the optimizer's state
+        before the failed update (``state["n_updates"]`` updates done; the random generator
+        as it was before that update drew its samples), so that
+        ``optimize(optimizer_from_state(exc.state), cost, n)`` runs the search on from there
+        exactly as if nothing had failed; when the final mean's evaluation fails, every update
+        is done and ``state`` is the search after them.
     """
     if not isinstance(optimizer, Optimizer):
         raise InvalidInputError(f"optimizer must be a PoWER, PIBB or CMAES, got {optimizer!r}")
@@ -343,48 +380,92 @@ def optimize(
     bar = _progress(progress, n_updates)
     retried: list[Retry] = []
     n_eval = 0
+
+    def costs_of(rows, labels, update):
+        """Costs of ``rows`` (batched: one call; else per vector, through the executor)."""
+        nonlocal n_eval, retried
+        if batched:
+            values = _check_costs(cost(rows), rows.shape[0])
+            n_eval += rows.shape[0]
+            return values
+        try:
+            values, more = evaluate(
+                cost,
+                rows,
+                executor=executor,
+                retries=retries,
+                timeout=timeout,
+                update=update,
+                labels=labels,
+            )
+        except EvaluationError as exc:
+            exc.retried = retried + exc.retried
+            raise
+        retried += more
+        n_eval += rows.shape[0] + len(more)
+        return values
+
+    def end_line():
+        if bar is not None and bar.tty and 0 < bar.done < bar.total:  # the line is open
+            bar.stream.write("\n")
+            bar.stream.flush()
+
+    waiting = None  # (update number, 1-based) whose progress line waits for its mean's cost
+    ran = 0
     for _ in range(n_updates):
         update = optimizer.n_updates
+        # ask() draws from the generator: keep its state from before, so that the state an
+        # EvaluationError carries is the one before this update (resuming redraws the samples)
+        rng_before = _rng_state(optimizer._rng)
         samples = optimizer.ask()  # (K, P)
         rows = np.vstack([samples, optimizer.mean]) if evaluate_mean else samples
         k = samples.shape[0]
+        labels = list(range(k)) + ([-1] if evaluate_mean else [])
         try:
-            if batched:
-                values = _check_costs(cost(rows), rows.shape[0])
-                n_eval += rows.shape[0]
-            else:
-                labels = list(range(k)) + ([-1] if evaluate_mean else [])
-                values, more = evaluate(
-                    cost,
-                    rows,
-                    executor=executor,
-                    retries=retries,
-                    timeout=timeout,
-                    update=update,
-                    labels=labels,
-                )
-                retried += more
-                n_eval += rows.shape[0] + len(more)
+            values = costs_of(rows, labels, update)
         except EvaluationError as exc:
-            exc.retried = retried + exc.retried
-            exc.state = optimizer.state_dict()
+            state = optimizer.state_dict()
+            state["rng"] = rng_before
+            exc.state = state
+            end_line()
             raise
         entry = {"costs": values[:k].tolist()}
         if evaluate_mean:
             entry["mean_cost"] = float(values[k])
+            if waiting is not None:  # this mean is the one the last update arrived at
+                bar.update(f"update {waiting}: mean's cost {values[k]:.3g}")
+                waiting = None
         optimizer._tell_checked(samples, values[:k])
         optimizer.history.append(entry)
+        ran += 1
         if state_path is not None:
             optimizer.save(state_path, overwrite=True)  # checked above; ours since
         if bar is not None:
-            shown = entry.get("mean_cost", float(values[:k].min()))
-            bar.update(f"update {update + 1}: cost {shown:.3g}")
+            if evaluate_mean:  # shown once the new mean is evaluated (next update, or below)
+                waiting = update + 1
+            else:
+                bar.update(f"update {update + 1}: best sample's cost {values[:k].min():.3g}")
         if callback is not None and callback(optimizer, update):
             break
-    if bar is not None and bar.tty and bar.done < bar.total:  # stopped early: end the line
-        bar.stream.write("\n")
-        bar.stream.flush()
+    final = float("nan")
+    if evaluate_mean and ran:
+        # the mean the last update arrived at: the learning curve's last point
+        try:
+            final = float(costs_of(optimizer.mean[None], [-1], optimizer.n_updates)[0])
+        except EvaluationError as exc:
+            end_line()
+            raise EvaluationError(
+                f"the final mean (after {optimizer.n_updates} updates) failed {retries + 1} "
+                f"times (last error: {exc.failures[-1]!r}); every update is done, and .state "
+                "holds the search after them",
+                exc.failures,
+                exc.retried,
+                optimizer.state_dict(),
+            ) from None
+        if waiting is not None:
+            bar.update(f"update {waiting}: mean's cost {final:.3g}")
+    end_line()  # stopped early: end the line
     hist = optimizer.history
     costs = np.array([h["costs"] for h in hist]) if hist else np.empty((0, optimizer.n_samples))
     mean_costs = np.array([h.get("mean_cost", np.nan) for h in hist])
-    return SearchResult(optimizer, costs, mean_costs, retried, n_eval)
+    return SearchResult(optimizer, costs, mean_costs, retried, n_eval, final)

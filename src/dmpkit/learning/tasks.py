@@ -51,11 +51,22 @@ class DMPSearchSpace:
         Search over the goal / the duration too.
     weight_sigma : float, default 1
     goal_sigma : float or array_like (D,), optional
-        Default: 0.1 x the largest ``|g - y0|`` of the demonstration (1 if that is 0).
+        Default: 0.1 x the largest ``|g - y0|`` of the demonstration (1 if that is 0)
+        (``goal=True`` only).
     duration_sigma : float, optional
-        Default: 0.1 x the DMP's duration.
+        Default: 0.1 x the DMP's duration (``duration=True`` only).
     min_duration : float, optional
-        Default: 0.05 x the DMP's duration; must be > 0.
+        Floor of the sampled durations, in seconds, with ``0 < min_duration < dmp.duration``
+        (the search starts at the DMP's duration, which must lie above the floor); default
+        0.05 x the DMP's duration (``duration=True`` only).
+
+    Raises
+    ------
+    InvalidInputError
+        Naming the argument: an unfitted ``dmp``, a non-positive scale, ``min_duration`` not
+        in (0, ``dmp.duration``), or ``goal_sigma`` without ``goal=True``, or
+        ``min_duration`` / ``duration_sigma`` without ``duration=True`` (they would be
+        ignored).
     """
 
     def __init__(
@@ -87,6 +98,16 @@ class DMPSearchSpace:
                 raise InvalidInputError(f"goal_sigma must be positive, shape ({n_d},)")
             parts.append(gs)
             init.append(dmp.goal)
+        unused = [("goal_sigma", goal_sigma, "goal")] if not self.goal else []
+        if not self.duration:
+            unused += [("min_duration", min_duration, "duration")]
+            unused += [("duration_sigma", duration_sigma, "duration")]
+        for name, value, part in unused:
+            if value is not None:  # it would be ignored: say so rather than run without it
+                raise InvalidInputError(
+                    f"{name} is used only when the {part} is searched: pass {part}=True "
+                    f"(ViaPoint: search_{part}=True)"
+                )
         if self.duration:
             ds = 0.1 * self.tau0 if duration_sigma is None else duration_sigma
             parts.append([positive(ds, "duration_sigma")])
@@ -94,6 +115,13 @@ class DMPSearchSpace:
         self.min_duration = positive(
             0.05 * self.tau0 if min_duration is None else min_duration, "min_duration"
         )
+        if self.duration and not self.min_duration < self.tau0:
+            # the search starts at the DMP's duration: with the floor at or above it, every
+            # sample below the floor would get the floor's cost, the start itself clipped
+            raise InvalidInputError(
+                f"min_duration must be below the DMP's duration {self.tau0:g} s (the search's "
+                f"starting point), got {self.min_duration:g} s"
+            )
         self.sigma = np.concatenate(parts).astype(float)  # (P,)
         self._initial = np.concatenate(init).astype(float)
         self._goal_slice = slice(n_w, n_w + n_d)
