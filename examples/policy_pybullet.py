@@ -166,7 +166,7 @@ def main():
     print(
         f"{args.updates} updates x {args.rollouts} rollouts, {args.workers} workers: {wall:.1f} s"
     )
-    print(f"cost of the mean: {result.mean_costs[0]:.3g} -> {task(result.mean):.3g}")
+    print(f"cost of the mean: {result.mean_costs[0]:.3g} -> {result.final_mean_cost:.3g}")
     for key in before:
         print(f"  {key:16s} {before[key]:10.4g} -> {after[key]:10.4g}")
     if args.png:

@@ -265,3 +265,23 @@ def test_start_velocity_is_fitted_with_the_weights():
         assert relative_error(dmp.rollout().y, y, 1.0) < 2e-5
     several = dk.DMP(50, settle_weight=0).fit([dk.Trajectory(t, y), dk.Trajectory(2 * t, y)])
     assert np.allclose(several.start_velocity, [1.5, 0.375], rtol=1e-2)  # the mean of y'(0)
+
+
+def test_a_pickled_dmp_carries_no_grid_caches_and_rolls_out_the_same_bits(demo):
+    import pickle
+
+    dmp = dk.DMP(30).fit(demo)
+    single = dmp.rollout()
+    batch_w = dmp.weights + 0.01 * np.random.default_rng(1).normal(size=(20, 30, 3))
+    batch = dmp.rollout(weights=batch_w)  # 60 columns: the grid's map, now cached
+    bare = len(pickle.dumps(dk.DMP(30).fit(demo)))
+    text = pickle.dumps(dmp)
+    assert len(text) <= bare + 100  # the map (3000 x 34 floats) and the plan stay behind
+    copy = pickle.loads(text)
+    for got, want in ((copy.rollout(), single), (copy.rollout(weights=batch_w), batch)):
+        for a, b in ((got.y, want.y), (got.yd, want.yd), (got.ydd, want.ydd)):
+            assert np.array_equal(a, b)
+    # a batch member and the single rollout of its weights: the two paths agree to rounding
+    one = dmp.rollout(weights=batch_w[3])
+    np.testing.assert_allclose(batch.y[3], one.y, rtol=0, atol=1e-12)
+    assert not np.shares_memory(one.y, batch.y)

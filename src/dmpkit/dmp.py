@@ -33,7 +33,14 @@ from ._checks import (
     weights_like,
 )
 from .basis import GaussianBasis
-from .dynamics import FORMULATIONS, Gains, linear_map, response_table, rollout_response
+from .dynamics import (
+    FORMULATIONS,
+    Gains,
+    ResponsePlan,
+    linear_map,
+    response_table,
+    rollout_response,
+)
 from .errors import DmpkitWarning, InvalidInputError
 from .phase import DiscretePhase
 from .spaces import Euclidean
@@ -45,8 +52,8 @@ __all__ = ["DMP", "METHODS", "register_space_model"]
 METHODS = ("trajectory", "ridge", "lwr")
 
 _MAP_CACHE_SIZE = 8
-#: rollouts on an explicit grid `t` of at most this many columns (batch x dimensions) skip
-#: the linear map (a uniform grid always uses its cached map: see DMP.rollout)
+#: rollouts of at most this many columns (batch x dimensions) skip the linear map (on any
+#: grid, first call or not: see DMP.rollout)
 _DIRECT_COLUMNS = 32
 
 
@@ -146,6 +153,16 @@ class DMP(Gains):
         _check_table_size(self)
         self._weights: np.ndarray | None = None
         self._maps: OrderedDict = OrderedDict()
+        self._plans: OrderedDict = OrderedDict()  # ResponsePlan of uniform grids (few columns)
+
+    def __getstate__(self):
+        """Pickled without the grid caches (maps and plans, up to megabytes): they are
+        rebuilt on first use by the same code, so a copy sent to a worker process rolls out
+        bit for bit what this one does."""
+        state = self.__dict__.copy()
+        state["_maps"] = OrderedDict()
+        state["_plans"] = OrderedDict()
+        return state
 
     # -- hyperparameter-derived quantities ---------------------------------------------
     @property
@@ -270,6 +287,7 @@ class DMP(Gains):
             self.goal_velocity = np.mean([d.yd[-1] for d in demos], axis=0)
             self.start_acceleration = np.mean([d.ydd[0] for d in demos], axis=0)
         self._maps.clear()
+        self._plans.clear()
         return self
 
     def _fit_final_velocity(self, demos):
@@ -405,6 +423,19 @@ class DMP(Gains):
         samples(n, f"a rollout of {end:g} s at dt={dt:g}")
         return dt * np.arange(n)
 
+    def _plan(self, t, duration, key):
+        """The :class:`~dmpkit.dynamics.ResponsePlan` of a grid (kept for a uniform one)."""
+        if key is None:
+            return ResponsePlan(self.table, t, duration)
+        plans = self._plans
+        if key in plans:
+            plans.move_to_end(key)
+            return plans[key]
+        plan = plans[key] = ResponsePlan(self.table, t, duration)
+        if len(plans) > _MAP_CACHE_SIZE:
+            plans.popitem(last=False)
+        return plan
+
     def _map(self, t, duration, key):
         if key is not None and key in self._maps:
             self._maps.move_to_end(key)
@@ -437,11 +468,12 @@ class DMP(Gains):
         uniformly sampled demonstration has the demonstration's samples. Computed exactly
         (up to the tabulated forcing term) for any ``dt`` and ``duration``; leading batch
         dimensions of ``start``, ``goal``, ``start_velocity`` and ``weights`` broadcast.
-        On a uniform grid the rollout is a product with that grid's linear map, built on the
-        first call and cached: the same arguments give the same trajectory bit for bit,
-        whatever was rolled out before (in this process or another); an explicit ``t`` of at
-        most 32 columns (batch x dimensions) is interpolated from the table without a map
-        (:func:`~dmpkit.dynamics.rollout_response`).
+        A rollout of at most 32 columns (batch x dimensions) is interpolated from the table
+        (:func:`~dmpkit.dynamics.rollout_response`; a uniform grid keeps its interpolation
+        plan), a larger batch is one product with the grid's linear map (built once and
+        cached). The path depends on the arguments alone: the same arguments give the same
+        trajectory bit for bit, whatever was rolled out before, in this process or another
+        (the two paths agree to rounding).
 
         Parameters
         ----------
@@ -539,13 +571,15 @@ class DMP(Gains):
             duration,
         )
         n_t = grid.size
-        if key is None and nb * n_dims <= _DIRECT_COLUMNS:
-            # a few columns on an explicit grid (never cached): no map. A uniform grid always
-            # goes through its cached map, built on the first call: the first rollout on a
-            # grid is then the same product as every later one, bit for bit, whatever the
-            # call history (the map-free path agrees with it only to rounding, ~1e-16)
+        if nb * n_dims <= _DIRECT_COLUMNS:
+            # a few columns: no map (building one costs several rollouts); a uniform grid
+            # keeps its plan (interval indices, Hermite weights, transitions), computed by
+            # the same code as on the first call: the path depends on the arguments alone,
+            # never on the call history, so the same arguments give the same trajectory bit
+            # for bit (the map product agrees with this path only to rounding, ~1e-16)
             cols = coef.transpose(1, 0, 2).reshape(self.n_basis + 4, nb * n_dims)
-            out = rollout_response(self.table, grid, duration, cols)  # (3, T, B D)
+            plan = self._plan(grid, duration, key)
+            out = rollout_response(self.table, grid, duration, cols, plan)  # (3, T, B D)
             out = np.moveaxis(out.reshape(3, n_t, nb, n_dims), 2, 0)
         else:
             out = np.matmul(self._map(grid, duration, key), coef)  # (B, 3T, D): one product

@@ -44,6 +44,7 @@ __all__ = [
     "response_table",
     "linear_map",
     "rollout_response",
+    "ResponsePlan",
 ]
 
 FORMULATIONS = ("pastor", "ijspeert", "final_velocity")
@@ -446,7 +447,67 @@ def linear_map(table: ResponseTable, t: np.ndarray, duration: float) -> np.ndarr
     return out.reshape(3 * n_t, n_c + 3)
 
 
-def rollout_response(table: ResponseTable, t: np.ndarray, duration: float, coef: np.ndarray):
+class ResponsePlan:
+    """What :func:`rollout_response` computes from the time grid alone, kept for a grid used
+    again: the interval index and the four Hermite weights of each sample inside the table,
+    the nodes reached, the transition matrices of the tail and the free response. Computed by
+    the same code whether kept or not, so a rollout with a kept plan is bit for bit the one
+    without.
+
+    Attributes
+    ----------
+    theta : ndarray, shape (T,)
+        Normalized times ``t / tau``.
+    inside : ndarray of bool, shape (T,)
+        Samples at ``theta <= theta_end`` (interpolated from the table).
+    all_inside : bool
+    hermite : tuple or None
+        ``(idx, w0, w1, w2, w3, last)`` for the samples inside (None if there are none).
+    tail : ndarray, shape (T'', 2, 2), or None
+        Transition matrices from the table's end to the samples past it.
+    free : ndarray, shape (3, 2, T)
+        ``e, z, dz`` of the free response to ``e0`` and ``z0``.
+    """
+
+    __slots__ = ("theta", "inside", "all_inside", "hermite", "tail", "free")
+
+    def __init__(self, table: ResponseTable, t: np.ndarray, duration: float):
+        k, d = table.stiffness, table.damping
+        theta = np.asarray(t, dtype=float) / duration  # (T,)
+        inside = theta <= table.theta_end
+        all_inside = bool(inside.all())
+        th = theta if all_inside else theta[inside]
+        hermite = None
+        if th.size:
+            nodes = table.nodes
+            idx = np.searchsorted(nodes, th, side="right") - 1
+            np.clip(idx, 0, nodes.size - 2, out=idx)
+            h = table.steps[idx]
+            s = (th - nodes[idx]) / h
+            s2 = s * s
+            s3 = s2 * s
+            w2 = 3 * s2 - 2 * s3  # Hermite weights h01, h00 = 1 - h01, h10 * h, h11 * h
+            w0 = 1 - w2
+            w1 = (s - 2 * s2 + s3) * h
+            w3 = (s3 - s2) * h
+            last = int(idx.max()) + 2  # nodes 0 .. last - 1 are reached
+            hermite = (idx, w0, w1, w2, w3, last)
+        tail = None if all_inside else transition(k, d, theta[~inside] - table.theta_end)
+        phi = transition(k, d, theta)  # (T, 2, 2)
+        free = np.empty((3, 2, theta.shape[0]))
+        free[0:2] = phi.transpose(1, 2, 0)
+        free[2] = -k * free[0] - d * free[1]
+        self.theta, self.inside, self.all_inside = theta, inside, all_inside
+        self.hermite, self.tail, self.free = hermite, tail, free
+
+
+def rollout_response(
+    table: ResponseTable,
+    t: np.ndarray,
+    duration: float,
+    coef: np.ndarray,
+    plan: ResponsePlan | None = None,
+):
     """Open-loop rollout ``[y; yd; ydd]`` of coefficients on a grid, without building a map.
 
     The same trajectory as ``linear_map(table, t, duration) @ coef``, evaluated in the other
@@ -459,9 +520,10 @@ def rollout_response(table: ResponseTable, t: np.ndarray, duration: float, coef:
     ``y = g + e``, ``yd = z / tau``, ``ydd = (-K e_h - D z_h + du) / tau^2``
 
     (``Phi`` the transition matrix, :func:`transition`). Nothing depends on the grid but the
-    interval indices and the four Hermite weights of each sample, so a grid seen for the first
-    time costs what a known one does; past the table's end (phase below 1e-15) the forced part
-    is the homogeneous response of the table's end state. Equal to the map product to rounding.
+    interval indices and the four Hermite weights of each sample and the transition matrices
+    (:class:`ResponsePlan`), so a grid seen for the first time costs little more than a known
+    one; past the table's end (phase below 1e-15) the forced part is the homogeneous response
+    of the table's end state. Equal to the map product to rounding (not bit for bit).
 
     Parameters
     ----------
@@ -472,34 +534,25 @@ def rollout_response(table: ResponseTable, t: np.ndarray, duration: float, coef:
         ``tau`` in seconds.
     coef : ndarray, shape (N + 4, M)
         Coefficient columns as for :func:`linear_map` (one per dimension and batch member).
+    plan : ResponsePlan, optional
+        The grid's plan, if kept from an earlier call on the same ``table``, ``t`` and
+        ``duration`` (the result is the same bit for bit).
 
     Returns
     -------
     ndarray, shape (3, T, M)
         ``y``, ``yd`` and ``ydd``.
     """
+    if plan is None:
+        plan = ResponsePlan(table, t, duration)
     k, d = table.stiffness, table.damping
     n_c = table.n_columns
-    theta = np.asarray(t, dtype=float) / duration  # (T,)
+    theta, inside, all_inside = plan.theta, plan.inside, plan.all_inside
     m = coef.shape[1]
     forcing = coef[:n_c]  # (C, M)
     out = np.empty((3, m, theta.shape[0]))  # samples last: every operation runs along T
-    inside = theta <= table.theta_end
-    all_inside = bool(inside.all())
-    th = theta if all_inside else theta[inside]
-    if th.size:
-        nodes = table.nodes
-        idx = np.searchsorted(nodes, th, side="right") - 1
-        np.clip(idx, 0, nodes.size - 2, out=idx)
-        h = table.steps[idx]
-        s = (th - nodes[idx]) / h
-        s2 = s * s
-        s3 = s2 * s
-        w2 = 3 * s2 - 2 * s3  # Hermite weights h01, h00 = 1 - h01, h10 * h, h11 * h
-        w0 = 1 - w2
-        w1 = (s - 2 * s2 + s3) * h
-        w3 = (s3 - s2) * h
-        last = int(idx.max()) + 2  # nodes 0 .. last - 1 are reached
+    if plan.hermite is not None:
+        idx, w0, w1, w2, w3, last = plan.hermite
         comb = table.values[:last].reshape(-1, n_c) @ forcing  # (J' * 4, M)
         comb = np.ascontiguousarray(comb.reshape(last, 4, m).transpose(1, 2, 0))  # (4, M, J')
         lo = comb.take(idx, axis=2)  # (4, M, T): (e, z, dz, d2z) at the interval's left node
@@ -511,17 +564,13 @@ def rollout_response(table: ResponseTable, t: np.ndarray, duration: float, coef:
             out[:, :, inside] = forced
     if not all_inside:
         end = (table.end_state @ forcing)[:, :, None]  # (2, M, 1)
-        phi_tail = transition(k, d, theta[~inside] - table.theta_end)  # (T'', 2, 2)
+        phi_tail = plan.tail  # (T'', 2, 2)
         e = phi_tail[:, 0, 0] * end[0] + phi_tail[:, 0, 1] * end[1]  # (M, T'')
         z = phi_tail[:, 1, 0] * end[0] + phi_tail[:, 1, 1] * end[1]
         out[0, :, ~inside] = e.T
         out[1, :, ~inside] = z.T
         out[2, :, ~inside] = (-k * e - d * z).T
-    phi = transition(k, d, theta)  # (T, 2, 2)
-    free = np.empty((3, 2, theta.shape[0]))  # e, z, dz of the free response to e0 and z0
-    free[0:2] = phi.transpose(1, 2, 0)
-    free[2] = -k * free[0] - d * free[1]
-    out += np.matmul(coef[n_c : n_c + 2].T, free)  # (M, 2) @ (3, 2, T) -> (3, M, T)
+    out += np.matmul(coef[n_c : n_c + 2].T, plan.free)  # (M, 2) @ (3, 2, T) -> (3, M, T)
     out[0] += coef[n_c + 2, :, None]  # the goal
     out[1] *= 1.0 / duration
     out[2] *= 1.0 / duration**2
