@@ -344,7 +344,7 @@ def report(ours, mp, pd, obst, pose):
         f"{fmt(ours['fit_cold'])} | then cached (16 tables, 8 operators) |",
         f"| fit of 7 demonstrations of different durations jointly | {fmt(ours['fit_seven'])} | "
         f"{fmt(ours['fit_seven'] / 7)} per demonstration |",
-        f"| rollout with a new duration every call (linear map rebuilt) | {fmt(ours['rollout_new_duration'])} | "
+        f"| rollout with a new duration every call (interpolation plan rebuilt) | {fmt(ours['rollout_new_duration'])} | "
         f"{ratio(mp.get('rollout'), ours['rollout_new_duration'])} faster than movement_primitives' open_loop |",
         f"| step with the goal filter active | {fmt(ours['step_goal_filter'])} | "
         f"{ours['step_goal_filter'] / ours['step']:.1f}x the nominal step |",
