@@ -322,7 +322,15 @@ def test_execute_sends_the_reference_loops_commands(kernel):
     dmp = dk.DMP(n_basis=20, space=Pose()).fit(dk.Trajectory(t, np.concatenate([pos, quat], 1)))
     dt, end = 0.002, 1.2
     want = reference_execute(dmp.runner(), PANDA, WDLS(PANDA), dt, end)
-    log = execute(dmp.runner(), KinematicRobot(PANDA), make_ik(PANDA, kernel), dt, end_time=end)
+    # feedback_lag=0: the whole tracking error is fed every tick, as the reference loop does
+    log = execute(
+        dmp.runner(),
+        KinematicRobot(PANDA),
+        make_ik(PANDA, kernel),
+        dt,
+        end_time=end,
+        feedback_lag=0.0,
+    )
     np.testing.assert_allclose(log.joints[1:], want, rtol=0, atol=1e-10)
     assert log.position_error.max() < 1e-4
 

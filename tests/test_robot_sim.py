@@ -13,7 +13,7 @@ from dmpkit.robot.sim import PANDA_HOME, PybulletArm, Simulation  # noqa: E402
 @pytest.fixture
 def world():
     sim = Simulation()
-    arm = PybulletArm(sim, kinematics=object())  # no IK needed here
+    arm = PybulletArm(sim)  # the Pinocchio model is made on first use (no IK needed here)
     yield sim, arm
     sim.close()
 

@@ -58,7 +58,7 @@ import numpy as np
 
 from .._checks import choice, positive, seconds
 from ..errors import InvalidInputError
-from ..spaces import Pose, quat_log_of_product
+from ..spaces import Pose, quat_exp, quat_log_of_product, quat_multiply
 from .ik import WDLS, _ckernel
 
 __all__ = ["KinematicRobot", "ExecutionLog", "execute"]
@@ -78,14 +78,15 @@ class KinematicRobot:
     Notes
     -----
     :meth:`hold` freezes the joints (as if something held the arm): commands are ignored until
-    :meth:`release`. Commands are clipped into the joint limits.
+    :meth:`release`. Commands are clipped into the joint limits; a ``q0`` outside them (by
+    more than ``dmpkit.robot._joints.LIMIT_TOLERANCE``, 1e-6) is refused with InvalidInputError
+    naming the joint, as ``PybulletArm(q0=...)``, ``PybulletArm.reset`` and
+    ``Kinematics.from_urdf(q_fixed=...)`` refuse one.
     """
 
     def __init__(self, kinematics, q0=None):
         self.kinematics = kinematics
-        q = kinematics.home.copy() if q0 is None else kinematics.check_q(q0, "q0")
-        if q.shape != (kinematics.n_joints,):
-            raise InvalidInputError(f"q0 must have shape ({kinematics.n_joints},), got {q.shape}")
+        q = kinematics.home.copy() if q0 is None else kinematics.check_configuration(q0, "q0")
         self._lo = np.asarray(kinematics.lower, dtype=float)
         self._hi = np.asarray(kinematics.upper, dtype=float)
         self._lol, self._hil = self._lo.tolist(), self._hi.tolist()
@@ -259,6 +260,52 @@ class ExecutionLog:
         )
 
 
+def _beyond_band(cmd, x, ep, eo, band_p, band_o, pose_mode):
+    """The measured point moved towards the command ``cmd`` by the band: the error
+    ``x - cmd`` shortened by ``band_p`` (its rotation part, for a pose, by ``band_o`` along
+    the geodesic), zero within the band; a new array. ``ep``, ``eo``: the error's norms."""
+    kp = 1.0 - band_p / ep if ep > band_p else 0.0
+    if not pose_mode:
+        return cmd + kp * (x - cmd)
+    c, m = cmd.tolist(), x.tolist()
+    out = [a + kp * (b - a) for a, b in zip(c[:3], m[:3], strict=True)]
+    if eo > band_o:  # Exp(k Log(q q_d^*)) q_d: the rotation from q_d towards q, shortened
+        r = np.multiply(1.0 - band_o / eo, quat_log_of_product(m[3:], c[3:]))
+        out.extend(quat_multiply(quat_exp(r), c[3:]).tolist())
+    else:
+        out.extend(c[3:])
+    return np.array(out)
+
+
+def _check_runner_fits(runner, mode: str, kin, planar: bool) -> None:
+    """InvalidInputError naming the mode and the runner unless the runner's space fits the
+    mode: a Pose runner for ``"pose"``; a Euclidean runner with the tip position's dimension
+    for ``"position"``, with one dimension per joint for ``"joints"``."""
+    space = getattr(runner, "space", None)
+    d = len(runner.state.y)
+    what = f"a DMP on {space!r}" if space is not None else f"a {d}-dimensional Euclidean DMP"
+    name = type(runner).__name__
+    if mode == "pose":
+        if not isinstance(space, Pose):
+            raise InvalidInputError(
+                f"mode='pose' needs a runner of a Pose DMP (x, y, z, qw, qx, qy, qz); the "
+                f"runner ({name}) is {what}"
+            )
+        return
+    if space is not None:
+        hint = "; use mode='pose'" if isinstance(space, Pose) else ""
+        raise InvalidInputError(
+            f"mode={mode!r} needs a runner of a Euclidean DMP; the runner ({name}) is {what}{hint}"
+        )
+    want = (2 if planar else 3) if mode == "position" else kin.n_joints
+    if d != want:
+        unit = "the tip position" if mode == "position" else f"the robot's {want} joints"
+        raise InvalidInputError(
+            f"mode={mode!r} needs a runner with {want} dimensions ({unit}); the runner "
+            f"({name}) is {what}"
+        )
+
+
 def _infer_mode(runner, kin) -> str:
     space = getattr(runner, "space", None)
     if space is not None:
@@ -295,6 +342,7 @@ def execute(
     max_time: float | None = None,
     feedback: bool = True,
     feedback_tolerance: float = 0.0,
+    feedback_lag: float | None = None,
     gain: float | None = None,
     mode: str | None = None,
     couplings=None,
@@ -380,8 +428,14 @@ def execute(
     planar = getattr(kin, "task_dim", None) == 2
     if mode == "pose" and planar:
         raise InvalidInputError("mode: a planar arm executes position or joint DMPs")
+    _check_runner_fits(runner, mode, kin, planar)
     kp = 0.5 / dt if gain is None else positive(gain, "gain", allow_zero=True)
     fb_tol = positive(feedback_tolerance, "feedback_tolerance", allow_zero=True)
+    lag = (
+        2.0 * dt
+        if feedback_lag is None
+        else positive(feedback_lag, "feedback_lag", allow_zero=True)
+    )
     if mode != "joints":
         if ik is None:
             ik = WDLS(kin, task="pose" if mode == "pose" else "position")
@@ -406,16 +460,6 @@ def execute(
     n = kin.n_joints
     ticks = int(math.ceil(t_stop / dt - 1e-9))
     state = runner.state
-    d = len(state.y)
-    if (
-        mode == "pose"
-        and d != 7
-        or mode == "position"
-        and d != (2 if planar else 3)
-        or mode == "joints"
-        and d != n
-    ):
-        raise InvalidInputError(f"runner: a {mode} DMP must have the matching dimension, got {d}")
 
     # logs: Python lists of per-tick values (appending is cheaper than writing into arrays);
     # every appended array is a fresh one (runner states, measurements, IK outputs)
@@ -429,6 +473,9 @@ def execute(
     ivl_dt = ivl / dt
     start_offset = None  # joints mode: max |y0 - q0| (rad)
     step = runner.step
+    n_fed = 0  # ticks on which the runner was given a measurement
+    lag_ticks = lag / dt
+    prev = None  # the last tick's measured point (floats)
     t = 0.0
     k = 0
     stopped = False
@@ -524,8 +571,30 @@ def execute(
         log_eo.append(eo)
         if stopped or k >= ticks:
             break
-        # the DMP tick, fed with the measurement
-        feed = feedback and (ep > fb_tol or eo > fb_tol)
+        # the DMP tick, fed with the part of the tracking error a following robot does not
+        # explain: the band feedback_tolerance + (feedback_lag / dt) |x_k - x_k-1| (the
+        # robot's own motion over the lag, two ticks of it by default; zero for a robot that
+        # stands still) is taken off the error, position and rotation apart
+        feed = False
+        if feedback:
+            xl = x.tolist()
+            band_p = band_o = fb_tol
+            if prev is not None:
+                if pose_mode:
+                    dx, dy, dz = xl[0] - prev[0], xl[1] - prev[1], xl[2] - prev[2]
+                    band_p += lag_ticks * math.sqrt(dx * dx + dy * dy + dz * dz)
+                    if eo > fb_tol:
+                        rx, ry, rz = quat_log_of_product(xl[3:], prev[3:])
+                        band_o += lag_ticks * math.sqrt(rx * rx + ry * ry + rz * rz)
+                else:
+                    band_p += lag_ticks * math.sqrt(
+                        sum([(a - b) * (a - b) for a, b in zip(xl, prev, strict=True)])
+                    )
+            prev = xl
+            if ep > band_p or eo > band_o:
+                feed = True
+                fed = _beyond_band(yd_prev, x, ep, eo, band_p, band_o, pose_mode)
+                n_fed += 1
         if measurements is not None:
             extra = measurements(robot)
             if type(extra) is not dict and not isinstance(extra, Mapping):
@@ -533,9 +602,9 @@ def execute(
                     f"measurements(robot) must return a dict of keyword arguments of "
                     f"run.step, got {type(extra).__name__} at t={t:.6g} s"
                 )
-            new = step(dt, y=x, **extra) if feed else step(dt, **extra)
+            new = step(dt, y=fed, **extra) if feed else step(dt, **extra)
         else:
-            new = step(dt, y=x) if feed else step(dt)
+            new = step(dt, y=fed) if feed else step(dt)
         if joint_mode:
             # the same limits as the IK: positions clipped into [lower, upper], then the step
             # from the measured joints (and the DMP's velocity) scaled to the speed limits,
@@ -636,6 +705,8 @@ def execute(
             "gain": kp,
             "feedback": feedback,
             "feedback_tolerance": fb_tol,
+            "feedback_lag": lag,
+            "fed_ticks": n_fed,
             "start_offset": start_offset,
         },
     )

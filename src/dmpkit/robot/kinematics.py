@@ -28,7 +28,7 @@ import pinocchio as pin
 
 from .._checks import as_array
 from ..errors import InvalidInputError
-from ._joints import JointSpace
+from ._joints import LIMIT_TOLERANCE, JointSpace
 
 __all__ = ["Kinematics", "pose_from_matrix", "matrix_from_pose"]
 
@@ -467,13 +467,16 @@ def _fixed_configuration(full: pin.Model, q_fixed, active=()) -> np.ndarray:
         return q
 
     def check_limits(j, v, label):
+        """``v`` within the joint's limits up to LIMIT_TOLERANCE (then clipped), in place."""
         a, b = full.idx_qs[j], full.idx_qs[j] + full.nqs[j]
         f = finite[a:b]
-        if np.any((v[f] < lo[a:b][f]) | (v[f] > hi[a:b][f])):
+        tol = LIMIT_TOLERANCE
+        if np.any((v[f] < lo[a:b][f] - tol) | (v[f] > hi[a:b][f] + tol)):
             raise InvalidInputError(
                 f"{label} = {v.tolist()} lies outside the joint's limits "
                 f"[{lo[a:b].tolist()}, {hi[a:b].tolist()}]"
             )
+        v[f] = np.clip(v[f], lo[a:b][f], hi[a:b][f])
 
     if isinstance(q_fixed, dict):
         for name, value in q_fixed.items():
@@ -484,7 +487,7 @@ def _fixed_configuration(full: pin.Model, q_fixed, active=()) -> np.ndarray:
                 raise InvalidInputError(
                     f"q_fixed: {name!r} is an active joint (only locked joints take a value)"
                 )
-            v = as_array(value, f"q_fixed[{name!r}]").ravel()
+            v = as_array(value, f"q_fixed[{name!r}]").ravel().copy()
             if v.size != full.nqs[j]:
                 raise InvalidInputError(
                     f"q_fixed[{name!r}] must have {full.nqs[j]} value(s), got {v.size}"
@@ -492,7 +495,7 @@ def _fixed_configuration(full: pin.Model, q_fixed, active=()) -> np.ndarray:
             check_limits(j, v, f"q_fixed[{name!r}]")
             q[full.idx_qs[j] : full.idx_qs[j] + full.nqs[j]] = v
         return q
-    v = as_array(q_fixed, "q_fixed")
+    v = as_array(q_fixed, "q_fixed").copy()
     if v.shape != (full.nq,):
         raise InvalidInputError(f"q_fixed must have shape ({full.nq},), got {v.shape}")
     for j in range(1, full.njoints):
@@ -500,4 +503,4 @@ def _fixed_configuration(full: pin.Model, q_fixed, active=()) -> np.ndarray:
             check_limits(
                 j, v[full.idx_qs[j] : full.idx_qs[j] + full.nqs[j]], f"q_fixed of {full.names[j]!r}"
             )
-    return v.copy()
+    return v

@@ -569,8 +569,10 @@ def _pick_place_once(
     sim.wait(0.3)
     held = sim.body_pose(cube)[:3] - _measured(arm)[:3]  # where the cube sits in the hand
     # carry with the hand turned as it grasped (a cube looks the same every 90 degrees);
-    # the cube's centre goes to the target: correct for where it sits in the hand
-    place = np.array([target_xy[0], target_xy[1], z_place + 0.004]) - [held[0], held[1], 0.0]
+    # the cube's centre goes to the target, 4 mm above where it rests: correct for where it
+    # sits in the hand (the grasp point is 5 mm above its centre; without that height the
+    # cube was pressed 1 mm into the surface at the nominal speed of the carry)
+    place = np.array([target_xy[0], target_xy[1], z_place + 0.004]) - held
     run = Oriented(carry.runner(start=_measured(arm)[:3], goal=place), hand)
     log2 = _run(arm, run, None, feedback_tolerance=fb)
     info["held_offset_m"] = float(np.linalg.norm(held[:2]))

@@ -29,6 +29,7 @@ import numpy as np
 
 from .._checks import as_array, as_vector, count, positive
 from ..errors import InvalidInputError
+from ._joints import check_limits
 
 try:
     import pybullet as _pb
@@ -206,7 +207,7 @@ class Simulation:
         """
         pos = as_vector(position, "position", 3)
         orn = _pb.getQuaternionFromEuler([0.0, 0.0, float(yaw)])
-        body = _pb.loadURDF("cube_small.urdf", pos.tolist(), orn, physicsClientId=self.client)
+        body = _pb.loadURDF("cube_small.urdf", pos.tolist(), orn, physicsClientId=self._client())
         _pb.changeDynamics(
             body,
             -1,
@@ -214,9 +215,9 @@ class Simulation:
             lateralFriction=positive(friction, "friction"),
             spinningFriction=0.001,
             rollingFriction=0.0001,
-            physicsClientId=self.client,
+            physicsClientId=self._client(),
         )
-        _pb.changeVisualShape(body, -1, rgbaColor=list(color), physicsClientId=self.client)
+        _pb.changeVisualShape(body, -1, rgbaColor=list(color), physicsClientId=self._client())
         self.objects.append(body)
         return body
 
@@ -230,7 +231,7 @@ class Simulation:
             (pos + [0.0, 0.0, 0.0104 * k]).tolist(),
             useFixedBase=True,
             globalScaling=k,
-            physicsClientId=self.client,
+            physicsClientId=self._client(),
         )
         self.objects.append(body)
         return body
@@ -243,7 +244,7 @@ class Simulation:
         """
         ctr = as_vector(centre, "centre", 3)
         rad = positive(radius, "radius")
-        c = self.client
+        c = self._client()
         vis = _pb.createVisualShape(_pb.GEOM_SPHERE, radius=rad, rgbaColor=color, physicsClientId=c)
         col = (
             _pb.createCollisionShape(_pb.GEOM_SPHERE, radius=rad, physicsClientId=c)
@@ -273,11 +274,11 @@ class Simulation:
                 radius=rad,
                 length=0.001,
                 rgbaColor=list(color),
-                physicsClientId=self.client,
+                physicsClientId=self._client(),
             )
         elif shape == "sphere":
             vis = _pb.createVisualShape(
-                _pb.GEOM_SPHERE, radius=rad, rgbaColor=list(color), physicsClientId=self.client
+                _pb.GEOM_SPHERE, radius=rad, rgbaColor=list(color), physicsClientId=self._client()
             )
         else:
             raise InvalidInputError(f"shape must be 'disc' or 'sphere', got {shape!r}")
@@ -285,7 +286,7 @@ class Simulation:
             baseMass=0.0,
             baseVisualShapeIndex=vis,
             basePosition=pos.tolist(),
-            physicsClientId=self.client,
+            physicsClientId=self._client(),
         )
 
     def add_box(self, position, half_extents, *, color=(0.35, 0.35, 0.4, 1.0)):
@@ -297,24 +298,24 @@ class Simulation:
             _pb.GEOM_BOX,
             halfExtents=half.tolist(),
             rgbaColor=list(color),
-            physicsClientId=self.client,
+            physicsClientId=self._client(),
         )
         return _pb.createMultiBody(
             baseMass=0.0,
             baseVisualShapeIndex=vis,
             basePosition=pos.tolist(),
-            physicsClientId=self.client,
+            physicsClientId=self._client(),
         )
 
     def move_body(self, body: int, position, yaw: float = 0.0) -> None:
         """Place a body's base at ``position`` (3,) turned by ``yaw`` about z (teleport)."""
         pos = as_vector(position, "position", 3)
         orn = _pb.getQuaternionFromEuler([0.0, 0.0, float(yaw)])
-        _pb.resetBasePositionAndOrientation(body, pos.tolist(), orn, physicsClientId=self.client)
+        _pb.resetBasePositionAndOrientation(body, pos.tolist(), orn, physicsClientId=self._client())
 
     def remove(self, body: int) -> None:
         """Take a body out of the world (and out of the obstacles)."""
-        _pb.removeBody(body, physicsClientId=self.client)
+        _pb.removeBody(body, physicsClientId=self._client())
         self.objects = [b for b in self.objects if b != body]
         self.obstacles = [o for o in self.obstacles if o[0] != body]
 
@@ -353,7 +354,7 @@ class Simulation:
 
     def body_pose(self, body: int) -> np.ndarray:
         """Pose ``[x, y, z, qw, qx, qy, qz]`` of a body's base."""
-        pos, orn = _pb.getBasePositionAndOrientation(body, physicsClientId=self.client)
+        pos, orn = _pb.getBasePositionAndOrientation(body, physicsClientId=self._client())
         return _from_pb_pose(pos, orn)
 
     def contacts(self, body_a: int, body_b: int | None = None) -> list:
@@ -362,7 +363,7 @@ class Simulation:
         Each entry is a dict with ``position`` (3,) on body b, ``normal`` (3,) from b to a,
         ``force`` (N, normal), ``link_a``, ``link_b`` and ``body_b``.
         """
-        kw = {"bodyA": body_a, "physicsClientId": self.client}
+        kw = {"bodyA": body_a, "physicsClientId": self._client()}
         if body_b is not None:
             kw["bodyB"] = body_b
         out = []
@@ -389,7 +390,7 @@ class Simulation:
         pos = as_vector(position, "position", 3)
         orn = _pb.getQuaternionFromEuler([0.0, 0.0, float(yaw)])
         _pb.resetBasePositionAndOrientation(
-            self.robot_id, pos.tolist(), orn, physicsClientId=self.client
+            self.robot_id, pos.tolist(), orn, physicsClientId=self._client()
         )
 
     # -- time -------------------------------------------------------------------------------
@@ -425,7 +426,7 @@ class Simulation:
         cam = self.camera
         w = int(width or cam["width"])
         h = int(height or cam["height"])
-        c = self.client
+        c = self._client()
         view = _pb.computeViewMatrixFromYawPitchRoll(
             cameraTargetPosition=list(cam["target"]),
             distance=float(cam["distance"]),
@@ -580,7 +581,7 @@ class PybulletArm:
             raise InvalidInputError(f"control must be 'position' or 'velocity', got {control!r}")
         self.sim = sim
         self.body = sim.robot_id
-        c = sim.client
+        c = sim._client()
         names = {}
         self._info = []
         for j in range(_pb.getNumJoints(self.body, physicsClientId=c)):
@@ -616,10 +617,14 @@ class PybulletArm:
         self._vmax_list = self.velocity_limit.tolist()
         self.lower = np.array([self._info[j][8] for j in self.arm_joints])
         self.upper = np.array([self._info[j][9] for j in self.arm_joints])
-        self._kinematics = kinematics
+        self.joint_names = [self._info[j][1].decode() for j in self.arm_joints]
         self._tip_name = tip
         q0 = PANDA_HOME if q0 is None else as_vector(q0, "q0", n)
-        self.reset(q0)
+        q0 = self.reset(q0, name="q0")
+        self._kinematics = None
+        if kinematics is not None:
+            self._check_kinematics(kinematics, q0)
+        self._kinematics = kinematics
         # the fingers: grip firmly, with friction that holds a cube
         for j in self.finger_joints:
             _pb.changeDynamics(
@@ -663,6 +668,41 @@ class PybulletArm:
             self._gravity[2] = grav
         self._hold = None
         self._last_q_ref = q0.copy()
+
+    def _check_kinematics(self, kin, q0) -> None:
+        """InvalidInputError unless ``kin`` is a model of the simulated arm with its tip: the
+        same active joints (names, in order), the tip frame named ``tip``, and the tip pose
+        at ``q0`` where pybullet puts it (within 0.1 mm and 1 mrad; the models of
+        :mod:`~dmpkit.robot.models` agree to 1e-7 m): another robot's model, or the right
+        one placed elsewhere, would make the IK solve for a different arm."""
+        names = getattr(kin, "joint_names", None)
+        if names is None or not hasattr(kin, "tip") or not callable(getattr(kin, "forward", None)):
+            raise InvalidInputError(
+                "kinematics must be a dmpkit.robot.kinematics.Kinematics (e.g. "
+                f"dmpkit.robot.models.panda(tip={self._tip_name!r})), got {type(kin).__name__}"
+            )
+        if list(names) != self.joint_names:
+            raise InvalidInputError(
+                f"kinematics: its {len(names)} joints {list(names)} are not the simulated "
+                f"robot's {len(self.joint_names)} arm joints {self.joint_names} (a model of "
+                "another robot?)"
+            )
+        if kin.tip != self._tip_name:
+            raise InvalidInputError(
+                f"kinematics: its tip frame is {kin.tip!r}, the arm's tip is "
+                f"{self._tip_name!r}; pass tip={kin.tip!r} or a model with "
+                f"tip={self._tip_name!r} (e.g. models.panda(tip={self._tip_name!r}))"
+            )
+        want = self.tip_pose()
+        got = np.asarray(kin.forward(q0), dtype=float)
+        dp = float(np.linalg.norm(got[:3] - want[:3]))
+        da = 2.0 * math.acos(min(1.0, abs(float(got[3:] @ want[3:]))))
+        if dp > 1e-4 or da > 1e-3:
+            raise InvalidInputError(
+                f"kinematics: its tip pose at q0 is {dp:.3g} m and {da:.3g} rad from the "
+                "simulator's (another model of the arm, or its placement is not the robot's "
+                "base pose)"
+            )
 
     # -- the backend protocol ---------------------------------------------------------------
     @property
@@ -755,7 +795,7 @@ class PybulletArm:
         on the table gives ``F_z > 0``), the sign :class:`dmpkit.couplings.ForceFeedback`
         yields to. A grasped object's weight is part of the reading.
         """
-        c = self.sim.client
+        c = self.sim._client()
         reaction = np.asarray(
             _pb.getJointState(self.body, self.sensor_link, physicsClientId=c)[2], dtype=float
         )
@@ -778,10 +818,15 @@ class PybulletArm:
         return np.concatenate([force, torque])
 
     # -- extras -----------------------------------------------------------------------------
-    def reset(self, q) -> None:
-        """Set the joints to ``q`` at rest (no physics; for setting a scene up)."""
-        q = as_vector(q, "q", self.n_joints)
-        c = self.sim.client
+    def reset(self, q, *, name: str = "q") -> np.ndarray:
+        """Set the joints to ``q`` at rest (no physics; for setting a scene up); returns them.
+
+        A ``q`` outside the URDF's joint limits by more than
+        ``dmpkit.robot._joints.LIMIT_TOLERANCE`` (1e-6 rad) is refused (InvalidInputError
+        naming the joint); within it, ``q`` is clipped into them."""
+        q = as_vector(q, name, self.n_joints)
+        q = check_limits(q, self.lower, self.upper, self.joint_names, name)
+        c = self.sim._client()
         for j, v in zip(self.arm_joints, q, strict=True):
             _pb.resetJointState(self.body, j, float(v), 0.0, physicsClientId=c)
         _pb.setJointMotorControlArray(
@@ -793,11 +838,15 @@ class PybulletArm:
             physicsClientId=c,
         )
         self._last_q_ref = q.copy()
+        return q
 
     def tip_pose(self) -> np.ndarray:
         """The tip frame's pose as pybullet computes it, ``[x, y, z, qw, qx, qy, qz]``."""
         ls = _pb.getLinkState(
-            self.body, self.tip_link, computeForwardKinematics=True, physicsClientId=self.sim.client
+            self.body,
+            self.tip_link,
+            computeForwardKinematics=True,
+            physicsClientId=self.sim._client(),
         )
         return _from_pb_pose(ls[4], ls[5])
 
@@ -814,7 +863,7 @@ class PybulletArm:
             _pb.POSITION_CONTROL,
             targetPositions=[half] * len(self.finger_joints),
             forces=[positive(force, "force")] * len(self.finger_joints),
-            physicsClientId=self.sim.client,
+            physicsClientId=self.sim._client(),
         )
 
     def close_gripper(self, force: float = 40.0, speed: float = 0.1) -> None:
@@ -830,12 +879,14 @@ class PybulletArm:
             _pb.VELOCITY_CONTROL,
             targetVelocities=[-positive(speed, "speed")] * n,
             forces=[positive(force, "force")] * n,
-            physicsClientId=self.sim.client,
+            physicsClientId=self.sim._client(),
         )
 
     def gripper_width(self) -> float:
         """The distance between the fingers (m)."""
-        states = _pb.getJointStates(self.body, self.finger_joints, physicsClientId=self.sim.client)
+        states = _pb.getJointStates(
+            self.body, self.finger_joints, physicsClientId=self.sim._client()
+        )
         return float(sum(s[0] for s in states))
 
     def hold(self, max_force: float = 5000.0) -> None:
@@ -846,7 +897,7 @@ class PybulletArm:
         """
         if self._hold is not None:
             return
-        c = self.sim.client
+        c = self.sim._client()
         ls = _pb.getLinkState(
             self.body, self.sensor_link, computeForwardKinematics=True, physicsClientId=c
         )
@@ -870,7 +921,7 @@ class PybulletArm:
     def release(self) -> None:
         """Remove the constraint of :meth:`hold`."""
         if self._hold is not None:
-            _pb.removeConstraint(self._hold, physicsClientId=self.sim.client)
+            _pb.removeConstraint(self._hold, physicsClientId=self.sim._client())
             self._hold = None
 
     @property

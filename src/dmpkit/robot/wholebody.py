@@ -206,9 +206,10 @@ class WholeBody:
     ik : WDLS, optional
         The arm's velocity IK (default ``WDLS(arm, task="position")``: seed 001 splits the
         end-effector's translation; ``task="pose"`` also works, the arm keeps the rotation).
-    obstacles : array_like (k, 2) or (k, 3), optional
-        Obstacle centres ``(x, y)`` in the world and, optionally, radii: ``d`` of equation 10 is
-        the smallest distance from the base centre to an obstacle's surface.
+    obstacles : array_like (k, 3), optional
+        One row ``(x, y, radius)`` per obstacle: its centre in the world and its radius (finite,
+        ``radius >= 0``; 0 for a point), else InvalidInputError. ``d`` of equation 10 is the
+        smallest distance from the base centre to an obstacle's surface.
     sigma_l, sigma_h : float
         Equation 9's limits on the smallest singular value of the arm's task Jacobian (defaults
         0.02 and 0.15: the Panda's position Jacobian has about 0.26 at its ready pose, 0.13 at
@@ -222,7 +223,8 @@ class WholeBody:
         Within this horizontal distance (m) of the base centre the target's bearing is not
         used (default 0.15).
     q0 : array_like (n,), optional
-        The arm's start joints (default ``arm.home``).
+        The arm's start joints (default ``arm.home``), within the joint limits (else
+        InvalidInputError naming the joint).
     """
 
     def __init__(
@@ -254,8 +256,7 @@ class WholeBody:
         self.heading_gain = positive(heading_gain, "heading_gain", allow_zero=True)
         self.face_radius = positive(face_radius, "face_radius", allow_zero=True)
         self.obstacles = obstacles
-        q = arm.home.copy() if q0 is None else arm.check_q(q0, "q0")
-        self.q = np.clip(q, arm.lower, arm.upper)
+        self.q = arm.home.copy() if q0 is None else arm.check_configuration(q0, "q0")
         self.arm.placement = base.matrix()
 
     @property
@@ -267,14 +268,20 @@ class WholeBody:
         if value is None:
             self._obstacles = np.zeros((0, 3))
             return
-        o = as_array(value, "obstacles")
-        if o.ndim == 1:
-            o = o[None]
-        if o.ndim != 2 or o.shape[1] not in (2, 3):
-            raise InvalidInputError(f"obstacles must have shape (k, 2) or (k, 3), got {o.shape}")
-        if o.shape[1] == 2:
-            o = np.concatenate([o, np.zeros((o.shape[0], 1))], 1)
-        self._obstacles = o
+        o = as_array(value, "obstacles")  # finite numbers
+        if o.ndim != 2 or o.shape[1] != 3:
+            hint = (
+                " (each obstacle is x, y and its radius: [[x, y, 0.0]] for a point)"
+                if o.shape[-1:] == (2,)
+                else " ([[x, y, radius], ...], one row per obstacle)"
+            )
+            raise InvalidInputError(f"obstacles must have shape (k, 3), got {o.shape}{hint}")
+        if np.any(o[:, 2] < 0.0):
+            k = int(np.flatnonzero(o[:, 2] < 0.0)[0])
+            raise InvalidInputError(
+                f"obstacles: radius must be non-negative, got {o[k, 2]:g} in row {k}"
+            )
+        self._obstacles = o.copy()
 
     def obstacle_distance(self) -> float:
         """``d`` of equation 10: the base centre's distance to the nearest obstacle surface."""
