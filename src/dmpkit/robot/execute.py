@@ -4,9 +4,11 @@ Every control tick ``k`` (period ``dt``), :func:`execute`
 
 1. reads the measured joints ``q_k`` from the robot backend (``robot.joint_positions()``) and
    computes the measured tip pose ``x_k`` and the Jacobian ``J(q_k)`` in one kinematics pass;
-2. steps the DMP runner with the measurement, ``run.step(dt, y=x_k)``: phase stopping, goal
+2. steps the DMP runner with the measurement, ``run.step(dt, y=...)``: phase stopping, goal
    changes (``run.goal = ...``) and coupling terms act on the real robot state, as in the
-   runner itself; the new state gives :math:`x_d(t_{k+1}), \dot x_d(t_{k+1})`;
+   runner itself; the new state gives :math:`x_d(t_{k+1}), \dot x_d(t_{k+1})`. The runner is
+   given the tracking error beyond a band (see "Phase stopping on a physical robot" below);
+   within it, it takes its nominal step;
 3. forms the reference task velocity of seed 000, section 4.2,
    :math:`\dot x_r = \dot x_d + K_p (x_d - x)`, with the feed-forward taken over the tick
    (:math:`\dot x_d = (\dot x_d(t_k) + \dot x_d(t_{k+1}))/2`, which moves :math:`x_d(t_k)` to
@@ -32,6 +34,31 @@ Three kinds of DMP run this way (``mode``):
   joint speed limits, flagged in ``log.velocity_scaled``: a runner that starts away from the
   robot's joints (``log.info["start_offset"]``, the largest joint offset at the start, in rad)
   is approached at the speed limits, never jumped to.
+
+Phase stopping on a physical robot
+----------------------------------
+A robot that follows its command still lags behind it: the measured point at :math:`t_k` is
+where the robot got to on its way to :math:`x_d(t_k)`. In pybullet the Panda's position motors
+trail by about one physics step of motion (at 240 Hz, up to 3.8 mrad at 0.9 rad/s; 1 mm at
+0.4 m/s). The runner's phase stopping (:mod:`dmpkit.runner`) takes every persistent error for
+a robot that is held back: its pull and the displacement ``sigma`` it accumulates (about
+``alpha_py / lambda``, 12.5 times the error with the default gains) slow the phase with
+:math:`s = 1 / (1 + \alpha_{px} |e - \sigma|^2)`. Fed the whole error, a 2 s joint move
+tracked within 1 mrad ran at ``s`` of about 0.2 and was still 0.2 rad from its goal at 3 s.
+So the error passed to the runner is shortened by a band, position and rotation apart,
+
+.. math:: e_{fed} = e \max(0, 1 - b / |e|), \qquad
+          b = \mathrm{feedback\_tolerance} + \frac{\mathrm{feedback\_lag}}{dt}
+          |x_k - x_{k-1}|,
+
+the robot's own motion over ``feedback_lag`` (default two ticks: the tick it executes and
+one of latency) plus a fixed dead band (for a pose, the rotation band is the angle the tip
+turned, ``|Log(q_k q_{k-1}^*)|``; the fed quaternion is :math:`\mathrm{Exp}(k\,\mathrm{Log}(q
+q_d^*)) q_d`). Within the band the runner takes its nominal step (no ``y``). A robot that
+follows finishes at the nominal time (the 2 s joint move above: done at 2.004 s, as on an
+ideal robot); a robot that is held stops moving, its band falls to ``feedback_tolerance`` at
+once and the DMP waits as before (``tests/test_robot_trial3.py``). ``feedback_lag=0`` feeds
+the whole error every tick.
 
 With the C kernel of the IK built (:mod:`dmpkit.robot._wdls_kernel`), steps 1, 3 and 4 of a
 pose or position tick are two C calls around Pinocchio's: one writes the measured point
@@ -220,12 +247,25 @@ class ExecutionLog:
         at a position limit, singularity damping active.
     mode : str
     done : bool
-        Whether the runner reported ``done`` by the end.
+        The DMP finished: its runner is ``done`` at the end (phase over, ``t >= duration``,
+        and the *command* settled on the goal: within 1e-3 of the DMP's extent, velocity
+        within 1e-3 extent / duration; :attr:`dmpkit.runner.Runner.done`). Without
+        ``end_time`` the loop stops as soon as it is (``info["stopped"] == "done"``); False
+        means it stopped first, on ``max_time`` (a held robot makes the DMP wait), on
+        ``end_time`` or on the callback (``info["stopped"]``).
     reached : bool
-        Whether the final measured point is within ``tolerance`` (of :func:`execute`) of both
-        the DMP's final command and its goal (the position part for poses). False means a best
-        effort: e.g. a goal outside the workspace, where the arm stretches towards it while
-        phase stopping keeps the command with the arm.
+        The *robot* got there: the final measured point is within ``tolerance`` (of
+        :func:`execute`) of both the DMP's final command and its goal (the position part for
+        poses). ``done and reached``: the movement finished and the robot is at its goal.
+        ``done and not reached``: the command finished but the robot could not follow (a goal
+        outside the workspace, where the arm stretches towards it; a robot still held).
+        ``reached and not done``: the robot is at the goal but the command had not settled
+        when the run was stopped.
+    info : dict
+        ``dt``, ``gain``, ``feedback``, ``feedback_tolerance``, ``feedback_lag``,
+        ``fed_ticks`` (ticks on which the runner was given a measurement, i.e. the error
+        exceeded the band), ``stopped`` (``"done"``, ``"max_time"``, ``"end_time"`` or
+        ``"callback"``), ``start_offset`` (joints mode).
     """
 
     t: np.ndarray
@@ -371,16 +411,24 @@ def execute(
     feedback : bool
         Pass the measured pose to ``run.step(dt, y=...)`` (phase stopping). Default True.
     feedback_tolerance : float
-        A dead band: the measurement is passed only on ticks where the tracking error exceeds
-        it (metres for the position, radians for the rotation; default 0: every tick). Phase
-        stopping grows with the tracking error, so below a few micrometres it changes nothing
-        but still costs the runner's feedback step; ``1e-5`` keeps a 1 kHz loop on the
-        runner's nominal step while the robot follows, and engages as soon as it lags (held,
-        blocked, slow).
+        A fixed dead band added to the lag band (metres for the position, radians for the
+        rotation, rad for joints; default 0): the runner is given only the tracking error
+        beyond ``feedback_tolerance + feedback_lag / dt * |x_k - x_k-1|`` (see "Phase
+        stopping on a physical robot"), and no measurement on ticks within it. Use it for a
+        robot with a steady error that is not motion (sensor noise, a static offset under
+        load, a controller with a steady-state error): below it phase stopping ignores the
+        robot. A held robot exceeds any small band at once.
+    feedback_lag : float, optional
+        Seconds of the robot's own motion that count as following (default ``2 * dt``: a
+        robot up to two ticks behind its command is not slowed). Raise it for a robot with
+        more latency (a real arm over a network); 0 feeds the whole error every tick.
     gain : float, optional
         :math:`K_p` of :math:`\\dot x_r = \\dot x_d + K_p (x_d - x)` in 1/s (default ``0.5/dt``).
     mode : {"pose", "position", "joints"}, optional
-        Inferred from the runner (see the module notes) unless given.
+        Inferred from the runner (see the module notes) unless given; a given mode must fit
+        the runner (a Pose runner for ``"pose"``, a Euclidean runner with the tip position's
+        dimension for ``"position"`` or one dimension per joint for ``"joints"``), else
+        InvalidInputError naming both.
     couplings : list, optional
         Set ``runner.couplings`` before the run (Euclidean runners).
     measurements : callable, optional
@@ -390,7 +438,8 @@ def execute(
         ``callback(t, state, robot)`` after every tick (the place to hold the robot, move the
         goal, log more); a return value of True stops the run.
     tolerance : float
-        Final position error (m, or rad in joints mode) under which ``log.reached`` is True.
+        Final position error (m, or rad in joints mode: the norm over the joints) under which
+        ``log.reached`` is True (default 1e-3).
 
     Returns
     -------
@@ -474,6 +523,7 @@ def execute(
     start_offset = None  # joints mode: max |y0 - q0| (rad)
     step = runner.step
     n_fed = 0  # ticks on which the runner was given a measurement
+    reason = "end_time" if end_time is not None else "max_time"  # why the loop ends
     lag_ticks = lag / dt
     prev = None  # the last tick's measured point (floats)
     t = 0.0
@@ -660,9 +710,9 @@ def execute(
         t = (k + 1) * dt
         k += 1
         if callback is not None and callback(t, state, robot):
-            stopped = True
+            stopped, reason = True, "callback"
         elif end_time is None and t >= duration and runner.done:  # done needs t >= duration
-            stopped = True
+            stopped, reason = True, "done"
     rows = len(log_t)
     if fast:
         qd_log = qd_rows[:rows].copy()  # arrays of their own (not views of the bytearrays)
@@ -706,6 +756,7 @@ def execute(
             "feedback": feedback,
             "feedback_tolerance": fb_tol,
             "feedback_lag": lag,
+            "stopped": reason,
             "fed_ticks": n_fed,
             "start_offset": start_offset,
         },
