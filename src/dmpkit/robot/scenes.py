@@ -711,19 +711,18 @@ def tray_scene(
     output_dir=None,
     gif: bool = False,
     tray_xy=TRAY_XY,
-    feedback_tolerance: float = 2e-3,
+    feedback_tolerance: float = 0.0,
 ):
     """Pick and place into the tray (``tray/traybox.urdf``): each of ``n_trials`` cubes at a
     random spot on the table is grasped and put down in the tray beside it.
 
     The same two DMPs as :func:`pick_and_place_scene` (approach-grasp, lift-carry-place); the
     carry's goal is the tray's centre at the height of its floor, its lift (0.15 m) clears the
-    tray's walls (about 0.05 m), and the cube is let go 4 mm above the floor. The measured
-    pose is passed to the runners only when the tracking error exceeds ``feedback_tolerance``
-    (default 2 mm, about four times the arm's normal lag behind its command in physics): phase
-    stopping then waits only for an arm that is really held back, and each movement ends at its
-    nominal time instead of running slowed by the lag (:func:`pick_and_place_scene` feeds
-    every tick and takes about twice as long).
+    tray's walls (about 0.05 m), and the cube is let go 4 mm above the floor.
+    ``feedback_tolerance``: the dead band of :func:`~dmpkit.robot.execute.execute` (default 0:
+    its default band, the arm's own motion over two ticks, lets each movement end at its
+    nominal time; 2 mm, which this scene used before that band existed, gives the same
+    results).
 
     Metrics: ``successes`` (the cube's centre inside the tray's flat floor by at least half a
     cube, upright within 10 degrees, resting on the floor within 5 mm), ``offsets_m`` (the
@@ -870,8 +869,11 @@ def held_scene(
     hold, relative to the movement's extent), ``peak_speed_after_release`` and
     ``peak_speed_unheld`` (measured tip speed, m/s; NaN unless ``baseline``),
     ``peak_speed_nominal`` (the demonstration's), ``largest_command_step_m`` (largest change
-    of the commanded position in one tick), ``final_error_m`` (once settled),
-    ``finish_time_s``.
+    of the commanded position in one tick: the command's peak speed times the tick, compare
+    ``peak_speed_nominal * CONTROL_DT``; the unheld run's as ``largest_command_step_unheld_m``),
+    ``final_error_m`` (once settled), ``finish_time_s``. No position jump: the held run's
+    largest step is at most the unheld run's (seen 2.4 mm at the moment of the hold, the
+    command braking with the arm, against 3.4 mm at the nominal peak speed).
     """
     start = np.array([0.45, -0.2, 0.25])
     goal = np.array([0.55, 0.2, 0.12])
