@@ -7,6 +7,8 @@ import os
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 pytest.importorskip("pinocchio")
 pytest.importorskip("pybullet")
@@ -19,7 +21,7 @@ from dmpkit.robot.execute import KinematicRobot, execute  # noqa: E402
 from dmpkit.robot.kinematics import Kinematics  # noqa: E402
 from dmpkit.robot.sim import PANDA_HOME, PybulletArm, Simulation  # noqa: E402
 from dmpkit.robot.wholebody import MobileBase, WholeBody  # noqa: E402
-from dmpkit.spaces import Pose, quat_exp, quat_multiply  # noqa: E402
+from dmpkit.spaces import Pose, quat_exp, quat_log_of_product, quat_multiply  # noqa: E402
 
 PANDA = models.panda(tip="panda_grasptarget")
 DQ = np.array([0.3, 0.4, -0.2, 0.6, 0.2, -0.3, 0.4])  # the largest joint change 0.6 rad
@@ -332,3 +334,30 @@ def test_a_pose_dmp_in_physics_finishes_when_it_does_on_an_ideal_robot():
     assert ideal.done and log.done and log.reached, (ideal, log)
     assert log.t[-1] <= 1.1 * ideal.t[-1], (log.t[-1], ideal.t[-1])
     assert log.orientation_error.max() < 0.01 and log.position_error.max() < 0.005
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    st.lists(st.floats(-3.0, 3.0), min_size=6, max_size=6),
+    st.lists(st.floats(-0.5, 0.5), min_size=6, max_size=6),
+    st.floats(0.0, 1.5),
+    st.floats(0.0, 1.5),
+)
+def test_the_fed_pose_is_the_measured_one_moved_towards_the_command_by_the_band(a, b, fp, fo):
+    """The runner sees the error shortened by the band along itself: position by ``band_p``,
+    rotation by ``band_o`` along the geodesic (a unit quaternion), nothing past the command."""
+    from dmpkit.robot.execute import _beyond_band
+
+    cmd = np.r_[a[:3], quat_exp(np.array(a[3:]))]
+    x = np.r_[cmd[:3] + np.array(b[:3]), quat_multiply(quat_exp(np.array(b[3:])), cmd[3:])]
+    ep = float(np.linalg.norm(b[:3]))
+    eo = float(np.linalg.norm(quat_log_of_product(cmd[3:], x[3:])))
+    band_p, band_o = fp * ep, fo * eo
+    fed = _beyond_band(cmd, x, ep, eo, band_p, band_o, True)
+    assert np.linalg.norm(fed[3:]) == pytest.approx(1.0, abs=1e-12)
+    want_p = cmd[:3] + max(0.0, 1.0 - fp) * (x[:3] - cmd[:3]) if ep > band_p else cmd[:3]
+    np.testing.assert_allclose(fed[:3], want_p, atol=1e-12)
+    rot = np.array(quat_log_of_product(fed[3:], cmd[3:]))  # from the command to the fed
+    full = np.array(quat_log_of_product(x[3:], cmd[3:]))
+    k = max(0.0, 1.0 - fo) if eo > band_o else 0.0
+    np.testing.assert_allclose(rot, k * full, atol=1e-9)

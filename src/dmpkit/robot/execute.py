@@ -85,7 +85,7 @@ import numpy as np
 
 from .._checks import choice, positive, seconds
 from ..errors import InvalidInputError
-from ..spaces import Pose, quat_exp, quat_log_of_product, quat_multiply
+from ..spaces import Pose, quat_log_of_product
 from .ik import WDLS, _ckernel
 
 __all__ = ["KinematicRobot", "ExecutionLog", "execute"]
@@ -310,8 +310,18 @@ def _beyond_band(cmd, x, ep, eo, band_p, band_o, pose_mode):
     c, m = cmd.tolist(), x.tolist()
     out = [a + kp * (b - a) for a, b in zip(c[:3], m[:3], strict=True)]
     if eo > band_o:  # Exp(k Log(q q_d^*)) q_d: the rotation from q_d towards q, shortened
-        r = np.multiply(1.0 - band_o / eo, quat_log_of_product(m[3:], c[3:]))
-        out.extend(quat_multiply(quat_exp(r), c[3:]).tolist())
+        k = 1.0 - band_o / eo
+        rx, ry, rz = (k * v for v in quat_log_of_product(m[3:], c[3:]))
+        angle = math.sqrt(rx * rx + ry * ry + rz * rz)
+        f = math.sin(0.5 * angle) / angle if angle > 1e-8 else 0.5 - angle * angle / 48.0
+        aw, ax, ay, az = math.cos(0.5 * angle), f * rx, f * ry, f * rz
+        bw, bx, by, bz = c[3:]
+        out += [
+            aw * bw - ax * bx - ay * by - az * bz,
+            aw * bx + ax * bw + ay * bz - az * by,
+            aw * by - ax * bz + ay * bw + az * bx,
+            aw * bz + ax * by - ay * bx + az * bw,
+        ]
     else:
         out.extend(c[3:])
     return np.array(out)
@@ -643,7 +653,9 @@ def execute(
             prev = xl
             if ep > band_p or eo > band_o:
                 feed = True
-                fed = _beyond_band(yd_prev, x, ep, eo, band_p, band_o, pose_mode)
+                # no band (feedback_lag=0, a robot standing still): the measurement itself
+                no_band = band_p == 0.0 and band_o == 0.0
+                fed = x if no_band else _beyond_band(yd_prev, x, ep, eo, band_p, band_o, pose_mode)
                 n_fed += 1
         if measurements is not None:
             extra = measurements(robot)
