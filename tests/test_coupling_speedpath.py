@@ -207,7 +207,7 @@ def test_compiled_kernels_refuse_what_the_couplings_never_pass():
     with pytest.raises(ValueError, match="2 or 3"):
         k.steering([0.0] * 4, [1.0] * 4, 1.0, rows, 1.0, 1.0, 0.0)
     with pytest.raises(ValueError, match="whole obstacles"):
-        k.potential([0.0, 0.0], [1.0, 0.0], 1.0, rows[:-8], 1.0, 2.0)
+        k.potential([0.0, 0.0], [1.0, 0.0], 1.0, rows[:-8], 1.0, 2.0, 0.1)
     with pytest.raises(TypeError):
         k.steering([0.0, "x"], [1.0, 0.0], 1.0, rows, 1.0, 1.0, 0.0)
     with pytest.raises(ValueError, match="one velocity"):

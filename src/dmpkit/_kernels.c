@@ -11,14 +11,14 @@
  *   p = gamma * (v * sum_j w_j (d_j^T v) - |v|^2 sum_j w_j d_j),
  *   w_j = phi_j exp(-(beta max(phi_j - alpha_j, 0) + max(|d_j| - r_j, 0) / scale))
  *         / (|d_j| |v| sin phi_j).
- * Potential field (Park et al. 2008, heading to the surface): see PotentialField.
+ * Potential field (Park et al. 2008, heading to the surface; 1 / p continued by its tangent
+ * below the gap g, so that the term is bounded inside and near a sphere): see PotentialField.
  */
 #define PY_SSIZE_T_CLEAN
 #include <Python.h>
 #include <math.h>
 
 #define HALF_PI 1.5707963267948966
-#define MIN_GAP 1e-9
 
 static int
 read_vector(PyObject *seq, double *out, Py_ssize_t n, const char *name)
@@ -137,12 +137,13 @@ steering_core(int n, const double *y, const double *vin, double tau, const doubl
 }
 
 /* One potential-field evaluation for the velocity tau * vin over rows [0, m) into out. */
-/* params: strength, beta */
+/* params: strength, beta, gap (PotentialField.min_gap, > 0) */
 static void
 potential_core(int n, const double *y, const double *vin, double tau, const double *rows,
                Py_ssize_t m, const double *params, double *out)
 {
-    double strength = params[0], beta = params[1];
+    double strength = params[0], beta = params[1], gap = params[2];
+    double inv_gap2 = 1.0 / (gap * gap);
     double v[3] = {0.0, 0.0, 0.0}, u[3], d[3], e[3] = {0.0, 0.0, 0.0};
     double pw = beta - 1.0;
     for (int k = 0; k < n; k++) {
@@ -178,9 +179,11 @@ potential_core(int n, const double *y, const double *vin, double tau, const doub
         double ct = -du / dist;
         ct = ct < -1.0 ? -1.0 : ct > 1.0 ? 1.0 : ct;
         double st = sqrt(1.0 - ct * ct);
-        int inside = radius >= dist;
-        double sa = inside ? 1.0 : radius / dist;
-        double ca = inside ? 0.0 : sqrt(1.0 - sa * sa);
+        double p = dist - radius; /* gap to the surface, negative inside */
+        int near = p < gap;       /* in the band below the smallest gap, or inside */
+        double dd = near ? radius + gap : dist;
+        double sa = radius / dd;
+        double ca = sqrt(1.0 - sa * sa);
         double sp = st * ca - ct * sa;
         double cp;
         if (sp > 0.0) {
@@ -192,15 +195,26 @@ potential_core(int n, const double *y, const double *vin, double tau, const doub
             sp = 0.0;
             cp = 1.0;
         }
-        double p = dist - radius > MIN_GAP ? dist - radius : MIN_GAP;
         double cpb = pow(cp, pw);
-        double a_e = cpb * cp / (p * p);
-        if (sp > 0.0 && st > 1e-12) {
-            double a_u = beta * cpb * sp / (p * dist * st);
-            cu += a_u;
-            a_e += a_u * ct;
-            if (!inside)
+        double a_e;
+        if (near) { /* 1 / p continued by its tangent at the band's edge */
+            double h = (gap + gap - p) * inv_gap2;
+            a_e = cpb * cp * inv_gap2;
+            if (sp > 0.0 && st > 1e-12) {
+                double a_u = beta * cpb * sp * h / (dd * st);
+                cu += a_u;
+                a_e += a_u * ct;
                 a_e += a_u * st * sa / ca;
+            }
+        }
+        else {
+            a_e = cpb * cp / (p * p);
+            if (sp > 0.0 && st > 1e-12) {
+                double a_u = beta * cpb * sp / (p * dist * st);
+                cu += a_u;
+                a_e += a_u * ct;
+                a_e += a_u * st * sa / ca;
+            }
         }
         a_e /= dist;
         for (int k = 0; k < n; k++)
@@ -277,12 +291,12 @@ steering(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
     return obstacle_term(steering_core, 3, "steering", args, nargs);
 }
 
-/* potential(y, yd, tau, rows, strength, beta[, velocities]) -> tuple of D floats */
+/* potential(y, yd, tau, rows, strength, beta, gap[, velocities]) -> tuple of D floats */
 static PyObject *
 potential(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
 {
     (void)self;
-    return obstacle_term(potential_core, 2, "potential", args, nargs);
+    return obstacle_term(potential_core, 3, "potential", args, nargs);
 }
 
 static PyMethodDef methods[] = {
@@ -291,7 +305,7 @@ static PyMethodDef methods[] = {
      "obstacle term for the velocity tau * yd (tau * (yd - velocity_j) for moving "
      "obstacles), a tuple of D floats."},
     {"potential", (PyCFunction)(void (*)(void))potential, METH_FASTCALL,
-     "potential(y, yd, tau, rows, strength, beta[, velocities]): the dynamic potential field "
+     "potential(y, yd, tau, rows, strength, beta, gap[, velocities]): the dynamic potential field "
      "term for the velocity tau * yd (tau * (yd - velocity_j) for moving obstacles), a tuple "
      "of D floats."},
     {NULL, NULL, 0, NULL},

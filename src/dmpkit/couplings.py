@@ -36,7 +36,9 @@ operations) and a vectorized pass over the obstacles above that. All paths compu
 equations (tests/test_coupling_speedpath.py checks them against each other and against
 independent vectorized code to rounding); the potential field's loop skips, before computing
 its distance, a sphere (``r > 0``) the velocity moves away from (``(y - o)^T v / |v| >= r``,
-that is ``psi >= pi/2``), where its term is zero.
+that is ``psi >= pi/2``), where its term is zero. Both terms are bounded inside and near a
+sphere (:class:`PotentialField` continues ``1 / p`` linearly below :attr:`PotentialField.min_gap`;
+see each class for a start or a goal inside a sphere).
 """
 
 from __future__ import annotations
@@ -174,7 +176,8 @@ def _radii(value, n):
 
 _FEW = 32  # up to this many obstacles a control step computes in plain floats (measured)
 _HALF_PI = 0.5 * math.pi
-_MIN_GAP = 1e-9  # smallest distance to a surface the potential field divides by
+_MIN_GAP = 1e-9  # smallest band width (PotentialField.min_gap) the potential field accepts
+_GAP_FRACTION = 0.05  # PotentialField.min_gap by default: this times sqrt(strength)
 _TINY = 1e-300  # keeps a denominator non-zero where its term is masked to zero
 
 
@@ -291,6 +294,20 @@ class ObstacleAvoidance(_Obstacles):
     velocity points exactly at a centre (``phi = 0``): any offset or curvature breaks the tie.
     The term is perpendicular to the velocity and scales with the speed, so it turns the path
     without speeding it up, and its effect does not depend on the units of position.
+
+    **Start or goal inside a sphere.** Inside (``alpha = pi/2``, no fade) the term is
+    bounded, ``|p_j| <= gamma pi |v|``, and turns the velocity away from the centre; it does
+    not push along the normal, so the movement leaves the sphere where its turned velocity
+    takes it. A start inside, on or just beyond a sphere (radius 5 % of the extent, 2-D and
+    3-D, the recommended parameters) was left and the goal reached (2e-5 of the extent) at
+    1 kHz with excursions from the free path up to 0.22 of the extent. Held over 10 ms
+    steps (``dt / tau`` about 1e-2) the turn ``gamma phi dt / tau`` exceeds a radian per
+    step while the velocity points into the sphere, and the speed grows over those steps:
+    excursions of 1.4 extents from a start inside, 2.9 from one on the surface and 2.7 from
+    one 0.5 % of the extent beyond it were measured before the goal was reached (finite,
+    bounded: the term fades once the velocity points past the sphere). Use ``dt <= tau / 1000`` near
+    spheres, or a smaller ``gamma``. A goal inside a sphere is not reached: the movement
+    comes nearly to rest 0.4-2 % of the extent beyond the surface and creeps along it.
 
     Recommended: ``gamma=3000, distance_scale=0.1 * extent`` (the movement's extent,
     ``dmp.extent``): on the LASA shapes and 3-D reaches this keeps 1-10 % of the extent outside
@@ -535,11 +552,55 @@ class PotentialField(_Obstacles):
     + r e / (|y - o|^2 cos alpha)``, ``c = e^T v / |v|``. For a point obstacle (``r = 0``) this
     is exactly Park's field (``cos psi = -cos theta``).
 
+    **Near and inside a sphere.** Park's ``1 / p`` is singular at the surface and meaningless
+    inside it (``p <= 0``). Below a gap ``g`` (:attr:`min_gap`, default ``0.05 *
+    sqrt(strength)``: 5 % of the extent with the recommended strength) it is continued by
+    its tangent at ``p = g``,
+
+        h(p) = 1 / p  (p >= g),    h(p) = (2 g - p) / g^2  (p < g, also p < 0: inside),
+
+    so ``U = lambda cos^beta(psi) |v| h(p)`` is continuous and its radial slope is
+    ``-1 / g^2`` throughout the band and the sphere: a movement in the band or inside is
+    pushed out along the outward normal ``e`` with ``lambda |v| cos^beta(psi) / g^2``
+    (exactly ``lambda |v| / g^2 e`` while ``v`` points at the centre). In the band the
+    angles are those seen from the band's edge on the same ray (``alpha = arcsin(r / (r +
+    g))``, ``|y - o|`` replaced by ``r + g`` in ``grad(psi)``), so the term is continuous at
+    ``p = g`` and, for ``beta >= 1``, bounded everywhere by
+
+        |c_j| <= lambda |v| / g^2 * (1 + 2 beta (1 + tan alpha_g)),
+        tan alpha_g = r / sqrt(g (2 r + g))
+
+    (for each obstacle; at ``y = o`` exactly, where ``e`` is undefined, the term is zero).
+    Beyond the band (``p >= g``) the term is Park's, unchanged. The field is no longer an
+    infinite wall: a fast movement can enter the band, and the sphere, and is then pushed
+    out. It scales with ``|v|`` like a radial damping of ``lambda / g^2`` at most (400 with
+    the defaults), so the term held over a control step brakes, reverses and stops acting
+    (moving away, ``psi >= pi/2``) instead of growing without bound. Before this, a start
+    inside the sphere divided by a gap clamped to 1e-9 and the movement diverged (``|y|``
+    to 1e8-1e14 on a 2-D movement of extent 2 at 1 kHz); just outside (``p = 0.005`` of the
+    extent) at 100 Hz one held step threw it 11 extents away.
+
+    Measured (tests/test_couplings_inside.py, 2-D and 3-D movements of extent 2, a sphere of
+    radius 0.1 with the start at its centre, inside, on its surface or 0.01 beyond,
+    ``strength = extent^2``, dt 1 ms and 10 ms): the path leaves the sphere, deviates from
+    the free path by at most 0.19 of the extent, and ends within 2e-5 of the extent from the
+    goal at ``3 tau``. A start at rest feels no field until it moves (``U`` scales with
+    ``|v|``); a velocity pointing out of the sphere is left alone (``psi >= pi/2``).
+
+    **A goal inside a sphere** (or within ``g`` of it) cannot be reached: the field keeps
+    the movement out and, near the goal, its positive work (see below) keeps it circling
+    the sphere at about the movement's own speed, 11-14 % of the extent beyond the surface,
+    without settling (bounded, finite; ``Runner.done`` stays False). Move the goal out, or
+    use :class:`ObstacleAvoidance`, which comes nearly to rest at the surface.
+
     ``lambda`` carries units of length squared: if positions are scaled by ``s`` the same
     behaviour needs ``lambda * s^2``. Recommended: ``strength = extent^2`` (``dmp.extent``),
     which keeps 2-15 % of the extent outside spheres of radius 0 to 15 % of the extent on
     LASA shapes and 3-D reaches (Park's ``lambda = 1`` assumes positions in metres on a
-    movement of about a metre).
+    movement of about a metre). On 12 LASA shapes (spheres on the path at 1/3 and 1/2 of its
+    length, radius 0, 5 and 15 % of the extent, dt 1 ms) the band changed only the two paths
+    that came within ``g`` of the surface: NShape 3.6 -> 2.5 % of the extent, Zshape 4.8 ->
+    4.8 %; the others, and every goal error (2e-5 of the extent at most), are unchanged.
 
     **A goal near a sphere.** ``U`` grows with the speed, so ``-grad_y U`` (Park's coupling)
     is not a conservative force: it scales with ``|v|`` like a damping, and does positive work
@@ -577,12 +638,33 @@ class PotentialField(_Obstacles):
     beta : float, default 2
     velocities : array_like, shape (M, D) or (D,), optional
         Velocities of moving obstacles (see :attr:`velocities`).
+    min_gap : float, optional
+        ``g``, the width of the band over each surface in which ``1 / p`` is continued
+        linearly (see above); default ``0.05 * sqrt(strength)``.
     """
 
-    def __init__(self, obstacles, radius=0.0, *, strength=1.0, beta=2.0, velocities=None):
+    def __init__(
+        self, obstacles, radius=0.0, *, strength=1.0, beta=2.0, velocities=None, min_gap=None
+    ):
         super().__init__(obstacles, radius, velocities)
         self.strength = positive(strength, "strength", allow_zero=True)
         self.beta = positive(beta, "beta")
+        self.min_gap = min_gap
+
+    @property
+    def min_gap(self) -> float:
+        """Width ``g`` of the band over each sphere's surface (the ball round a point
+        obstacle) in which ``1 / p`` is continued by its tangent (see the class docstring).
+        Assign a length, or None for the default ``0.05 * sqrt(strength)`` (5 % of the
+        extent with the recommended strength), which follows :attr:`strength`."""
+        gap = self._min_gap
+        if gap is None:
+            gap = _GAP_FRACTION * math.sqrt(self.strength)
+        return gap if gap > _MIN_GAP else _MIN_GAP
+
+    @min_gap.setter
+    def min_gap(self, value) -> None:
+        self._min_gap = None if value is None else positive(value, "min_gap")
 
     def acceleration(self, ctx: Context):
         return np.array(self._fast(ctx.y, ctx.yd, ctx.duration), dtype=float)
@@ -590,11 +672,12 @@ class PotentialField(_Obstacles):
     def _fast_lists(self, y, yd, tau):
         """:meth:`_fast` for ``y`` and ``yd`` given as lists of floats."""
         if _kernels is not None:
+            gap = self.min_gap
             if self._velocities is None:
-                return _kernels.potential(y, yd, tau, self._packed, self.strength, self.beta)
+                return _kernels.potential(y, yd, tau, self._packed, self.strength, self.beta, gap)
             self._check_velocities()
             return _kernels.potential(
-                y, yd, tau, self._packed, self.strength, self.beta, self._packed_vel
+                y, yd, tau, self._packed, self.strength, self.beta, gap, self._packed_vel
             )
         if len(self._flat) <= _FEW:
             if self._velocities is None:
@@ -626,6 +709,8 @@ class PotentialField(_Obstacles):
         its distance is computed."""
         beta = self.beta
         pw = beta - 1.0
+        gap = self.min_gap
+        inv_gap2 = 1.0 / (gap * gap)
         sqrt = math.sqrt
         if rows is None:
             rows = self._flat
@@ -654,9 +739,11 @@ class PotentialField(_Obstacles):
                 ct = -du / dist  # cos theta'
                 ct = -1.0 if ct < -1.0 else 1.0 if ct > 1.0 else ct
                 st = sqrt(1.0 - ct * ct)
-                inside = radius >= dist
-                sa = 1.0 if inside else radius / dist
-                ca = 0.0 if inside else sqrt(1.0 - sa * sa)
+                p = dist - radius  # gap to the surface (negative inside)
+                near = p < gap  # in the band below the smallest gap, or inside
+                dd = radius + gap if near else dist  # geometry at the band's edge there
+                sa = radius / dd
+                ca = sqrt(1.0 - sa * sa)
                 sp = st * ca - ct * sa  # sin psi; <= 0 while v points into the sphere
                 if sp > 0.0:
                     cp = ct * ca + st * sa
@@ -664,15 +751,23 @@ class PotentialField(_Obstacles):
                         continue
                 else:
                     sp, cp = 0.0, 1.0
-                p = dist - radius if dist - radius > _MIN_GAP else _MIN_GAP
                 cpb = cp**pw
-                a_e = cpb * cp / (p * p)  # radial part, along e
-                if sp > 0.0 and st > 1e-12:
-                    # grad theta' = (u - c e) / (|d| sin theta'), c = -ct; grad alpha along e
-                    a_u = beta * cpb * sp / (p * dist * st)
-                    cu += a_u
-                    a_e += a_u * ct
-                    if not inside:
+                if near:  # 1 / p continued by its tangent at the band's edge: bounded
+                    h = (gap + gap - p) * inv_gap2
+                    a_e = cpb * cp * inv_gap2  # radial part, along e
+                    if sp > 0.0 and st > 1e-12:
+                        a_u = beta * cpb * sp * h / (dd * st)
+                        cu += a_u
+                        a_e += a_u * ct
+                        a_e += a_u * st * sa / ca
+                else:
+                    a_e = cpb * cp / (p * p)  # radial part, along e
+                    if sp > 0.0 and st > 1e-12:
+                        # grad theta' = (u - c e) / (|d| sin theta'), c = -ct; grad alpha
+                        # along e
+                        a_u = beta * cpb * sp / (p * dist * st)
+                        cu += a_u
+                        a_e += a_u * ct
                         a_e += a_u * st * sa / ca
                 a_e /= dist
                 e0 += a_e * d0
@@ -703,9 +798,11 @@ class PotentialField(_Obstacles):
             ct = -du / dist
             ct = -1.0 if ct < -1.0 else 1.0 if ct > 1.0 else ct
             st = sqrt(1.0 - ct * ct)
-            inside = radius >= dist
-            sa = 1.0 if inside else radius / dist
-            ca = 0.0 if inside else sqrt(1.0 - sa * sa)
+            p = dist - radius
+            near = p < gap
+            dd = radius + gap if near else dist
+            sa = radius / dd
+            ca = sqrt(1.0 - sa * sa)
             sp = st * ca - ct * sa
             if sp > 0.0:
                 cp = ct * ca + st * sa
@@ -713,14 +810,21 @@ class PotentialField(_Obstacles):
                     continue
             else:
                 sp, cp = 0.0, 1.0
-            p = dist - radius if dist - radius > _MIN_GAP else _MIN_GAP
             cpb = cp**pw
-            a_e = cpb * cp / (p * p)
-            if sp > 0.0 and st > 1e-12:
-                a_u = beta * cpb * sp / (p * dist * st)
-                cu += a_u
-                a_e += a_u * ct
-                if not inside:
+            if near:
+                h = (gap + gap - p) * inv_gap2
+                a_e = cpb * cp * inv_gap2
+                if sp > 0.0 and st > 1e-12:
+                    a_u = beta * cpb * sp * h / (dd * st)
+                    cu += a_u
+                    a_e += a_u * ct
+                    a_e += a_u * st * sa / ca
+            else:
+                a_e = cpb * cp / (p * p)
+                if sp > 0.0 and st > 1e-12:
+                    a_u = beta * cpb * sp / (p * dist * st)
+                    cu += a_u
+                    a_e += a_u * ct
                     a_e += a_u * st * sa / ca
             a_e /= dist
             e0 += a_e * d0
@@ -745,27 +849,36 @@ class PotentialField(_Obstacles):
                 return np.zeros_like(v)
             proj = None
         d = y - self._obstacles  # (M, D) from each obstacle to y
-        dist = np.sqrt((d * d) @ self._ones) + _TINY
+        dist = np.sqrt((d * d) @ self._ones)
+        off = dist >= 1e-12  # at a centre the direction is undefined: no term (as in _few)
+        dist = np.where(off, dist, 1.0)
         r = self._radius
         if proj is None:
             proj = d @ v
         ct = np.minimum(np.maximum(proj / (dist * -speed), -1.0), 1.0)  # cos theta'
         st = np.sqrt(1.0 - ct * ct)
-        sa = np.minimum(r / dist, 1.0)
-        ca = np.sqrt(1.0 - sa * sa)
+        gap = self.min_gap
+        p = dist - r  # gap to the surface (negative inside)
+        near = p < gap  # in the band below the smallest gap, or inside
+        dd = np.where(near, r + gap, dist)  # the geometry at the band's edge there
+        sa = r / dd
+        ca = np.sqrt(1.0 - sa * sa)  # > 0: dd >= r + gap
         ss = st * sa
         sp = st * ca - ct * sa  # sin psi (<= 0: v points into the sphere, psi = 0)
         cp = np.where(sp > 0.0, np.maximum(ct * ca + ss, 0.0), 1.0)  # cos psi (0: away)
+        cp = cp * off
         sp = np.maximum(sp, 0.0)
-        p = np.maximum(dist - r, _MIN_GAP)
+        pn = np.where(near, gap, p)
+        h = np.where(near, (2.0 * gap - p) / (gap * gap), 1.0 / pn)  # 1 / p, continued
+        q = np.where(near, 1.0 / (gap * gap), 1.0 / (pn * pn))  # -dh/dp
         if self.beta > 1.0:
             cpb = cp ** (self.beta - 1.0)  # zero where the velocity points away (cp = 0)
         else:  # cp^(beta - 1) would be 1 or infinite there: the term is zero, as in _few
             towards = cp > 0.0
             cpb = np.where(towards, cp, 1.0) ** (self.beta - 1.0) * towards
         # sp / st is finite where the term acts (st = 0 there only for r = 0, where sp = st)
-        a_u = (self.beta * cpb) * sp / (p * dist * (st + _TINY))
-        a_e = cpb * cp / (p * p) + a_u * (ct + np.where(ca > 0.0, ss / (ca + _TINY), 0.0))
+        a_u = (self.beta * cpb) * sp * h / (dd * (st + _TINY))
+        a_e = cpb * cp * q + a_u * (ct + ss / ca)
         if per:
             k = self.strength * speed * moving  # (M,)
             return (k * a_u) @ (v / speed[:, None]) + (k * a_e / dist) @ d
