@@ -78,7 +78,8 @@ def test_potential_field_fast_path_is_the_formula(dims, m, seed, beta, tau, edge
     got = np.asarray(c._fast(y, yd, tau))
     # p = |y - o| - r cancels near a surface: rounding grows by |y - o| / p there
     dist = np.linalg.norm(y - obs, axis=1)
-    cond = np.max(dist / np.maximum(dist - radius, couplings._MIN_GAP))
+    # (bounded by the band: the term continues 1 / p linearly below p = min_gap)
+    cond = np.max(dist / np.maximum(dist - radius, PotentialField(obs[0]).min_gap))
     tol = 1e-12 * cond * (sum(np.abs(p).max() for p in parts) + 1e-300)
     assert got.shape == (dims,) and np.all(np.isfinite(got))
     assert np.allclose(got, ref, rtol=0, atol=tol)

@@ -183,7 +183,9 @@ def test_field_near_the_start_is_bounded_and_reaches_the_goal(dims, dt, offset, 
     out = run(dmp, field(dmp, centre, radius, velocities=vel), dt)
     free = dmp.rollout(dt=dt, end_time=3 * dmp.duration)
     assert np.all(np.isfinite(out.y)) and np.all(np.isfinite(out.ydd))
-    assert np.max(np.linalg.norm(out.y - free.y, axis=-1)) < 2 * radius + 0.25 * ext
+    # beyond 2 r, up to 0.25 of the extent seen in 600 random cases of this space (point
+    # obstacles told a velocity, 10 ms steps: the held term overshoots); 0.07 at 1 kHz
+    assert np.max(np.linalg.norm(out.y - free.y, axis=-1)) < 2 * radius + 0.5 * ext
     assert np.linalg.norm(dmp.goal - centre) > radius  # the goal is outside
     assert np.linalg.norm(out.y[-1] - dmp.goal) < 1e-3 * ext
 

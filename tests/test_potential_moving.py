@@ -75,7 +75,8 @@ def test_moving_field_is_the_formula_on_every_path(dims, m, seed, tau, beta, edg
     ]
     ref = np.sum(parts, axis=0)
     dist = np.linalg.norm(y - obs, axis=1)
-    cond = np.max(dist / np.maximum(dist - radius, couplings._MIN_GAP))
+    # (bounded by the band: the term continues 1 / p linearly below p = min_gap)
+    cond = np.max(dist / np.maximum(dist - radius, PotentialField(obs[0]).min_gap))
     tol = 1e-12 * cond * (sum(np.abs(p).max() for p in parts) + 1e-300)
     field = PotentialField(obs, radius, strength=1.0, beta=beta, velocities=vel)
     got = {"default": np.asarray(field._fast(y, yd, tau))}

@@ -584,10 +584,14 @@ class PotentialField(_Obstacles):
     radius 0.1 with the start at its centre, inside, on its surface or 0.01 beyond,
     ``strength = extent^2``, dt 1 ms and 10 ms): the path leaves the sphere, deviates from
     the free path by at most 0.19 of the extent, and ends within 2e-5 of the extent from the
-    goal at ``3 tau``. A start at rest feels no field until it moves (``U`` scales with
-    ``|v|``); a velocity pointing out of the sphere is left alone (``psi >= pi/2``).
+    goal at ``3 tau``. Over 600 random centres within 1.2 radii + 2.5 % of the extent of the
+    start (radius 0-7.5 % of the extent, at rest or told a velocity) the deviation beyond
+    ``2 r`` was at most 0.07 of the extent at 1 kHz, 0.25 at 100 Hz (point obstacles told a
+    velocity: the held term overshoots), and the goal was reached in every case. A start at
+    rest feels no field until it moves (``U`` scales with ``|v|``); a velocity pointing out
+    of the sphere is left alone (``psi >= pi/2``).
 
-    **A goal inside a sphere** (or within ``g`` of it) cannot be reached: the field keeps
+    **A goal inside a sphere** (or on its surface) cannot be reached: the field keeps
     the movement out and, near the goal, its positive work (see below) keeps it circling
     the sphere at about the movement's own speed, 11-14 % of the extent beyond the surface,
     without settling (bounded, finite; ``Runner.done`` stays False). Move the goal out, or
@@ -647,9 +651,20 @@ class PotentialField(_Obstacles):
         self, obstacles, radius=0.0, *, strength=1.0, beta=2.0, velocities=None, min_gap=None
     ):
         super().__init__(obstacles, radius, velocities)
-        self.strength = positive(strength, "strength", allow_zero=True)
+        self._min_gap = None
+        self.strength = strength
         self.beta = positive(beta, "beta")
         self.min_gap = min_gap
+
+    @property
+    def strength(self) -> float:
+        """``lambda`` (length squared); the default :attr:`min_gap` follows it."""
+        return self._strength
+
+    @strength.setter
+    def strength(self, value) -> None:
+        self._strength = positive(value, "strength", allow_zero=True)
+        self._update_gap()
 
     @property
     def min_gap(self) -> float:
@@ -657,14 +672,18 @@ class PotentialField(_Obstacles):
         obstacle) in which ``1 / p`` is continued by its tangent (see the class docstring).
         Assign a length, or None for the default ``0.05 * sqrt(strength)`` (5 % of the
         extent with the recommended strength), which follows :attr:`strength`."""
-        gap = self._min_gap
-        if gap is None:
-            gap = _GAP_FRACTION * math.sqrt(self.strength)
-        return gap if gap > _MIN_GAP else _MIN_GAP
+        return self._gap
 
     @min_gap.setter
     def min_gap(self, value) -> None:
         self._min_gap = None if value is None else positive(value, "min_gap")
+        self._update_gap()
+
+    def _update_gap(self) -> None:
+        gap = self._min_gap
+        if gap is None:
+            gap = _GAP_FRACTION * math.sqrt(self._strength)
+        self._gap = gap if gap > _MIN_GAP else _MIN_GAP
 
     def acceleration(self, ctx: Context):
         return np.array(self._fast(ctx.y, ctx.yd, ctx.duration), dtype=float)
@@ -672,12 +691,13 @@ class PotentialField(_Obstacles):
     def _fast_lists(self, y, yd, tau):
         """:meth:`_fast` for ``y`` and ``yd`` given as lists of floats."""
         if _kernels is not None:
-            gap = self.min_gap
             if self._velocities is None:
-                return _kernels.potential(y, yd, tau, self._packed, self.strength, self.beta, gap)
+                return _kernels.potential(
+                    y, yd, tau, self._packed, self._strength, self.beta, self._gap
+                )
             self._check_velocities()
             return _kernels.potential(
-                y, yd, tau, self._packed, self.strength, self.beta, gap, self._packed_vel
+                y, yd, tau, self._packed, self._strength, self.beta, self._gap, self._packed_vel
             )
         if len(self._flat) <= _FEW:
             if self._velocities is None:
@@ -709,7 +729,7 @@ class PotentialField(_Obstacles):
         its distance is computed."""
         beta = self.beta
         pw = beta - 1.0
-        gap = self.min_gap
+        gap = self._gap
         inv_gap2 = 1.0 / (gap * gap)
         sqrt = math.sqrt
         if rows is None:
@@ -772,7 +792,7 @@ class PotentialField(_Obstacles):
                 a_e /= dist
                 e0 += a_e * d0
                 e1 += a_e * d1
-            k = self.strength * speed
+            k = self._strength * speed
             return (k * (cu * u0 + e0), k * (cu * u1 + e1))
         y0, y1, y2 = y
         v0, v1, v2 = v
@@ -830,7 +850,7 @@ class PotentialField(_Obstacles):
             e0 += a_e * d0
             e1 += a_e * d1
             e2 += a_e * d2
-        k = self.strength * speed
+        k = self._strength * speed
         return (k * (cu * u0 + e0), k * (cu * u1 + e1), k * (cu * u2 + e2))
 
     def _many(self, y, v):
@@ -857,7 +877,7 @@ class PotentialField(_Obstacles):
             proj = d @ v
         ct = np.minimum(np.maximum(proj / (dist * -speed), -1.0), 1.0)  # cos theta'
         st = np.sqrt(1.0 - ct * ct)
-        gap = self.min_gap
+        gap = self._gap
         p = dist - r  # gap to the surface (negative inside)
         near = p < gap  # in the band below the smallest gap, or inside
         dd = np.where(near, r + gap, dist)  # the geometry at the band's edge there
@@ -880,9 +900,9 @@ class PotentialField(_Obstacles):
         a_u = (self.beta * cpb) * sp * h / (dd * (st + _TINY))
         a_e = cpb * cp * q + a_u * (ct + ss / ca)
         if per:
-            k = self.strength * speed * moving  # (M,)
+            k = self._strength * speed * moving  # (M,)
             return (k * a_u) @ (v / speed[:, None]) + (k * a_e / dist) @ d
-        return (self.strength * speed) * (a_u.sum() * (v / speed) + (a_e / dist) @ d)
+        return (self._strength * speed) * (a_u.sum() * (v / speed) + (a_e / dist) @ d)
 
 
 class ExpectedSignal:
