@@ -394,15 +394,20 @@ def shared_client(tmp_path_factory):
 @settings(max_examples=12, deadline=None)
 @given(exponent=st.integers(-300, 308))
 @example(exponent=300)
+@example(exponent=100)  # failed once: the bound was taken as exponent <= 99
 def test_every_fit_reply_is_strict_json(shared_client, exponent):
     """Any accepted scale of coordinates gives a fit whose reply a browser's JSON.parse
     reads (the reply of a fit of y * 1e300 contained "error":Infinity)."""
     client = shared_client
     t, y = mouse_samples(n=60)
-    body = {"t": t, "y": (np.array(y) * 10.0**exponent).tolist(), "n_basis": 10}
+    scaled = np.array(y) * 10.0**exponent
+    body = {"t": t, "y": scaled.tolist(), "n_basis": 10}
+    # the studio accepts coordinates up to 1e100 in magnitude (whether 10^100 times the
+    # mouse's samples passes depends on their largest one, seen below 1: decided by it)
+    accepted = bool(np.abs(scaled).max() <= 1e100)
     for url in ("/api/fit", "/api/model"):
         r = client.post(url, json=body)
-        assert r.status_code in (200, 422) if exponent <= 99 else r.status_code == 400, r.text
+        assert r.status_code in (200, 422) if accepted else r.status_code == 400, r.text
         reply = strict(r.text)
         if r.status_code == 200 and url == "/api/fit":
             assert np.isfinite(reply["error"])
