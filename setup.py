@@ -21,6 +21,12 @@ setup(
             optional=True,
         ),
         Extension(
+            "dmpkit._rotation_kernel",
+            ["src/dmpkit/_rotation_kernel.c"],
+            extra_compile_args=flags,
+            optional=True,
+        ),
+        Extension(
             "dmpkit.robot._wdls_kernel",
             ["src/dmpkit/robot/_wdls_kernel.c"],
             extra_compile_args=flags,

@@ -10,6 +10,7 @@ from hypothesis import strategies as st
 
 import dmpkit as dk
 from dmpkit import couplings
+from dmpkit import runner as runner_module
 from dmpkit.couplings import ObstacleAvoidance, PotentialField, steering_term
 
 
@@ -152,8 +153,12 @@ def test_runner_with_20_obstacles_is_the_same_on_every_path(kind, moving, monkey
 
 def test_compiled_kernels_are_built():
     # make test installs with a C compiler: the control step must run the compiled terms
+    # and the runners' compiled lean steps
     assert couplings._kernels is not None, (
         "dmpkit._kernels was not built (pip install -e . needs a C compiler and Python.h)"
+    )
+    assert runner_module._rk is not None, (
+        "dmpkit._rotation_kernel was not built (pip install -e . needs a C compiler and Python.h)"
     )
 
 

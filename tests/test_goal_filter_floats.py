@@ -77,8 +77,9 @@ def _general(run):
         inner._z = None  # the general step evaluates the forcing at the current phase itself
 
     inner._reanchor_moving_floats = reanchor
-    inner._step_measured_lists = lambda dt, y: None  # phase stopping: the general step
+    inner._step_measured_lists = lambda dt, y, *rotation: None  # phase stopping: general step
     inner._step_moving_lists = lambda dt: None
+    inner._step_nominal_kernel = lambda dt, *rotation: None  # the numpy nominal step
     return run
 
 

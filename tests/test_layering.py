@@ -14,7 +14,7 @@ PACKAGE = Path(__file__).resolve().parent.parent / "src" / "dmpkit"
 
 # bottom to top; a module may import only modules of lower layers (see docs/architecture.md)
 LAYERS = [
-    ["errors", "_kernels"],
+    ["errors", "_kernels", "_rotation_kernel"],
     ["_checks", "_atomic", "modelformat", "regression", "plotting", "progress"],
     ["phase", "spaces", "trajectory"],
     ["basis", "io", "datasets"],

@@ -686,7 +686,12 @@ class ManifoldRunner:
     acceleration (:func:`_rotation_floats`), the measured point's ``Log(q conj(g))``, the goal
     filter's ``Exp``/``Log``/``J_l^-1``, the moving goal kept as floats; a numpy call costs
     as much as dozens of float operations here. All equal the general formulas to rounding
-    (``tests/test_manifold_speedpath.py``).
+    (``tests/test_manifold_speedpath.py``). With the C kernel (:mod:`dmpkit._rotation_kernel`,
+    built by ``setup.py``) a quaternion or pose step is one call: the measured point's
+    tangent coordinates, the inner runner's nominal or phase-stopping step and the output map
+    (``Runner._step_nominal_kernel``, ``Runner._step_measured_lists``), the same floats as
+    those float functions with the products summed in a fixed order
+    (``tests/test_rotation_kernel.py``).
     A new quaternion goal is taken on the hemisphere of the current one (``g`` and ``-g`` are
     the same rotation), so the commanded quaternion stays on its hemisphere (no sign flip).
     Passing the measured point to :meth:`step` enables phase stopping as in the core (temporal
@@ -729,6 +734,9 @@ class ManifoldRunner:
         self._decay_dt = self._decay = None  # the goal filter's decay per step, for this dt
         # the last output of rotation spaces as floats (_convert): orientation, velocity, position
         self._q_out = self._yd_out = self._p_out = None
+        # the C kernel's rotation mode (Runner._step_nominal_kernel, _step_measured_lists):
+        # 1 quaternions, 2 poses, 0 the other spaces (their float and numpy paths)
+        self._kmode = 2 if self._pose else 1 if isinstance(sp, UnitQuaternion) else 0
         if self._rot:
             self._start_q = self._quat_of(self._start)
             self._start_p = self._start[:3].tolist() if self._pose else None
@@ -877,15 +885,33 @@ class ManifoldRunner:
                     convert = self._convert_spd if self._spd else self._convert_floats
                     self._state = state = convert(self._inner.t, out[0], *out[1])
                     return state
+        mode = self._kmode  # quaternions and poses: the C kernel's step with the output map
         if y is None:
-            if self._inner._lag is not None:  # sigma not yet forgotten: phase stopping in floats
-                out = self._inner._step_measured_lists(dt, None)
+            inner = self._inner
+            if inner._lag is not None:  # sigma not yet forgotten: phase stopping in floats
+                if mode:
+                    out = inner._step_measured_lists(
+                        dt, None, mode, self._g_quat, self._q_out, _LOW, _HIGH
+                    )
+                    if out is not None:
+                        return self._kernel_state(out[1], out, 9)
+                out = inner._step_measured_lists(dt, None)
                 if out is not None:
                     convert = self._convert_spd if self._spd else self._convert_floats
-                    self._state = state = convert(self._inner.t, out[0], *out[1])
+                    self._state = state = convert(inner.t, out[0], *out[1])
                     return state
-            s = self._inner.step(dt)
+            elif mode:
+                out = inner._step_nominal_kernel(dt, mode, self._g_quat, self._q_out)
+                if out is not None:
+                    return self._kernel_state(out[0], out, 1)
+            s = inner.step(dt)
         else:
+            if mode:  # the measured point's tangent, the step and the output map in one call
+                out = self._inner._step_measured_lists(
+                    dt, y, mode, self._g_quat, self._q_out, _LOW, _HIGH
+                )
+                if out is not None:
+                    return self._kernel_state(out[1], out, 9)
             r = self._measured_floats(y)
             if r is None:  # validated by the space
                 r = self.space.to_tangent(validate_measured(self.space, y), self._goal_point())
@@ -898,6 +924,18 @@ class ManifoldRunner:
                 r = np.array(r)
             s = self._inner.step(dt, y=r)
         self._state = state = self._convert(s)
+        return state
+
+    def _kernel_state(self, phase, out, k):
+        """The State of a step of the C kernel (:mod:`dmpkit._rotation_kernel`): ``out[k:]``
+        the point, quaternion, position, velocity and acceleration (lists) of
+        :meth:`_convert_floats`, kept as it keeps them."""
+        self._q_out = out[k + 1]
+        self._p_out = out[k + 2]
+        self._yd_out = yd = out[k + 3]
+        self._state = state = State(
+            self._inner.t, phase, np.array(out[k]), np.array(yd), np.array(out[k + 4])
+        )
         return state
 
     def _tangent_of_measured(self, y):

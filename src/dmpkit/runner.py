@@ -72,6 +72,11 @@ from .couplings import Context, Coupling, check_measurements, measurements_read
 from .dynamics import polynomial_input_matrices, transition
 from .errors import InvalidInputError
 
+try:  # the lean steps in C (optional: the numpy and plain-float paths below otherwise)
+    from . import _rotation_kernel as _rk
+except ImportError:  # pragma: no cover - built by setup.py where a C compiler is found
+    _rk = None
+
 __all__ = ["Runner", "State"]
 
 
@@ -212,6 +217,18 @@ class Runner:
             self._weights = w.copy()
         self.couplings = couplings
         self._nodes = table._nodes_list
+        # the C kernel's arguments (_rotation_kernel), as memoryviews (reading one exports
+        # nothing): the table's nodes and steps; per dt [h, alpha_x, K, C (4, 6, 7)] and M3;
+        # the input and combined tables (by identity); the output rows and the homogeneous
+        # state it writes in place (read by the other steps, never written or kept by them)
+        self._knodes = memoryview(np.ascontiguousarray(table.nodes, dtype=float))
+        self._ksteps = memoryview(np.ascontiguousarray(table.steps, dtype=float))
+        self._kctx = self._km3 = None
+        self._kuin = self._kuin_of = self._kcomb = self._kcomb_of = None
+        self._kout = np.empty((3, n))
+        self._khom = np.empty((3, n))
+        self._kout_v = memoryview(self._kout)
+        self._khom_v = memoryview(self._khom)
         self._n_int = len(self._nodes) - 1
         self._steps = table.steps
         self._theta_end = table.theta_end
@@ -519,6 +536,10 @@ class Runner:
         )
         # the same on the inputs [y, z, sigma, e - sigma, u_k, u_k+1, g*] (_step_measured_lists)
         self._coupled7 = np.ascontiguousarray(coupled6[:, :, [0, 3, 4, 5, 6, 7, 8]].reshape(4, 42))
+        self._kctx = memoryview(
+            np.concatenate([[h, self._alpha_x, self._stiffness], self._coupled7.ravel()])
+        )
+        self._km3 = memoryview(np.ascontiguousarray(self._m3))
 
     @staticmethod
     def _layout(m):
@@ -862,7 +883,7 @@ class Runner:
         self.t += self._dt
         return phase, out.tolist()
 
-    def _step_measured_lists(self, dt, y_meas):
+    def _step_measured_lists(self, dt, y_meas, mode=0, gq=None, prev=None, low=0.0, high=0.0):
         """:meth:`step` with phase stopping in plain floats and one small product, for the
         runners on manifolds: ``y_meas`` the measured position (a list of D floats, finite),
         or None while the displacement sigma of an earlier pull is not yet forgotten. Returns
@@ -870,6 +891,16 @@ class Runner:
         caller then calls :meth:`step`): without couplings or a goal filter of this runner,
         for the ``pastor`` input before the table's end. A state re-anchored by
         :meth:`_reanchor_moving_floats` (the manifold runners' goal filter) is taken as it is.
+
+        With the C kernel (:mod:`dmpkit._rotation_kernel`) the arithmetic below is one call.
+        ``mode`` 1 (quaternion) or 2 (pose) asks it for the rotation runners' work around the
+        step as well (only with the kernel; None without it): ``y_meas`` is then the measured
+        point (quaternion or pose, its quaternion to be unit within ``(low, high)``), mapped
+        to tangent coordinates at the goal quaternion ``gq``, and the output map uses ``gq``
+        and the last commanded quaternion ``prev``; returns the kernel's tuple (``phase`` at
+        1, the point, quaternion, position, velocity and acceleration from 9 on), or None
+        when the step or the measured point is not for this path (the caller's own path then
+        validates the point).
 
         The general step's temporally coupled branch (:meth:`_step_general`, module notes):
         ``e - sigma = y_meas - (y + sigma)`` (``-sigma`` without a measurement) held over the
@@ -887,6 +918,7 @@ class Runner:
             or self._g is not self._g_target
             or not self._pastor
             or theta + h >= self._theta_end
+            or (mode and _rk is None)
         ):
             return None
         fb = self._fb
@@ -917,6 +949,50 @@ class Runner:
                 sig = ysig = None
             else:
                 sig, ysig = self._lag.tolist(), self._ysig.tolist()
+        if _rk is not None:
+            if y_meas is None and sig is None:
+                return None  # nothing to stop the phase with
+            g_t = self._g_target
+            if self._goal_of is not g_t:
+                self._goal_list = g_t.tolist()
+                self._goal_of = g_t
+            if self._kuin_of is not self._uin:
+                self._kuin = memoryview(self._uin)
+                self._kuin_of = self._uin
+            res = _rk.measured(
+                self._kctx,
+                self._knodes,
+                self._ksteps,
+                self._kuin,
+                y,
+                z,
+                sig,
+                ysig,
+                u,
+                shift,
+                y_meas,
+                self._goal_list,
+                theta,
+                self.phase_stop_gain,
+                self._kout_v,
+                mode,
+                gq,
+                prev,
+                low,
+                high,
+            )
+            if res is None:  # a bad measurement: the caller's path (the general step) names it
+                return None
+            sig = res[6]
+            self._fb = (res[2], res[5], sig, res[7], res[8], shift, start)
+            self._moving = None
+            self._lag = None if sig is None else True
+            self._z = None
+            self._hom = None
+            self._out = self._kout
+            self._theta = res[0]
+            self.t += self._dt
+            return res if mode else (res[1], [res[2], res[3], res[4]])
         if y_meas is not None:
             ref = y if sig is None else ysig
             err = [m - v for m, v in zip(y_meas, ref, strict=True)]
@@ -960,6 +1036,50 @@ class Runner:
         self._theta = theta
         self.t += self._dt
         return phase, rows[:3]
+
+    def _step_nominal_kernel(self, dt, mode, gq, prev):
+        """The plain nominal step of :meth:`step` in one call of the C kernel
+        (:mod:`dmpkit._rotation_kernel`; None without it, or when the step is not the plain
+        nominal one: the caller then calls :meth:`step`), with the output map of a quaternion
+        (``mode`` 1) or pose (2) runner at the goal quaternion ``gq``, ``prev`` the last
+        commanded quaternion: ``(phase, point, q, p, yd, ydd)`` (lists; ``p`` None for
+        quaternions). The same step as :meth:`step`'s: ``hom' = M3 hom``,
+        ``[y; yd; ydd] = hom' +`` the Hermite interpolation of the combined table, its
+        products as sums in a fixed order."""
+        theta = self._theta + self._h
+        if (
+            _rk is None
+            or dt != self._dt
+            or theta > self._theta_end
+            or self._hom is None
+            or self._g is not self._g_target
+            or self._couplings
+        ):
+            return None
+        if self._kcomb_of is not self._comb:
+            self._kcomb = memoryview(self._comb)
+            self._kcomb_of = self._comb
+        hom = self._hom
+        res = _rk.nominal(
+            self._km3,
+            self._kcomb,
+            self._knodes,
+            self._ksteps,
+            self._khom_v if hom is self._khom else hom,
+            theta,
+            self._alpha_x,
+            self._khom_v,
+            self._kout_v,
+            mode,
+            gq,
+            prev,
+        )
+        self._hom = self._khom
+        self._out = self._kout
+        self._z = None
+        self._theta = theta
+        self.t += dt
+        return res
 
     def _settle(self):
         """The lists of the lean steps (:meth:`_step_measured_lists`,
@@ -1152,5 +1272,21 @@ class Runner:
         self._hom = None  # recomputed by the next nominal step
         return State(self.t, math.exp(-self._alpha_x * theta), out[0], out[1], out[2])
 
+    def __getstate__(self) -> dict:
+        """Pickling and copying: the C kernel's memoryviews (which pickle refuses) as the
+        arrays they view; :meth:`__setstate__` views them again."""
+        return {k: v.obj if type(v) is memoryview else v for k, v in self.__dict__.items()}
+
+    def __setstate__(self, state: dict) -> None:
+        self.__dict__.update(state)
+        for key in _KERNEL_VIEWS:
+            value = state.get(key)
+            if value is not None:
+                setattr(self, key, memoryview(value))
+
     def __repr__(self) -> str:
         return f"Runner(t={self.t:.4g}, phase={self.phase:.4g}, n_dims={self._n})"
+
+
+# the Runner's attributes that hold memoryviews for the C kernel
+_KERNEL_VIEWS = ("_knodes", "_ksteps", "_kctx", "_km3", "_kuin", "_kcomb", "_kout_v", "_khom_v")
