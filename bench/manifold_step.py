@@ -13,8 +13,10 @@ step timed in that pass) into:
 moving the goal (the inner runner's re-anchoring in brackets), mapping the measured point to
 tangent coordinates, the inner Euclidean step on the tangent coordinates (6-D for poses and
 SPD(3) matrices, 3-D for rotations) and the map of its output to the manifold (point,
-velocity, acceleration); the Ude runners (quaternion dynamics integrated directly, no inner
-runner) only in the first table.
+velocity, acceleration), and the steps the C kernel (``dmpkit._rotation_kernel``) makes in one
+call for quaternions and poses (nominal and goal-filter steps: all parts; a measured step's
+tangent, inner step and output map are one call too, counted as the inner step); the Ude
+runners (quaternion dynamics integrated directly, no inner runner) only in the first table.
 
 Run alone: ``python bench/manifold_step.py``.
 """
@@ -73,6 +75,7 @@ _PARTS = {  # part -> methods of the manifold runner (m) and of its inner runner
     "tangent": (("m", "_measured_floats"), ("m", "_tangent_of_measured")),
     "inner": (("i", "step"), ("i", "_step_moving_lists"), ("i", "_step_measured_lists")),
     "output": (("m", "_convert"), ("m", "_convert_floats"), ("m", "_convert_spd")),
+    "kernel": (("m", "_step_goal_kernel"), ("i", "_step_nominal_kernel")),
 }
 
 
@@ -151,7 +154,7 @@ def measure(dmp, euclid):
                         r.step(DT)
                     else:
                         r.step(DT, y=y)
-                    out = parts.setdefault(name, ([], [], [], []))
+                    out = parts.setdefault(name, ([], [], [], [], []))
                     for k, v in enumerate(acc.values()):
                         out[k].append(v)
     finally:
@@ -185,18 +188,21 @@ def run() -> list[str]:
             f"| {tot['goal filter'] / tot['nominal']:.2f} "
             f"| {tot['measured, tracking'] / tot['nominal']:.2f} |"
         )
-        for variant, (mv, tm, inner, conv) in parts.items():
-            move = f"{mv / b:.2f}x" + (f" ({re / b:.2f}x)" if variant == "goal filter" else "")
+        for variant, (mv, tm, inner, conv, kern) in parts.items():
+            # the re-anchoring's time where the goal is moved in Python (not by the kernel)
+            shown = variant == "goal filter" and mv > 0
+            move = f"{mv / b:.2f}x" + (f" ({re / b:.2f}x)" if shown else "")
             split.append(
-                f"| {name}, {variant} | {move} | {tm / b:.2f}x | {inner / b:.2f}x | {conv / b:.2f}x |"
+                f"| {name}, {variant} | {move} | {tm / b:.2f}x | {inner / b:.2f}x "
+                f"| {conv / b:.2f}x | {kern / b:.2f}x |"
             )
     lines += [
         "",
         "Parts of the steps (medians, of the Euclidean 3-D nominal step):",
         "",
         "| runner, step | move goal (inner re-anchoring) | measured point to tangent "
-        "| inner Euclidean step | output map |",
-        "|---|---|---|---|---|",
+        "| inner Euclidean step | output map | C kernel step |",
+        "|---|---|---|---|---|---|",
     ]
     return lines + split
 

@@ -21,9 +21,10 @@ from hypothesis import strategies as st
 import dmpkit as dk
 from dmpkit import runner as runner_module
 from dmpkit.errors import InvalidInputError
-from dmpkit.manifold import _HIGH, _LOW, ManifoldRunner
+from dmpkit.manifold import _HIGH, _LOW, ManifoldRunner, _jl_inverse_times
 from dmpkit.runner import Runner
-from dmpkit.spaces import Pose, UnitQuaternion, quat_exp, quat_multiply
+from dmpkit.spaces import Pose, UnitQuaternion, quat_exp, quat_log_of_product, quat_multiply
+from dmpkit.ude import _exp_times
 
 _rk = runner_module._rk
 pytestmark = pytest.mark.skipif(_rk is None, reason="dmpkit._rotation_kernel not built")
@@ -183,6 +184,55 @@ def twin_nominal(m3, comb, nodes, steps, hom, theta, alpha_x, hom_out, out, mode
     return (phase,) + _output(_rotation(mode, gq, prev), phase, *rows)
 
 
+def twin_goal(
+    ctx, mm, nodes, steps, uin, c, gap, tq, q_out, yd_out, start_q, p_out, start_p, ptarget,
+    pgap, amp, theta, out, mode,
+):  # fmt: skip
+    """``_rotation_kernel.goal`` in plain floats: ``ManifoldRunner._move_rotation_goal``'s
+    arithmetic, the shift of :meth:`Runner._reanchor_moving_floats`, the step of
+    :meth:`Runner._step_moving_lists` (the forcing at the current phase looked up) with its
+    product as sums in the kernel's order, and the output map at the new goal."""
+    pose = mode == 2
+    gx, gy, gz = gap
+    qw, qx, qy, qz = _exp_times(c * gx, c * gy, c * gz, tq)
+    n = math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
+    nq = [qw / n, qx / n, qy / n, qz / n]
+    r = quat_log_of_product(q_out, nq)
+    rd = _jl_inverse_times(r, yd_out[3:] if pose else yd_out)
+    r0 = quat_log_of_product(start_q, nq)
+    if pose:
+        (tx, ty, tz), (px, py, pz) = ptarget, pgap
+        pos = [tx + c * px, ty + c * py, tz + c * pz]
+        goal = pos + [0.0, 0.0, 0.0]
+        y, yd, start = p_out + [*r], yd_out[:3] + [*rd], start_p + [*r0]
+        new_g = pos + nq
+    else:
+        goal = [0.0, 0.0, 0.0]
+        y, yd, start = list(r), list(rd), list(r0)
+        new_g = nq
+    shift = [(g - s) - a for g, s, a in zip(goal, start, amp, strict=True)]
+    h, alpha_x, stiffness = list(ctx)[:3]
+    table = _table(nodes, steps, uin)
+    u = Runner._forcing_floats(table, theta, shift, stiffness * math.exp(-alpha_x * theta))
+    theta = theta + h
+    phase = math.exp(-alpha_x * theta)
+    u_next = Runner._forcing_floats(table, theta, shift, stiffness * phase)
+    m = np.asarray(mm).ravel().tolist()
+    rows = [y, yd, u, u_next, goal]
+    res = []
+    for i in range(3):
+        row = []
+        for k in range(len(y)):
+            acc = m[5 * i] * rows[0][k]
+            for j in range(1, 5):
+                acc = acc + m[5 * i + j] * rows[j][k]
+            row.append(acc)
+        res.append(row)
+    out[:] = res
+    rot = _rotation(mode, nq, list(q_out))
+    return (theta, phase, nq, new_g, goal, start, shift) + _output(rot, phase, *res)
+
+
 def _bits(x):
     """Every float of a nested result by its bits (``float.hex`` tells -0.0 from 0.0)."""
     if isinstance(x, list | tuple):
@@ -330,15 +380,73 @@ def test_nominal_kernel_is_the_twin(mode, dt, hom, scale, phase_at, gq, prev, fr
     assert hom_c.tobytes() == hom_t.tobytes() and out_c.tobytes() == out_t.tobytes()
 
 
+@settings(max_examples=300, deadline=None)
+@given(
+    mode=st.sampled_from([1, 2]),
+    dt=st.sampled_from([0.001, 0.002, 0.0137]),
+    c=st.floats(1e-9, 1.0),
+    gap=_vectors(3),
+    quats=st.lists(_quaternions(), min_size=3, max_size=3),
+    vecs=st.lists(_vectors(6), min_size=6, max_size=6),
+    phase_at=st.floats(0.0, 1.0),
+)
+def test_goal_kernel_is_the_twin(mode, dt, c, gap, quats, vecs, phase_at):
+    """A goal-filter step for any filter state (decay product, first gap, target), any last
+    output, start and amplitude, at any phase inside the table: the same result and output
+    rows, bit for bit."""
+    inner = _inner(mode, dt)
+    n = 6 if mode == 2 else 3
+    tq, q_out, start_q = quats
+    yd_out, p_out, start_p, ptarget, pgap, amp = vecs
+    pose = mode == 2
+    theta = phase_at * (inner._theta_end - inner._h) * (1 - 1e-12)
+    args = [
+        inner._kctx,
+        inner._kmm,
+        inner._knodes,
+        inner._ksteps,
+        memoryview(inner._uin),
+        c,
+        gap,
+        tq,
+        q_out,
+        yd_out[:n],
+        start_q,
+        p_out[:3] if pose else None,
+        start_p[:3] if pose else None,
+        ptarget[:3] if pose else None,
+        pgap[:3] if pose else None,
+        amp[:n],
+        theta,
+    ]
+    out_c, out_t = np.full((3, n), np.nan), np.full((3, n), np.nan)
+    got = _rk.goal(*args, memoryview(out_c), mode)
+    want = twin_goal(*args, out_t, mode)
+    assert _bits(got) == _bits(want)
+    assert out_c.tobytes() == out_t.tobytes()
+
+
+def _turned(point, rv, shift=0.0):
+    """``point`` with its quaternion turned by the rotation vector ``rv`` (and a pose's
+    position shifted)."""
+    point = point.copy()
+    point[-4:] = quat_multiply(quat_exp(np.array(rv)), point[-4:])
+    if point.size == 7:
+        point[:3] += shift
+    return point
+
+
+@pytest.mark.parametrize("scenario", ["fed", "goal"])
 @pytest.mark.parametrize("mode", [1, 2])
-def test_runners_with_and_without_the_kernel_agree(mode, monkeypatch):
-    """600 steps of a quaternion or pose runner: nominal, a robot that tracks, one held off
-    the command, the release (sigma fades), a goal change with the robot measured while the
-    goal moves, and a change of the control period: with the kernel and on the numpy paths
-    the same states to rounding (1e-12 of the peaks; 1e-11 for velocities and
-    accelerations, which carry the slow-down's gain), and the kernel made the lean steps."""
+def test_runners_with_and_without_the_kernel_agree(mode, scenario, monkeypatch):
+    """1200 steps of a quaternion or pose runner, "fed": nominal, a robot that tracks, one held
+    off the command, the release (sigma fades), a goal change with the robot measured while
+    the goal moves; "goal": nominal, a goal change, a second one while the goal moves, the
+    filter's convergence; both with a change of the control period. With the kernel and on the numpy paths the same
+    states to rounding (1e-12 of the peaks; 1e-11 for velocities and accelerations, which
+    carry the slow-down's gain), and the kernel made the lean steps."""
     dmp = _DMPS[mode]
-    calls = {"measured": 0, "nominal": 0}
+    calls = {"measured": 0, "nominal": 0, "goal": 0}
 
     def counted(name):
         fn = getattr(_rk, name)
@@ -349,35 +457,41 @@ def test_runners_with_and_without_the_kernel_agree(mode, monkeypatch):
 
         return call
 
-    kernel = types.SimpleNamespace(measured=counted("measured"), nominal=counted("nominal"))
-    goal = dmp.goal.copy()
-    goal[-4:] = quat_multiply(quat_exp(np.array([0.2, -0.1, 0.3])), goal[-4:])
+    kernel = types.SimpleNamespace(**{name: counted(name) for name in calls})
+    if scenario == "fed":
+        goals = {300: _turned(dmp.goal, [0.2, -0.1, 0.3])}
+    else:
+        goals = {20: _turned(dmp.goal, [0.2, -0.1, 0.3], 0.05), 150: _turned(dmp.goal, [0, 0.3, 0])}
     runs = {}
     for name, k in (("kernel", kernel), ("numpy", None)):
         monkeypatch.setattr(runner_module, "_rk", k)
         run = dmp.runner()
         states = []
-        for i in range(600):
+        for i in range(1200):
             dt = 0.002 if i < 400 else 0.003
-            if i == 300:
-                run.goal = goal
+            if i in goals:
+                run.goal = goals[i]
             y = None
-            if 50 <= i < 100 or 300 <= i < 320:
+            if scenario == "goal":
+                pass
+            elif 50 <= i < 100 or 300 <= i < 320:
                 y = run.state.y
             elif 100 <= i < 140 or 320 <= i < 330:
-                y = run.state.y.copy()
-                y[-4:] = quat_multiply(quat_exp(np.array([0.01, 0.0, -0.01])), y[-4:])
-                if mode == 2:
-                    y[:3] += 0.002
+                y = _turned(run.state.y, [0.01, 0.0, -0.01], 0.002)
             states.append(run.step(dt, y=y))
         runs[name] = states
-    # the first 50 steps nominal (the first one sets dt), then the lean measured steps: while
-    # sigma fades after the release (about tau / lambda) they carry the steps without y too
-    assert calls["measured"] > 400 and calls["nominal"] >= 45
+    if scenario == "fed":
+        # the first 50 steps nominal (the first one sets dt), then the lean measured steps:
+        # while sigma fades after the release (about tau / lambda) they carry the steps
+        # without y too
+        assert calls["measured"] > 400 and calls["nominal"] >= 45
+    else:  # the filter's steps but its first for each target, the period change and its
+        # convergence, then the nominal path
+        assert calls["goal"] > 900 and calls["nominal"] > 250
     for part, tol in ((0, 1e-12), (1, 1e-12), (2, 1e-12), (3, 1e-11), (4, 1e-11)):
         a = np.array([np.ravel(s[part]) for s in runs["kernel"]])
         b = np.array([np.ravel(s[part]) for s in runs["numpy"]])
-        # seen: 3e-15 of the peak (point), 1.5e-14 (velocity), 7e-15 (acceleration)
+        # seen: 3e-15 of the peak (point), 1e-14 (velocity), 1.5e-14 (acceleration)
         np.testing.assert_allclose(a, b, rtol=0, atol=tol * max(np.abs(b).max(), 1.0))
 
 

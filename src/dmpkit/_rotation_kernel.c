@@ -254,6 +254,42 @@ log_of_product(const double *a, const double *b, double *r)
     r[2] = k * pz;
 }
 
+/* Exp(r) q (dmpkit.ude._exp_times) */
+static void
+exp_times(double rx, double ry, double rz, const double *q, double *out)
+{
+    double t2 = rx * rx + ry * ry + rz * rz;
+    double t = sqrt(t2);
+    double k = t > 1e-8 ? sin(0.5 * t) / t : 0.5 - t2 / 48;
+    double aw = cos(0.5 * t), ax = k * rx, ay = k * ry, az = k * rz;
+    double qw = q[0], qx = q[1], qy = q[2], qz = q[3];
+    out[0] = aw * qw - ax * qx - ay * qy - az * qz;
+    out[1] = aw * qx + ax * qw + ay * qz - az * qy;
+    out[2] = aw * qy - ax * qz + ay * qw + az * qx;
+    out[3] = aw * qz + ax * qy - ay * qx + az * qw;
+}
+
+/* J_l(r)^-1 v (dmpkit.manifold._jl_inverse_times) */
+static void
+jl_inverse_times(const double *r, const double *v, double *out)
+{
+    double rx = r[0], ry = r[1], rz = r[2];
+    double vx = v[0], vy = v[1], vz = v[2];
+    double t2 = rx * rx + ry * ry + rz * rz;
+    double c;
+    if (t2 < 1e-8)
+        c = 1.0 / 12.0 + t2 / 720.0;
+    else {
+        double t = sqrt(t2);
+        c = (1.0 - 0.5 * t / tan(0.5 * t)) / t2;
+    }
+    double cx = ry * vz - rz * vy, cy = rz * vx - rx * vz, cz = rx * vy - ry * vx;
+    double ccx = ry * cz - rz * cy, ccy = rz * cx - rx * cz, ccz = rx * cy - ry * cx;
+    out[0] = vx - 0.5 * cx + c * ccx;
+    out[1] = vy - 0.5 * cy + c * ccy;
+    out[2] = vz - 0.5 * cz + c * ccz;
+}
+
 /* Exp(r) g, omega, omega dot */
 static void
 rotation_floats(const double *r, const double *rd, const double *rdd, const double *g,
@@ -627,6 +663,122 @@ done:
     return result;
 }
 
+/* goal(ctx, mm, nodes, steps, uin, c, gap, tq, q_out, yd_out, start_q, p_out, start_p,
+ *      ptarget, pgap, amp, theta, out, mode) */
+static PyObject *
+goal(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    (void)self;
+    if (nargs != 19) {
+        PyErr_SetString(PyExc_TypeError, "goal() takes 19 arguments");
+        return NULL;
+    }
+    dbuf ctx = {0}, mm = {0}, nodes = {0}, steps = {0}, uin = {0}, out = {0};
+    PyObject *result = NULL;
+    double c, theta, gap[3], tq[4], q_out[4], yd_out[6], start_q[4], p_out[3], start_p[3],
+        ptarget[3], pgap[3], amp[6], q[4], nq[4], r[3], rd[3], r0[3];
+    double y[6], yd[6], start[6], goal_v[6], shift[6], u[6], un[6], res[18];
+    if (get_doubles(args[0], &ctx, 0, "ctx") < 0 || get_doubles(args[1], &mm, 0, "mm") < 0 ||
+        get_doubles(args[2], &nodes, 0, "nodes") < 0 ||
+        get_doubles(args[3], &steps, 0, "steps") < 0 || get_doubles(args[4], &uin, 0, "uin") < 0 ||
+        get_doubles(args[17], &out, 1, "out") < 0)
+        goto done;
+    Py_ssize_t n = out.n / 3, len = nodes.n;
+    rot_args rot;
+    if (ctx.n != CTX_LEN || mm.n != 15 || len < 2 || steps.n < len - 1 ||
+        uin.n != (len - 1) * 4 * n || out.n != 3 * n) {
+        PyErr_SetString(PyExc_ValueError, "goal(): inconsistent sizes");
+        goto done;
+    }
+    PyObject *mode_args[3] = {args[18], args[7], args[8]};
+    if (read_rot(mode_args, n, &rot, 0) < 0)
+        goto done;
+    if (rot.mode == 0) {
+        PyErr_SetString(PyExc_ValueError, "goal(): mode must be 1 or 2");
+        goto done;
+    }
+    int pose = rot.mode == 2, o = pose ? 3 : 0;
+    if (need_float(args[5], &c) < 0 || need_vec(args[6], gap, 3, "gap") < 0 ||
+        need_vec(args[7], tq, 4, "tq") < 0 || need_vec(args[8], q_out, 4, "q_out") < 0 ||
+        need_vec(args[9], yd_out, n, "yd_out") < 0 ||
+        need_vec(args[10], start_q, 4, "start_q") < 0 ||
+        need_vec(args[15], amp, n, "amp") < 0 || need_float(args[16], &theta) < 0)
+        goto done;
+    if (pose && (need_vec(args[11], p_out, 3, "p_out") < 0 ||
+                 need_vec(args[12], start_p, 3, "start_p") < 0 ||
+                 need_vec(args[13], ptarget, 3, "ptarget") < 0 ||
+                 need_vec(args[14], pgap, 3, "pgap") < 0))
+        goto done;
+    /* the goal filter's step (ManifoldRunner._move_rotation_goal) */
+    exp_times(c * gap[0], c * gap[1], c * gap[2], tq, q);
+    double qn = sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3]);
+    for (int k = 0; k < 4; k++)
+        nq[k] = q[k] / qn;
+    log_of_product(q_out, nq, r);
+    jl_inverse_times(r, yd_out + o, rd);
+    log_of_product(start_q, nq, r0);
+    for (int k = 0; k < 3; k++) {
+        if (pose) {
+            goal_v[k] = ptarget[k] + c * pgap[k];
+            y[k] = p_out[k];
+            yd[k] = yd_out[k];
+            start[k] = start_p[k];
+        }
+        goal_v[o + k] = 0.0;
+        y[o + k] = r[k];
+        yd[o + k] = rd[k];
+        start[o + k] = r0[k];
+    }
+    /* re-anchored (Runner._reanchor_moving_floats) and stepped (Runner._step_moving_lists,
+     * the forcing at the current phase looked up) */
+    for (Py_ssize_t k = 0; k < n; k++)
+        shift[k] = (goal_v[k] - start[k]) - amp[k];
+    const double h = ctx.p[0], alpha_x = ctx.p[1], stiffness = ctx.p[2];
+    forcing(nodes.p, steps.p, uin.p, len, n, theta, shift, stiffness * exp(-alpha_x * theta), u);
+    theta = theta + h;
+    double phase = exp(-alpha_x * theta);
+    forcing(nodes.p, steps.p, uin.p, len, n, theta, shift, stiffness * phase, un);
+    const double *rows[5] = {y, yd, u, un, goal_v};
+    for (int i = 0; i < 3; i++) {
+        const double *m = mm.p + 5 * i;
+        for (Py_ssize_t k = 0; k < n; k++) {
+            double acc = m[0] * rows[0][k];
+            for (int j = 1; j < 5; j++)
+                acc = acc + m[j] * rows[j][k];
+            res[i * n + k] = acc;
+        }
+    }
+    memcpy(out.p, res, sizeof(double) * (size_t)(3 * n));
+    rot.g[0] = nq[0];
+    rot.g[1] = nq[1];
+    rot.g[2] = nq[2];
+    rot.g[3] = nq[3];
+    rot.has_prev = 1;
+    memcpy(rot.prev, q_out, sizeof q_out);
+    double new_g[7];
+    for (int k = 0; k < o; k++)
+        new_g[k] = goal_v[k];
+    for (int k = 0; k < 4; k++)
+        new_g[o + k] = nq[k];
+    result = PyTuple_New(12);
+    if (result == NULL)
+        goto done;
+    if (put_float(result, 0, theta) < 0 || put_float(result, 1, phase) < 0 ||
+        put_list(result, 2, nq, 4) < 0 || put_list(result, 3, new_g, o + 4) < 0 ||
+        put_list(result, 4, goal_v, n) < 0 || put_list(result, 5, start, n) < 0 ||
+        put_list(result, 6, shift, n) < 0 ||
+        rotation_output(&rot, res, res + n, res + 2 * n, result, 7) < 0)
+        Py_CLEAR(result);
+done:
+    release(&ctx);
+    release(&mm);
+    release(&nodes);
+    release(&steps);
+    release(&uin);
+    release(&out);
+    return result;
+}
+
 static PyMethodDef methods[] = {
     {"measured", (PyCFunction)(void (*)(void))measured, METH_FASTCALL,
      "measured(ctx, nodes, steps, uin, y, z, sig, ysig, u, shift, meas, goal, theta, gain, "
@@ -638,6 +790,12 @@ static PyMethodDef methods[] = {
      "nominal(m3, comb, nodes, steps, hom, theta, alpha_x, hom_out, out, mode, gq, prev) -> "
      "phase (mode 0) or (phase, point, q, p or None, yd, ydd): the nominal step written into "
      "hom_out and out."},
+    {"goal", (PyCFunction)(void (*)(void))goal, METH_FASTCALL,
+     "goal(ctx, mm, nodes, steps, uin, c, gap, tq, q_out, yd_out, start_q, p_out, start_p, "
+     "ptarget, pgap, amp, theta, out, mode) -> (theta, phase, goal quaternion, goal point, "
+     "tangent goal, start, shift, point, q, p or None, yd, ydd): a step of the rotation goal "
+     "filter (the goal at c times the first gap from the target), the state re-anchored at "
+     "it and stepped (rows written into out), with the output map."},
     {NULL, NULL, 0, NULL},
 };
 

@@ -688,9 +688,10 @@ class ManifoldRunner:
     as much as dozens of float operations here. All equal the general formulas to rounding
     (``tests/test_manifold_speedpath.py``). With the C kernel (:mod:`dmpkit._rotation_kernel`,
     built by ``setup.py``) a quaternion or pose step is one call: the measured point's
-    tangent coordinates, the inner runner's nominal or phase-stopping step and the output map
-    (``Runner._step_nominal_kernel``, ``Runner._step_measured_lists``), the same floats as
-    those float functions with the products summed in a fixed order
+    tangent coordinates or the goal filter's step and re-anchoring, the inner runner's
+    nominal, phase-stopping or moving step and the output map (``Runner._step_nominal_kernel``,
+    ``Runner._step_measured_lists``, ``Runner._step_goal_kernel``), the same floats as those
+    float functions with the products summed in a fixed order
     (``tests/test_rotation_kernel.py``).
     A new quaternion goal is taken on the hemisphere of the current one (``g`` and ``-g`` are
     the same rotation), so the commanded quaternion stays on its hemisphere (no sign flip).
@@ -878,6 +879,10 @@ class ManifoldRunner:
     def step(self, dt: float, y=None):
         """Advance by ``dt``; ``y`` (a measured point) enables phase stopping."""
         if self._g is not self._g_target:
+            if y is None and self._kmode:
+                state = self._step_goal_kernel(dt)
+                if state is not None:
+                    return state
             self._move_goal(dt)
             if y is None:  # re-anchored in floats: the inner step in floats
                 out = self._inner._step_moving_lists(dt)
@@ -925,6 +930,44 @@ class ManifoldRunner:
             s = self._inner.step(dt, y=r)
         self._state = state = self._convert(s)
         return state
+
+    def _step_goal_kernel(self, dt):
+        """A step of the rotation goal filter without a measurement in one call of the C
+        kernel (``Runner._step_goal_kernel``: :meth:`_move_rotation_goal`, the re-anchoring
+        and the inner step, the output map), or None (then :meth:`_move_goal` and the inner
+        runner's steps): not on the filter's first step for a target, nor on the one where
+        it converges (the nominal path resumes at the target)."""
+        f = self._rot_filter
+        if f is None or f[0] is not self._g_target:
+            return None
+        if dt != self._decay_dt:  # as in _move_goal
+            self._decay = math.exp(-self.dmp.alpha_goal * dt / self.duration)
+            self._decay_dt = dt
+        c = f[5] * self._decay
+        if f[4] * c < 1e-12:
+            return None
+        out = self._inner._step_goal_kernel(
+            dt,
+            c,
+            f[1],
+            self._target_q,
+            self._q_out,
+            self._yd_out,
+            self._start_q,
+            self._p_out,
+            self._start_p,
+            f[3],
+            f[2],
+            self._kmode,
+            None if self._pose else self._zero,
+        )
+        if out is None:
+            return None
+        f[5] = c
+        # the moving goal as floats, as _move_rotation_goal keeps it
+        self._g = self._gq_of = out[3]
+        self._gq = out[2]
+        return self._kernel_state(out[1], out, 7)
 
     def _kernel_state(self, phase, out, k):
         """The State of a step of the C kernel (:mod:`dmpkit._rotation_kernel`): ``out[k:]``

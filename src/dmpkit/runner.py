@@ -223,7 +223,7 @@ class Runner:
         # state it writes in place (read by the other steps, never written or kept by them)
         self._knodes = memoryview(np.ascontiguousarray(table.nodes, dtype=float))
         self._ksteps = memoryview(np.ascontiguousarray(table.steps, dtype=float))
-        self._kctx = self._km3 = None
+        self._kctx = self._km3 = self._kmm = None
         self._kuin = self._kuin_of = self._kcomb = self._kcomb_of = None
         self._kout = np.empty((3, n))
         self._khom = np.empty((3, n))
@@ -540,6 +540,7 @@ class Runner:
             np.concatenate([[h, self._alpha_x, self._stiffness], self._coupled7.ravel()])
         )
         self._km3 = memoryview(np.ascontiguousarray(self._m3))
+        self._kmm = memoryview(self._moving_matrix)
 
     @staticmethod
     def _layout(m):
@@ -1081,6 +1082,72 @@ class Runner:
         self.t += dt
         return res
 
+    def _step_goal_kernel(
+        self, dt, c, gap, tq, q_out, yd_out, start_q, p_out, start_p, ptarget, pgap, mode, goal
+    ):
+        """A step of a quaternion (``mode`` 1) or pose (2) runner's goal filter without
+        feedback in one call of the C kernel (:mod:`dmpkit._rotation_kernel`): what
+        ``ManifoldRunner._move_rotation_goal`` (the goal at ``c`` times the first ``gap``
+        from the target ``tq``; positions ``ptarget + c pgap``), :meth:`_reanchor_moving_floats`
+        (the last output ``q_out, yd_out, p_out`` and the start ``start_q, start_p`` re-
+        expressed at it) and :meth:`_step_moving_lists` (the forcing at the current phase
+        looked up in the table) do, and the output map. ``goal``: the tangent goal array
+        (None: made from the kernel's list). Returns the kernel's tuple, or None without the
+        kernel or when the step is not this lean one (the caller then takes those methods).
+        """
+        theta = self._theta
+        if (
+            _rk is None
+            or dt != self._dt
+            or self._couplings
+            or self._lag is not None
+            or self._fb is not None
+            or not self._pastor
+            or theta + self._h >= self._theta_end
+        ):
+            return None
+        if self._amp_of is not self._amp:
+            self._amp_list = self._amp.tolist()
+            self._amp_of = self._amp
+        if self._kuin_of is not self._uin:
+            self._kuin = memoryview(self._uin)
+            self._kuin_of = self._uin
+        res = _rk.goal(
+            self._kctx,
+            self._kmm,
+            self._knodes,
+            self._ksteps,
+            self._kuin,
+            c,
+            gap,
+            tq,
+            q_out,
+            yd_out,
+            start_q,
+            p_out,
+            start_p,
+            ptarget,
+            pgap,
+            self._amp_list,
+            theta,
+            self._kout_v,
+            mode,
+        )
+        goal_list = res[4]
+        if goal is None:
+            goal = np.array(goal_list)
+        self._g = self._g_target = goal
+        self._goal_list, self._goal_of = goal_list, goal
+        self._goal_gap = 0.0
+        self._moving = (None, None, res[5], res[6], goal_list)  # as _step_moving_lists leaves it
+        self._u_carry = None
+        self._hom = None
+        self._z = None
+        self._out = self._kout
+        self._theta = res[0]
+        self.t += self._dt
+        return res
+
     def _settle(self):
         """The lists of the lean steps (:meth:`_step_measured_lists`,
         :meth:`_reanchor_moving_floats`) written to the arrays the other steps read."""
@@ -1289,4 +1356,14 @@ class Runner:
 
 
 # the Runner's attributes that hold memoryviews for the C kernel
-_KERNEL_VIEWS = ("_knodes", "_ksteps", "_kctx", "_km3", "_kuin", "_kcomb", "_kout_v", "_khom_v")
+_KERNEL_VIEWS = (
+    "_knodes",
+    "_ksteps",
+    "_kctx",
+    "_km3",
+    "_kmm",
+    "_kuin",
+    "_kcomb",
+    "_kout_v",
+    "_khom_v",
+)
