@@ -186,12 +186,13 @@ def twin_nominal(m3, comb, nodes, steps, hom, theta, alpha_x, hom_out, out, mode
 
 def twin_goal(
     ctx, mm, nodes, steps, uin, c, gap, tq, q_out, yd_out, start_q, p_out, start_p, ptarget,
-    pgap, amp, theta, out, mode,
+    pgap, amp, theta, out, mode, lean, tau, meas, sig, ysig, gain, low, high,
 ):  # fmt: skip
     """``_rotation_kernel.goal`` in plain floats: ``ManifoldRunner._move_rotation_goal``'s
-    arithmetic, the shift of :meth:`Runner._reanchor_moving_floats`, the step of
-    :meth:`Runner._step_moving_lists` (the forcing at the current phase looked up) with its
-    product as sums in the kernel's order, and the output map at the new goal."""
+    arithmetic, the shift of :meth:`Runner._reanchor_moving_floats`, the forcing at the
+    current phase looked up, then the step of :meth:`Runner._step_moving_lists` with its
+    product as sums in the kernel's order and the output map at the new goal (``lean`` 0),
+    or :func:`twin_measured` on the re-anchored state (``lean`` 1)."""
     pose = mode == 2
     gx, gy, gz = gap
     qw, qx, qy, qz = _exp_times(c * gx, c * gy, c * gz, tq)
@@ -214,6 +215,16 @@ def twin_goal(
     h, alpha_x, stiffness = list(ctx)[:3]
     table = _table(nodes, steps, uin)
     u = Runner._forcing_floats(table, theta, shift, stiffness * math.exp(-alpha_x * theta))
+    head = (nq, new_g, goal, start, shift)
+    if lean:
+        z = [v * tau for v in yd]
+        res = twin_measured(
+            ctx, nodes, steps, uin, y, z, sig, ysig, u, shift, meas, goal, theta, gain, out,
+            mode, nq, list(q_out), low, high,
+        )  # fmt: skip
+        if res is None:
+            return None
+        return res[:2] + head + res[9:] + (res[2], res[5], res[6], res[7], res[8])
     theta = theta + h
     phase = math.exp(-alpha_x * theta)
     u_next = Runner._forcing_floats(table, theta, shift, stiffness * phase)
@@ -230,7 +241,7 @@ def twin_goal(
         res.append(row)
     out[:] = res
     rot = _rotation(mode, nq, list(q_out))
-    return (theta, phase, nq, new_g, goal, start, shift) + _output(rot, phase, *res)
+    return (theta, phase) + head + _output(rot, phase, *res)
 
 
 def _bits(x):
@@ -387,17 +398,23 @@ def test_nominal_kernel_is_the_twin(mode, dt, hom, scale, phase_at, gq, prev, fr
     c=st.floats(1e-9, 1.0),
     gap=_vectors(3),
     quats=st.lists(_quaternions(), min_size=3, max_size=3),
-    vecs=st.lists(_vectors(6), min_size=6, max_size=6),
+    vecs=st.lists(_vectors(6), min_size=8, max_size=8),
     phase_at=st.floats(0.0, 1.0),
+    feedback=st.sampled_from(["none", "measured", "measured, sigma", "sigma", "bad norm"]),
+    meas_q=_quaternions(),
+    gain=st.sampled_from([None, 0.0, 1e6]),
 )
-def test_goal_kernel_is_the_twin(mode, dt, c, gap, quats, vecs, phase_at):
+def test_goal_kernel_is_the_twin(
+    mode, dt, c, gap, quats, vecs, phase_at, feedback, meas_q, gain
+):  # fmt: skip
     """A goal-filter step for any filter state (decay product, first gap, target), any last
-    output, start and amplitude, at any phase inside the table: the same result and output
-    rows, bit for bit."""
+    output, start and amplitude, at any phase inside the table, without feedback or with
+    phase stopping (a measured point, unit within the tolerance or not; sigma): the same
+    result and output rows, bit for bit."""
     inner = _inner(mode, dt)
     n = 6 if mode == 2 else 3
     tq, q_out, start_q = quats
-    yd_out, p_out, start_p, ptarget, pgap, amp = vecs
+    yd_out, p_out, start_p, ptarget, pgap, amp, sig, ysig = vecs
     pose = mode == 2
     theta = phase_at * (inner._theta_end - inner._h) * (1 - 1e-12)
     args = [
@@ -419,11 +436,30 @@ def test_goal_kernel_is_the_twin(mode, dt, c, gap, quats, vecs, phase_at):
         amp[:n],
         theta,
     ]
+    lean = 0 if feedback == "none" else 1
+    meas = None
+    if "measured" in feedback or feedback == "bad norm":
+        q = (np.array(meas_q) * (1.02 if feedback == "bad norm" else 1.0)).tolist()
+        meas = np.array(p_out[:3] + q if pose else q)
+    with_sig = "sigma" in feedback
+    gain = inner.phase_stop_gain if gain is None else gain
+    fb = [
+        lean,
+        inner.duration,
+        meas,
+        sig[:n] if with_sig else None,
+        ysig[:n] if with_sig else None,
+        gain,
+        _LOW,
+        _HIGH,
+    ]
     out_c, out_t = np.full((3, n), np.nan), np.full((3, n), np.nan)
-    got = _rk.goal(*args, memoryview(out_c), mode)
-    want = twin_goal(*args, out_t, mode)
+    got = _rk.goal(*args, memoryview(out_c), mode, *fb)
+    want = twin_goal(*args, out_t, mode, *fb)
     assert _bits(got) == _bits(want)
-    assert out_c.tobytes() == out_t.tobytes()
+    assert (got is None) == (feedback == "bad norm")
+    if got is not None:
+        assert out_c.tobytes() == out_t.tobytes()
 
 
 def _turned(point, rv, shift=0.0):

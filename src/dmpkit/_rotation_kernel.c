@@ -472,6 +472,65 @@ rotation_output(const rot_args *rot, const double *y, const double *yd, const do
     return 0;
 }
 
+/* The phase-stopping step (Runner._step_measured_lists) on the inputs y, z, sigma (zeros
+ * without one; ysig = y + sigma, NULL without one), u_k, the amplitude shift, the measured
+ * tangent ym (NULL: none) and the goal, at the phase *theta: *theta and *phase after the
+ * step, the rows [y, yd, ydd, z, sigma, y + sigma] in full, u_k+1 in un, *keep_sig 0 once
+ * sigma is forgotten. -1 (nothing written) when |e - sigma|^2 is not finite. */
+static int
+measured_core(const double *ctx, const double *nodes, const double *steps, const double *uin,
+              Py_ssize_t len, Py_ssize_t n, const double *y, const double *z, const double *sig,
+              const double *ysig, const double *u, const double *shift, const double *ym,
+              const double *goal, double gain, double *theta, double *phase,
+              double full[6][MAXD], double *un, int *keep_sig)
+{
+    double err[MAXD], mat[42];
+    if (ym != NULL) {
+        const double *ref = ysig != NULL ? ysig : y;
+        for (Py_ssize_t k = 0; k < n; k++)
+            err[k] = ym[k] - ref[k];
+    }
+    else {
+        for (Py_ssize_t k = 0; k < n; k++)
+            err[k] = -sig[k];
+    }
+    double ee = 0.0;
+    for (Py_ssize_t k = 0; k < n; k++)
+        ee += err[k] * err[k];
+    if (!isfinite(ee))
+        return -1;
+    const double h = ctx[0], alpha_x = ctx[1], stiffness = ctx[2];
+    const double *c0 = ctx + CTX_C, *c1 = c0 + 42, *c2 = c1 + 42, *c3 = c2 + 42;
+    double slow = 1.0 / (1.0 + gain * ee);
+    double th = *theta + slow * h;
+    double s2 = slow * slow;
+    double s3 = s2 * slow;
+    for (int k = 0; k < 42; k++)
+        mat[k] = c0[k] + slow * c1[k] + s2 * c2[k] + s3 * c3[k];
+    double ph = exp(-alpha_x * th);
+    forcing(nodes, steps, uin, len, n, th, shift, stiffness * ph, un);
+    const double *rows[7] = {y, z, sig, err, u, un, goal};
+    for (int r = 0; r < 6; r++) {
+        const double *m = mat + 7 * r;
+        for (Py_ssize_t k = 0; k < n; k++) {
+            double acc = m[0] * rows[0][k];
+            for (int j = 1; j < 7; j++)
+                acc = acc + m[j] * rows[j][k];
+            full[r][k] = acc;
+        }
+    }
+    *keep_sig = 1;
+    if (ym == NULL) { /* forgotten once s is within 1e-9 of 1: the nominal path resumes */
+        double ss = 0.0;
+        for (Py_ssize_t k = 0; k < n; k++)
+            ss += full[4][k] * full[4][k];
+        *keep_sig = !(gain * ss < 1e-9);
+    }
+    *theta = th;
+    *phase = ph;
+    return 0;
+}
+
 /* -- the steps ---------------------------------------------------------------------------- */
 
 /* measured(ctx, nodes, steps, uin, y, z, sig, ysig, u, shift, meas, goal, theta, gain, out,
@@ -487,7 +546,7 @@ measured(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
     dbuf ctx = {0}, nodes = {0}, steps = {0}, uin = {0}, out = {0};
     PyObject *result = NULL;
     double y[MAXD], z[MAXD], sig[MAXD], ysig[MAXD], u[MAXD], shift[MAXD], ym[MAXD],
-        goal[MAXD], err[MAXD], un[MAXD], full[6][MAXD], mat[42];
+        goal[MAXD], un[MAXD], full[6][MAXD];
     if (get_doubles(args[0], &ctx, 0, "ctx") < 0 || get_doubles(args[1], &nodes, 0, "nodes") < 0 ||
         get_doubles(args[2], &steps, 0, "steps") < 0 || get_doubles(args[3], &uin, 0, "uin") < 0 ||
         get_doubles(args[14], &out, 1, "out") < 0)
@@ -531,52 +590,19 @@ measured(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
         }
         else if (need_vec(args[10], ym, n, "meas") < 0)
             goto done;
-        const double *ref = has_sig ? ysig : y;
-        for (Py_ssize_t k = 0; k < n; k++)
-            err[k] = ym[k] - ref[k];
     }
-    else if (has_sig) {
-        for (Py_ssize_t k = 0; k < n; k++)
-            err[k] = -sig[k];
-    }
-    else {
+    else if (!has_sig) {
         PyErr_SetString(PyExc_ValueError, "measured(): nothing to stop the phase with");
         goto done;
     }
-    double ee = 0.0;
-    for (Py_ssize_t k = 0; k < n; k++)
-        ee += err[k] * err[k];
-    if (!isfinite(ee)) {
+    double phase;
+    int keep_sig;
+    if (measured_core(ctx.p, nodes.p, steps.p, uin.p, len, n, y, z, sig, has_sig ? ysig : NULL, u,
+                      shift, has_meas ? ym : NULL, goal, gain, &theta, &phase, full, un,
+                      &keep_sig) < 0) {
         result = Py_None; /* the general step names the bad measurement */
         Py_INCREF(result);
         goto done;
-    }
-    const double h = ctx.p[0], alpha_x = ctx.p[1], stiffness = ctx.p[2];
-    const double *c0 = ctx.p + CTX_C, *c1 = c0 + 42, *c2 = c1 + 42, *c3 = c2 + 42;
-    double slow = 1.0 / (1.0 + gain * ee);
-    theta = theta + slow * h;
-    double s2 = slow * slow;
-    double s3 = s2 * slow;
-    for (int k = 0; k < 42; k++)
-        mat[k] = c0[k] + slow * c1[k] + s2 * c2[k] + s3 * c3[k];
-    double phase = exp(-alpha_x * theta);
-    forcing(nodes.p, steps.p, uin.p, len, n, theta, shift, stiffness * phase, un);
-    const double *rows[7] = {y, z, sig, err, u, un, goal};
-    for (int r = 0; r < 6; r++) {
-        const double *m = mat + 7 * r;
-        for (Py_ssize_t k = 0; k < n; k++) {
-            double acc = m[0] * rows[0][k];
-            for (int j = 1; j < 7; j++)
-                acc = acc + m[j] * rows[j][k];
-            full[r][k] = acc;
-        }
-    }
-    int keep_sig = 1;
-    if (!has_meas) { /* forgotten once s is within 1e-9 of 1: the nominal path resumes */
-        double ss = 0.0;
-        for (Py_ssize_t k = 0; k < n; k++)
-            ss += full[4][k] * full[4][k];
-        keep_sig = !(gain * ss < 1e-9);
     }
     for (int r = 0; r < 3; r++)
         memcpy(out.p + r * n, full[r], sizeof(double) * (size_t)n);
@@ -664,13 +690,13 @@ done:
 }
 
 /* goal(ctx, mm, nodes, steps, uin, c, gap, tq, q_out, yd_out, start_q, p_out, start_p,
- *      ptarget, pgap, amp, theta, out, mode) */
+ *      ptarget, pgap, amp, theta, out, mode, lean, tau, meas, sig, ysig, gain, low, high) */
 static PyObject *
 goal(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
 {
     (void)self;
-    if (nargs != 19) {
-        PyErr_SetString(PyExc_TypeError, "goal() takes 19 arguments");
+    if (nargs != 27) {
+        PyErr_SetString(PyExc_TypeError, "goal() takes 27 arguments");
         return NULL;
     }
     dbuf ctx = {0}, mm = {0}, nodes = {0}, steps = {0}, uin = {0}, out = {0};
@@ -709,6 +735,24 @@ goal(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
                  need_vec(args[13], ptarget, 3, "ptarget") < 0 ||
                  need_vec(args[14], pgap, 3, "pgap") < 0))
         goto done;
+    long lean = PyLong_AsLong(args[19]);
+    if (lean == -1 && PyErr_Occurred())
+        goto done;
+    int has_meas = args[21] != Py_None, has_sig = args[22] != Py_None;
+    double tau = 0.0, gain = 0.0, low = 0.0, high = 0.0, sig[6] = {0.0}, ysig[6], ym[6];
+    double ys[6], zs[6], sigs[6], ysigs[6];
+    if (lean) {
+        if (need_float(args[20], &tau) < 0 || need_float(args[24], &gain) < 0 ||
+            need_float(args[25], &low) < 0 || need_float(args[26], &high) < 0)
+            goto done;
+        if (has_sig && (need_vec(args[22], sig, n, "sig") < 0 ||
+                        need_vec(args[23], ysig, n, "ysig") < 0))
+            goto done;
+        if (!has_meas && !has_sig) {
+            PyErr_SetString(PyExc_ValueError, "goal(): nothing to stop the phase with");
+            goto done;
+        }
+    }
     /* the goal filter's step (ManifoldRunner._move_rotation_goal) */
     exp_times(c * gap[0], c * gap[1], c * gap[2], tq, q);
     double qn = sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3]);
@@ -729,45 +773,80 @@ goal(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
         yd[o + k] = rd[k];
         start[o + k] = r0[k];
     }
-    /* re-anchored (Runner._reanchor_moving_floats) and stepped (Runner._step_moving_lists,
-     * the forcing at the current phase looked up) */
+    /* re-anchored (Runner._reanchor_moving_floats), the forcing at the current phase looked
+     * up, and stepped: Runner._step_moving_lists (lean 0) or, with the measured point's
+     * tangent at the new goal and sigma, Runner._step_measured_lists (lean 1) */
     for (Py_ssize_t k = 0; k < n; k++)
         shift[k] = (goal_v[k] - start[k]) - amp[k];
-    const double h = ctx.p[0], alpha_x = ctx.p[1], stiffness = ctx.p[2];
-    forcing(nodes.p, steps.p, uin.p, len, n, theta, shift, stiffness * exp(-alpha_x * theta), u);
-    theta = theta + h;
-    double phase = exp(-alpha_x * theta);
-    forcing(nodes.p, steps.p, uin.p, len, n, theta, shift, stiffness * phase, un);
-    const double *rows[5] = {y, yd, u, un, goal_v};
-    for (int i = 0; i < 3; i++) {
-        const double *m = mm.p + 5 * i;
-        for (Py_ssize_t k = 0; k < n; k++) {
-            double acc = m[0] * rows[0][k];
-            for (int j = 1; j < 5; j++)
-                acc = acc + m[j] * rows[j][k];
-            res[i * n + k] = acc;
-        }
-    }
-    memcpy(out.p, res, sizeof(double) * (size_t)(3 * n));
     rot.g[0] = nq[0];
     rot.g[1] = nq[1];
     rot.g[2] = nq[2];
     rot.g[3] = nq[3];
     rot.has_prev = 1;
     memcpy(rot.prev, q_out, sizeof q_out);
+    const double h = ctx.p[0], alpha_x = ctx.p[1], stiffness = ctx.p[2];
+    forcing(nodes.p, steps.p, uin.p, len, n, theta, shift, stiffness * exp(-alpha_x * theta), u);
+    double phase;
+    int keep_sig = 1;
+    if (lean) {
+        double z[6], full[6][MAXD];
+        for (Py_ssize_t k = 0; k < n; k++)
+            z[k] = yd[k] * tau;
+        if (has_meas) {
+            rot.low = low;
+            rot.high = high;
+            if (measured_tangent(args[21], &rot, ym) < 0) {
+                result = Py_None; /* the caller's path validates the measurement */
+                Py_INCREF(result);
+                goto done;
+            }
+        }
+        if (measured_core(ctx.p, nodes.p, steps.p, uin.p, len, n, y, z, sig,
+                          has_sig ? ysig : NULL, u, shift, has_meas ? ym : NULL, goal_v, gain,
+                          &theta, &phase, full, un, &keep_sig) < 0) {
+            result = Py_None; /* the general step names the bad measurement */
+            Py_INCREF(result);
+            goto done;
+        }
+        for (int i = 0; i < 3; i++)
+            memcpy(res + i * n, full[i], sizeof(double) * (size_t)n);
+        memcpy(ys, full[0], sizeof ys);
+        memcpy(zs, full[3], sizeof zs);
+        memcpy(sigs, full[4], sizeof sigs);
+        memcpy(ysigs, full[5], sizeof ysigs);
+    }
+    else {
+        theta = theta + h;
+        phase = exp(-alpha_x * theta);
+        forcing(nodes.p, steps.p, uin.p, len, n, theta, shift, stiffness * phase, un);
+        const double *rows[5] = {y, yd, u, un, goal_v};
+        for (int i = 0; i < 3; i++) {
+            const double *m = mm.p + 5 * i;
+            for (Py_ssize_t k = 0; k < n; k++) {
+                double acc = m[0] * rows[0][k];
+                for (int j = 1; j < 5; j++)
+                    acc = acc + m[j] * rows[j][k];
+                res[i * n + k] = acc;
+            }
+        }
+    }
+    memcpy(out.p, res, sizeof(double) * (size_t)(3 * n));
     double new_g[7];
     for (int k = 0; k < o; k++)
         new_g[k] = goal_v[k];
     for (int k = 0; k < 4; k++)
         new_g[o + k] = nq[k];
-    result = PyTuple_New(12);
+    result = PyTuple_New(lean ? 17 : 12);
     if (result == NULL)
         goto done;
     if (put_float(result, 0, theta) < 0 || put_float(result, 1, phase) < 0 ||
         put_list(result, 2, nq, 4) < 0 || put_list(result, 3, new_g, o + 4) < 0 ||
         put_list(result, 4, goal_v, n) < 0 || put_list(result, 5, start, n) < 0 ||
         put_list(result, 6, shift, n) < 0 ||
-        rotation_output(&rot, res, res + n, res + 2 * n, result, 7) < 0)
+        rotation_output(&rot, res, res + n, res + 2 * n, result, 7) < 0 ||
+        (lean && (put_list(result, 12, ys, n) < 0 || put_list(result, 13, zs, n) < 0 ||
+                  put_list(result, 14, keep_sig ? sigs : NULL, n) < 0 ||
+                  put_list(result, 15, ysigs, n) < 0 || put_list(result, 16, un, n) < 0)))
         Py_CLEAR(result);
 done:
     release(&ctx);
@@ -792,10 +871,12 @@ static PyMethodDef methods[] = {
      "hom_out and out."},
     {"goal", (PyCFunction)(void (*)(void))goal, METH_FASTCALL,
      "goal(ctx, mm, nodes, steps, uin, c, gap, tq, q_out, yd_out, start_q, p_out, start_p, "
-     "ptarget, pgap, amp, theta, out, mode) -> (theta, phase, goal quaternion, goal point, "
-     "tangent goal, start, shift, point, q, p or None, yd, ydd): a step of the rotation goal "
-     "filter (the goal at c times the first gap from the target), the state re-anchored at "
-     "it and stepped (rows written into out), with the output map."},
+     "ptarget, pgap, amp, theta, out, mode, lean, tau, meas, sig, ysig, gain, low, high) -> "
+     "(theta, phase, goal quaternion, goal point, tangent goal, start, shift, point, q, p or "
+     "None, yd, ydd[, y, z, sigma or None, y + sigma, u_next]) or None: a step of the "
+     "rotation goal filter (the goal at c times the first gap from the target), the state "
+     "re-anchored at it and stepped (rows written into out): without feedback (lean 0) or "
+     "phase stopping (lean 1, the lists after it), with the output map."},
     {NULL, NULL, 0, NULL},
 };
 

@@ -879,8 +879,8 @@ class ManifoldRunner:
     def step(self, dt: float, y=None):
         """Advance by ``dt``; ``y`` (a measured point) enables phase stopping."""
         if self._g is not self._g_target:
-            if y is None and self._kmode:
-                state = self._step_goal_kernel(dt)
+            if self._kmode:
+                state = self._step_goal_kernel(dt, y)
                 if state is not None:
                     return state
             self._move_goal(dt)
@@ -931,12 +931,13 @@ class ManifoldRunner:
         self._state = state = self._convert(s)
         return state
 
-    def _step_goal_kernel(self, dt):
-        """A step of the rotation goal filter without a measurement in one call of the C
-        kernel (``Runner._step_goal_kernel``: :meth:`_move_rotation_goal`, the re-anchoring
-        and the inner step, the output map), or None (then :meth:`_move_goal` and the inner
-        runner's steps): not on the filter's first step for a target, nor on the one where
-        it converges (the nominal path resumes at the target)."""
+    def _step_goal_kernel(self, dt, y):
+        """A step of the rotation goal filter in one call of the C kernel
+        (``Runner._step_goal_kernel``: :meth:`_move_rotation_goal`, the re-anchoring, the
+        inner step, with phase stopping for a measured point ``y`` or while sigma fades, the
+        output map), or None (then :meth:`_move_goal` and the inner runner's steps, which
+        also validate ``y``): not on the filter's first step for a target, nor on the one
+        where it converges (the nominal path resumes at the target)."""
         f = self._rot_filter
         if f is None or f[0] is not self._g_target:
             return None
@@ -960,6 +961,10 @@ class ManifoldRunner:
             f[2],
             self._kmode,
             None if self._pose else self._zero,
+            0 if y is None and self._inner._lag is None else 1,
+            y,
+            _LOW,
+            _HIGH,
         )
         if out is None:
             return None

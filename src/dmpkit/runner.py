@@ -1083,29 +1083,57 @@ class Runner:
         return res
 
     def _step_goal_kernel(
-        self, dt, c, gap, tq, q_out, yd_out, start_q, p_out, start_p, ptarget, pgap, mode, goal
+        self,
+        dt,
+        c,
+        gap,
+        tq,
+        q_out,
+        yd_out,
+        start_q,
+        p_out,
+        start_p,
+        ptarget,
+        pgap,
+        mode,
+        goal,
+        lean=0,
+        meas=None,
+        low=0.0,
+        high=0.0,
     ):
-        """A step of a quaternion (``mode`` 1) or pose (2) runner's goal filter without
-        feedback in one call of the C kernel (:mod:`dmpkit._rotation_kernel`): what
+        """A step of a quaternion (``mode`` 1) or pose (2) runner's goal filter in one call
+        of the C kernel (:mod:`dmpkit._rotation_kernel`): what
         ``ManifoldRunner._move_rotation_goal`` (the goal at ``c`` times the first ``gap``
         from the target ``tq``; positions ``ptarget + c pgap``), :meth:`_reanchor_moving_floats`
         (the last output ``q_out, yd_out, p_out`` and the start ``start_q, start_p`` re-
-        expressed at it) and :meth:`_step_moving_lists` (the forcing at the current phase
-        looked up in the table) do, and the output map. ``goal``: the tangent goal array
-        (None: made from the kernel's list). Returns the kernel's tuple, or None without the
-        kernel or when the step is not this lean one (the caller then takes those methods).
+        expressed at it) and then :meth:`_step_moving_lists` (``lean`` 0: no feedback) or
+        :meth:`_step_measured_lists` (``lean`` 1: phase stopping with the measured point
+        ``meas``, its quaternion unit within ``(low, high)``, or only sigma) do, the forcing
+        at the current phase looked up in the table, and the output map. ``goal``: the
+        tangent goal array (None: made from the kernel's list). Returns the kernel's tuple, or
+        None without the kernel, for a measured point the kernel leaves to the caller's path,
+        or when the step is not this lean one (the caller then takes those methods).
         """
         theta = self._theta
         if (
             _rk is None
             or dt != self._dt
             or self._couplings
-            or self._lag is not None
-            or self._fb is not None
+            or (not lean and self._lag is not None)
             or not self._pastor
             or theta + self._h >= self._theta_end
         ):
             return None
+        sig = ysig = None
+        if lean:
+            fb = self._fb
+            if fb is not None:
+                sig, ysig = fb[2], fb[3]
+            elif self._lag is not None:
+                sig, ysig = self._lag.tolist(), self._ysig.tolist()
+            if meas is None and sig is None:
+                return None  # nothing to stop the phase with
         if self._amp_of is not self._amp:
             self._amp_list = self._amp.tolist()
             self._amp_of = self._amp
@@ -1132,14 +1160,31 @@ class Runner:
             theta,
             self._kout_v,
             mode,
+            lean,
+            self.duration,
+            meas,
+            sig,
+            ysig,
+            self.phase_stop_gain,
+            low,
+            high,
         )
+        if res is None:  # a bad measurement: the caller's path names it
+            return None
         goal_list = res[4]
         if goal is None:
             goal = np.array(goal_list)
         self._g = self._g_target = goal
         self._goal_list, self._goal_of = goal_list, goal
         self._goal_gap = 0.0
-        self._moving = (None, None, res[5], res[6], goal_list)  # as _step_moving_lists leaves it
+        if lean:  # as _step_measured_lists leaves it
+            sig = res[14]
+            self._fb = (res[12], res[13], sig, res[15], res[16], res[6], res[5])
+            self._moving = None
+            self._lag = None if sig is None else True
+        else:  # as _step_moving_lists leaves it
+            self._fb = None
+            self._moving = (None, None, res[5], res[6], goal_list)
         self._u_carry = None
         self._hom = None
         self._z = None
