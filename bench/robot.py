@@ -516,8 +516,10 @@ def run() -> list[str]:
         "generated plain-float kernel (with `dsyevd` + `dposv` when damped), which dmpkit uses "
         "when the extension is not built, and before it the LAPACK solve. With the C kernel a "
         "tick's IK side is two C calls (measured pose and error; reference velocity, WDLS and "
-        "limits) around Pinocchio's. Steps 3..N of a warmed-up runner are timed (the first "
-        "steps build its tables).",
+        "limits) around Pinocchio's, and the Pose runner's step one more (`dmpkit._rotation_kernel`: "
+        "the measured pose's tangent, the phase-stopping or nominal step and the output map) and "
+        "its `State`. Steps 3..N of a warmed-up runner are timed (the first steps build its "
+        "tables).",
         "",
         "| operation | time | / plain 3-D step |",
         "|---|---|---|",

@@ -735,8 +735,9 @@ class ManifoldRunner:
         self._decay_dt = self._decay = None  # the goal filter's decay per step, for this dt
         # the last output of rotation spaces as floats (_convert): orientation, velocity, position
         self._q_out = self._yd_out = self._p_out = None
-        # the C kernel's rotation mode (Runner._step_nominal_kernel, _step_measured_lists):
-        # 1 quaternions, 2 poses, 0 the other spaces (their float and numpy paths)
+        # the C kernel's rotation mode (Runner._step_nominal_kernel, _step_measured_lists,
+        # _step_goal_kernel): 1 quaternions, 2 poses, 0 the other spaces (their float and
+        # numpy paths; the inner runner's phase-stopping arithmetic still in C)
         self._kmode = 2 if self._pose else 1 if isinstance(sp, UnitQuaternion) else 0
         if self._rot:
             self._start_q = self._quat_of(self._start)
