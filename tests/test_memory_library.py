@@ -211,8 +211,13 @@ def test_damaged_row_is_named_and_the_rest_loads(tmp_path, damage):
     assert list(report.errors) == [("m2", 1)]
     assert "m2@1" in str(report.errors[("m2", 1)])
     assert np.array_equal(lib.get("m3").weights, reach([3, 1.0]).weights)
-    assert [e.label for e in lib.list()] == ["m0@1", "m1@1", "m2@1", "m3@1"]  # still listed
-    assert [e.name for e in lib.query(goal=[2.2, 1.0], k=2)] == ["m3", "m1"]
+    # its goal column is damaged too ('[1, oops'), so neither can give m2's goal: listed
+    # without it, and left out of the ranking, with a warning naming it (never silently)
+    with pytest.warns(dk.DmpkitWarning, match="m2@1.*listed without them"):
+        assert [e.label for e in lib.list()] == ["m0@1", "m1@1", "m2@1", "m3@1"]
+    with pytest.warns(dk.DmpkitWarning, match="m2@1.*left out of the nearest"):
+        assert [e.name for e in lib.query(goal=[2.2, 1.0], k=2)] == ["m3", "m1"]
+    assert list(report.vector_errors) == [("m2", 1)]
 
 
 def test_refuses_other_files_and_leaves_them_untouched(tmp_path):

@@ -1,5 +1,5 @@
-"""``dmpkit library add|list|show|export|import|migrate``: the motion library from the command
-line.
+"""``dmpkit library add|list|show|check|export|import|migrate``: the motion library from the
+command line.
 
 :func:`add_parser` adds the ``library`` command to the ``dmpkit`` parser's sub-parsers; each
 sub-command sets ``func`` to a function of the parsed arguments returning an exit code.
@@ -26,6 +26,7 @@ def add_parser(subparsers):
     a.add_argument("--frame", help="reference frame")
     a.add_argument("--source", help="where it came from (default: the model file)")
     a.add_argument("--version", type=int, help="version (default: the next one)")
+    _waiting(a)
     a.set_defaults(func=cmd_add)
 
     ls = sub.add_parser("list", help="list the entries")
@@ -40,6 +41,12 @@ def add_parser(subparsers):
     sh.add_argument("--version", type=int)
     sh.set_defaults(func=cmd_show)
 
+    ck = sub.add_parser(
+        "check", help="load every model and skill memory; list what is damaged (exit code 1)"
+    )
+    ck.add_argument("library")
+    ck.set_defaults(func=cmd_check)
+
     ex = sub.add_parser("export", help="write every entry to a folder of JSON files")
     ex.add_argument("library")
     ex.add_argument("folder")
@@ -50,14 +57,36 @@ def add_parser(subparsers):
     im.add_argument("library")
     im.add_argument("folder")
     im.add_argument("--replace", action="store_true", help="replace entries that exist")
+    _waiting(im)
     im.set_defaults(func=cmd_import)
 
     mg = sub.add_parser(
         "migrate", help="bring a library written by an older dmpkit to this schema (keeps a backup)"
     )
     mg.add_argument("library")
+    _waiting(mg)
     mg.set_defaults(func=cmd_migrate)
     return lib
+
+
+def _waiting(parser):
+    """``--timeout`` and ``--retries`` of a command that writes (Library's arguments)."""
+    parser.add_argument(
+        "--timeout",
+        type=float,
+        default=30.0,
+        help="seconds to wait for another process's write lock, each attempt (default 30)",
+    )
+    parser.add_argument(
+        "--retries",
+        type=int,
+        default=8,
+        help="further attempts when the library is still locked (default 8)",
+    )
+
+
+def _wait(args) -> dict:
+    return {"timeout": args.timeout, "retries": args.retries}
 
 
 def _open(path, **kwargs):
@@ -74,9 +103,15 @@ def _missing(exc) -> int:
 def cmd_add(args) -> int:
     from pathlib import Path
 
+    from .library import _text
+
     model = _load_model(args.model)
-    name = args.name or Path(args.model).stem
-    with _open(args.library) as lib:
+    # an empty --name is refused like any blank name (not replaced by the file's stem), and
+    # before the library is opened, so a refused name creates no library file
+    name = _text(
+        Path(args.model).stem if args.name is None else args.name, "--name", optional=False
+    )
+    with _open(args.library, **_wait(args)) as lib:
         e = lib.add(
             name,
             model,
@@ -149,6 +184,32 @@ def cmd_show(args) -> int:
     return 0
 
 
+def cmd_check(args) -> int:
+    """Print one line per damaged model, skill memory or start/goal column (to stdout), and a
+    summary (to stderr); exit code 0 if nothing is damaged, 1 otherwise."""
+    import warnings
+
+    with _open(args.library, readonly=True) as lib, warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # what the warnings say, the report lists
+        report = lib.load_all()
+        n = len(lib)
+    problems = [
+        *(("model", exc) for exc in report.errors.values()),
+        *(("skill memory", exc) for exc in report.skill_errors.values()),
+        *(("start/goal", exc) for exc in report.vector_errors.values()),
+    ]
+    for what, exc in problems:
+        print(f"damaged {what}: {exc}")
+    print(
+        f"{args.library}: {n} entr{'y' if n == 1 else 'ies'}, {len(report.models)} models and "
+        f"{len(report.skills)} skill memories loaded; {len(report.errors)} damaged models, "
+        f"{len(report.skill_errors)} damaged skill memories, {len(report.vector_errors)} "
+        "damaged start/goal columns",
+        file=sys.stderr,
+    )
+    return 1 if problems else 0
+
+
 def _vec(values) -> str:
     return "[" + ", ".join(f"{v:.6g}" for v in values) + "]"
 
@@ -167,7 +228,7 @@ def cmd_migrate(args) -> int:
 
     if not Path(args.library).is_file():
         raise InvalidInputError(f"library: {args.library!r} does not exist")
-    with _open(args.library) as lib:  # opening writable migrates, in one transaction
+    with _open(args.library, **_wait(args)) as lib:  # opening writable migrates
         backup = lib.backup_path
         n = len(lib.list())
     if backup is None:
@@ -181,7 +242,7 @@ def cmd_import(args) -> int:
     from .library import _read_export
 
     staged, report = _read_export(args.folder)  # first: a failure creates no library file
-    with _open(args.library) as lib:
+    with _open(args.library, **_wait(args)) as lib:
         lib._import_staged(staged, args.replace)
     print(f"imported {len(report.models)} entries into {args.library}")
     return 0

@@ -46,16 +46,18 @@ import struct
 import time
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
+from operator import itemgetter
 from pathlib import Path
 
 from .. import modelformat as mf
 from .._atomic import stage_text
-from ..errors import InvalidInputError, ModelFormatError
+from ..errors import DmpkitError, DmpkitWarning, InvalidInputError, ModelFormatError
 
 __all__ = [
     "Library",
     "Entry",
     "LoadReport",
+    "LibraryBusyError",
     "APPLICATION",
     "SCHEMA_VERSION",
     "MIGRATIONS",
@@ -72,6 +74,27 @@ EXPORT_FORMAT = "dmpkit.library_export"
 APPLICATION_ID = 0x444D504B
 
 _SQLITE_MAGIC = b"SQLite format 3\x00"
+
+
+class LibraryBusyError(DmpkitError, TimeoutError):
+    """Another process's transaction kept the library file locked for longer than this
+    :class:`Library` waits (its ``timeout`` for each of ``retries + 1`` attempts).
+
+    Nothing was written; the message names the file, how long was waited, and what to do
+    (let the other writer finish, or open the library with a larger ``timeout=`` or
+    ``retries=``; the command line's ``--timeout`` / ``--retries``).
+    """
+
+
+def _busy(exc) -> bool:
+    """True if ``exc`` is SQLite's "database is locked" / "busy" (another connection holds
+    the lock), the one :class:`sqlite3.OperationalError` that waiting can cure."""
+    if not isinstance(exc, sqlite3.OperationalError):
+        return False
+    msg = str(exc).lower()
+    return "locked" in msg or "busy" in msg
+
+
 #: the two ways a model row is stored (column ``codec``)
 RECORD, TEXT = "record", "text"
 
@@ -463,11 +486,78 @@ def _vector_blob(value) -> bytes | None:
 
 
 def _vector(blob) -> tuple[float, ...] | None:
-    """A stored start/goal; a damaged one reads as absent (the entry still lists, and the
-    model itself is checked when loaded)."""
+    """A stored start/goal BLOB as a tuple (None for anything but whole float64s; rows that
+    are not sound, see :func:`_sound`, are recovered from their model before this)."""
     if type(blob) is not bytes or len(blob) % 8:
         return None
     return _float_struct(len(blob) // 8).unpack(blob)
+
+
+def _finite(blob) -> bool:
+    """True for None or a BLOB of whole, finite float64s."""
+    if blob is None:
+        return True
+    values = _vector(blob)
+    return values is not None and all(map(math.isfinite, values))
+
+
+def _warn(message: str) -> None:
+    import warnings
+
+    warnings.warn(message, DmpkitWarning, stacklevel=4)
+
+
+#: the columns :meth:`Library._entries` reads (an Entry's, and the row id)
+_ENTRY_COLUMNS = (
+    "p.name, p.version, p.kind, p.tag_list, p.object, p.frame, p.created, p.source, p.start, "
+    "p.goal, (SELECT group_concat(name, char(31)) FROM skills s WHERE s.primitive = p.id), p.id"
+)
+
+
+def _damaged(rows, s: int, g: int, key: int) -> set:
+    """``{row[key]}`` of the ``rows`` whose start (``row[s]``) and goal (``row[g]``) are not
+    :func:`_sound` or hold a NaN or an infinity.
+
+    The common answer, none, is found with C-level passes over the columns (types, lengths,
+    one vectorized finiteness check of all floats); only if one of them fails is each row
+    checked by itself.
+    """
+    import numpy as np
+
+    starts, goals = list(map(itemgetter(s), rows)), list(map(itemgetter(g), rows))
+    try:
+        blob = b"".join(starts) + b"".join(goals)  # TypeError: a NULL (or damage)
+    except TypeError:
+        types = list(map(type, starts))
+        if types != list(map(type, goals)) or not set(types) <= _BLOB_OR_NULL:
+            blob = None
+        else:  # NULL start and goal together: a model without them (GMR, ...)
+            starts, goals = list(filter(None, starts)), list(filter(None, goals))
+            blob = b"".join(starts) + b"".join(goals)
+    if blob is not None:
+        lengths = list(map(len, starts))
+        if (
+            lengths == list(map(len, goals))
+            and not any(n % 8 for n in set(lengths))
+            and np.isfinite(np.frombuffer(blob, dtype="<f8")).all()
+        ):
+            return set()
+    return {r[key] for r in rows if not (_sound(r[s], r[g]) and _finite(r[s]) and _finite(r[g]))}
+
+
+_BLOB_OR_NULL = {bytes, type(None)}
+
+
+def _sound(start, goal) -> bool:
+    """Whether a row's start/goal columns are what :meth:`Library.add` writes for every model
+    kind dmpkit has: both NULL (a model without them), or two BLOBs of whole float64s of one
+    length (start and goal of one model have one dimension). Anything else is damage (the
+    columns are not covered by the row's SHA-256) or an unusual kind: the values are then
+    taken from the digest-checked model (:meth:`Library._recover_vectors`). A NaN or an
+    infinity in a well-formed BLOB is caught where the values are read."""
+    if type(start) is bytes and type(goal) is bytes:
+        return len(start) == len(goal) and not len(start) % 8
+    return start is None and goal is None
 
 
 # -- the save-format text (for export and model_text; never computed by add) -----------------
@@ -787,10 +877,55 @@ def _entry(values: tuple) -> Entry:
 
 @dataclass
 class LoadReport:
-    """What :meth:`Library.load_all` read: the models, and the entries that failed."""
+    """What :meth:`Library.load_all` read: the models and skill memories, and what failed.
 
-    models: dict = field(default_factory=dict)  # {(name, version): model}
-    errors: dict = field(default_factory=dict)  # {(name, version): ModelFormatError}
+    Attributes
+    ----------
+    models : dict
+        ``{(name, version): model}`` of every entry whose model loaded.
+    errors : dict
+        ``{(name, version): ModelFormatError}`` of the entries whose model is damaged.
+    skills : dict
+        ``{(name, version, skill): SkillMemory}`` of every skill memory that loaded.
+    skill_errors : dict
+        ``{(name, version, skill): ModelFormatError}`` of the damaged skill memories (edited
+        outside dmpkit: SHA-256 mismatch, not JSON, not a skill memory). The entry's model is
+        in ``models`` all the same, if it is sound.
+    vector_errors : dict
+        ``{(name, version): ModelFormatError}`` of the entries whose stored start/goal (the
+        columns the nearest-neighbour query ranks by) are damaged. Reads take their values
+        from the (digest-checked) model instead, so queries and listings are unaffected;
+        the message says so, or that the model is damaged too.
+    """
+
+    models: dict = field(default_factory=dict)
+    errors: dict = field(default_factory=dict)
+    skills: dict = field(default_factory=dict)
+    skill_errors: dict = field(default_factory=dict)
+    vector_errors: dict = field(default_factory=dict)
+
+    @property
+    def ok(self) -> bool:
+        """True if nothing is damaged (no entry in any of the error dictionaries)."""
+        return not (self.errors or self.skill_errors or self.vector_errors)
+
+
+def _skill_memory(label, skill, text, digest):
+    """The :class:`~dmpkit.memory.skill.SkillMemory` of a stored skill row, checked: its
+    SHA-256, its JSON, its fields; ModelFormatError naming it otherwise."""
+    from .skill import SkillMemory
+
+    where = f"skill memory {skill!r} of library entry {label}"
+    if not isinstance(text, str) or _digest(text) != digest:
+        raise ModelFormatError(f"{where} was changed outside dmpkit (SHA-256 mismatch)")
+    try:
+        data = json.loads(text)
+    except (ValueError, RecursionError) as exc:
+        raise ModelFormatError(f"{where} is not valid JSON: {exc}") from None
+    try:
+        return SkillMemory.from_dict(data)
+    except (ModelFormatError, InvalidInputError, TypeError, ValueError) as exc:
+        raise ModelFormatError(f"{where}: {exc}") from None
 
 
 #: control characters (C0, DEL, C1) and the Unicode line and paragraph separators, refused
@@ -799,28 +934,37 @@ class LoadReport:
 _CONTROL = re.compile("[\x00-\x1f\x7f-\x9f\u2028\u2029\ud800-\udfff]").search
 
 
-def _text(value, name, *, optional=True) -> str | None:
+def _text(value, name, *, optional=True, blank=False) -> str | None:
+    """``value`` checked as a name or metadata text: a non-empty string of at most 1000
+    characters, not only white space (unless ``blank``: what an import or a lookup reads from
+    a library of an older dmpkit, which stored such texts), without control characters; None
+    if ``optional``. InvalidInputError naming ``name`` otherwise."""
     if type(value) is str and 0 < len(value) <= 1000:
         if not value.isprintable() and _CONTROL(value):  # isprintable: the fast common case
             raise InvalidInputError(
                 f"{name} must not contain control characters (newline, tab, ...), got {value!r}"
+            )
+        if not blank and value.isspace():
+            raise InvalidInputError(
+                f"{name} must not be blank (only white space), got {value!r}: give a "
+                "name that says what it is"
             )
         return value
     if value is None and optional:
         return None
     if not isinstance(value, str) or not value or len(value) > 1000:
         raise InvalidInputError(f"{name} must be a non-empty string of at most 1000 characters")
-    return _text(str(value), name)
+    return _text(str(value), name, blank=blank)
 
 
-def _tags(tags) -> tuple[str, ...]:
+def _tags(tags, *, blank=False) -> tuple[str, ...]:
     if tags is None:
         return ()
     if isinstance(tags, str):
         tags = [tags]
     out = []
     for tag in tags:
-        out.append(_text(tag, "tags", optional=False))
+        out.append(_text(tag, "tags", optional=False, blank=blank))
     return tuple(dict.fromkeys(out))
 
 
@@ -877,17 +1021,21 @@ class _Pending:
         kind=None,
         record=None,
         skill_texts=None,
+        stored=False,
     ):
-        self.name = _text(name, "name", optional=False)
+        # stored: the texts come from an export (import_folder), where an older dmpkit may
+        # have kept blank ones; they are kept as they are, never refused
+        b = stored
+        self.name = _text(name, "name", optional=False, blank=b)
         self.record = _model_record(model) if record is None else record
-        self.kind = type(model).__name__ if kind is None else _text(kind, "kind")
-        self.object = _text(object, "object")
-        self.frame = _text(frame, "frame")
-        self.source = _text(source, "source")
-        self.created = _now() if created is None else _text(created, "created")
+        self.kind = type(model).__name__ if kind is None else _text(kind, "kind", blank=b)
+        self.object = _text(object, "object", blank=b)
+        self.frame = _text(frame, "frame", blank=b)
+        self.source = _text(source, "source", blank=b)
+        self.created = _now() if created is None else _text(created, "created", blank=b)
         self.start = _vector_blob(getattr(model, "start", None))
         self.goal = _vector_blob(getattr(model, "goal", None))
-        self.tags = _tags(tags)
+        self.tags = _tags(tags, blank=b)
         self.version = _version(version)
         self.skills = _skill_rows(skills) if skill_texts is None else list(skill_texts.items())
 
@@ -908,7 +1056,8 @@ class Library:
         Seconds a statement waits for another writer's lock (SQLite's busy timeout).
     retries : int, default 8
         Further attempts, with randomized exponential back-off, when a transaction still finds
-        the database busy or locked after ``timeout``.
+        the database busy or locked after ``timeout``; after the last,
+        :class:`LibraryBusyError` (nothing is written).
     readonly : bool, default False
         Open without write access (no migration; the file must exist).
 
@@ -1004,11 +1153,64 @@ class Library:
             )
         if head != _SQLITE_MAGIC:
             raise ModelFormatError(f"{name!r} is not a dmpkit library (not an SQLite database)")
-        conn = sqlite3.connect(f"file:{self.path.resolve()}?mode=ro", uri=True, timeout=5)
+        # SQLite's read-only connection to a file in WAL mode creates "-wal" and "-shm" beside
+        # it (and, being read-only, cannot remove them on close): those it creates are
+        # removed again if the file is refused (see _remove_side_files)
+        before = {p for p in self._side_files() if os.path.lexists(p)}
+        try:
+            version = self._retry(self._inspect)
+            if version is None:
+                return  # an empty database (or one being created by another process)
+            if not isinstance(version, int) or version < 1:
+                raise ModelFormatError(f"{name!r} has no valid schema version ({version!r})")
+            if version > SCHEMA_VERSION:
+                raise ModelFormatError(
+                    f"{name!r} has schema version {version}, newer than this dmpkit "
+                    f"({SCHEMA_VERSION}): upgrade dmpkit to open it"
+                )
+            if self.readonly and version != SCHEMA_VERSION:
+                raise ModelFormatError(
+                    f"{name!r} has schema version {version}; open it writable once to migrate "
+                    f"it (Library(path), or `dmpkit library migrate FILE`; a backup copy is "
+                    f"kept)"
+                )
+        except ModelFormatError:
+            self._remove_side_files(before)
+            raise
+
+    def _side_files(self) -> tuple[str, str]:
+        return f"{self.path}-wal", f"{self.path}-shm"
+
+    def _remove_side_files(self, before) -> None:
+        """Remove the side files that :meth:`_check_library`'s read-only connection created
+        and that hold nothing, when the file is refused.
+
+        A ``-wal`` is removed only if it did not exist before the check (``before``) and is
+        empty (0 bytes: no transaction was ever written to it); the ``-shm`` (an index of
+        the ``-wal``, never data of its own) only if it did not exist before either and no
+        ``-wal`` remains. A side file that existed before belongs to another connection and
+        is never touched; nor is a ``-wal`` holding anything.
+        """
+        wal, shm = self._side_files()
+        try:
+            if wal not in before and os.path.isfile(wal) and os.path.getsize(wal) == 0:
+                os.unlink(wal)
+            if shm not in before and os.path.isfile(shm) and not os.path.lexists(wal):
+                os.unlink(shm)
+        except OSError:  # pragma: no cover (a race or a read-only folder: leave them)
+            pass
+
+    def _inspect(self) -> int | None:
+        """The schema version of a file that holds a dmpkit library (read-only), None for an
+        SQLite file without tables; ModelFormatError for any other file."""
+        name = str(self.path)
+        conn = sqlite3.connect(
+            f"file:{self.path.resolve()}?mode=ro", uri=True, timeout=self.timeout
+        )
         try:
             tables = {r[0] for r in conn.execute("SELECT name FROM sqlite_master")}
             if not tables:
-                return  # an empty database (or one being created by another process)
+                return None
             if "dmpkit_library" not in tables or "schema_version" not in tables:
                 raise ModelFormatError(
                     f"{name!r} is an SQLite database but not a dmpkit library "
@@ -1019,23 +1221,13 @@ class Library:
             ).fetchone()
             if app is None or app[0] != APPLICATION:
                 raise ModelFormatError(f"{name!r} is not a dmpkit library (application {app!r})")
-            version = conn.execute("SELECT max(version) FROM schema_version").fetchone()[0]
+            return conn.execute("SELECT max(version) FROM schema_version").fetchone()[0]
         except sqlite3.DatabaseError as exc:
+            if _busy(exc):
+                raise  # retried by _retry, then LibraryBusyError
             raise ModelFormatError(f"{name!r} is not a readable dmpkit library: {exc}") from None
         finally:
             conn.close()
-        if not isinstance(version, int) or version < 1:
-            raise ModelFormatError(f"{name!r} has no valid schema version ({version!r})")
-        if version > SCHEMA_VERSION:
-            raise ModelFormatError(
-                f"{name!r} has schema version {version}, newer than this dmpkit "
-                f"({SCHEMA_VERSION}): upgrade dmpkit to open it"
-            )
-        if self.readonly and version != SCHEMA_VERSION:
-            raise ModelFormatError(
-                f"{name!r} has schema version {version}; open it writable once to migrate "
-                f"it (Library(path), or `dmpkit library migrate FILE`; a backup copy is kept)"
-            )
 
     def _stored_version(self) -> int | None:
         """The file's schema version (None for a file without tables yet)."""
@@ -1080,7 +1272,7 @@ class Library:
             if broken:
                 raise ModelFormatError(f"{len(broken)} rows lost their primitive: {broken[:3]}")
         except sqlite3.OperationalError as exc:
-            if "locked" in str(exc).lower() or "busy" in str(exc).lower():
+            if _busy(exc):
                 raise  # retried by _write
             raise self._migration_failed(first, exc) from exc
         except Exception as exc:
@@ -1126,16 +1318,36 @@ class Library:
 
     # -- transactions ----------------------------------------------------------------------
     def _retry(self, fn):
-        """Run ``fn`` again (bounded, with jittered back-off) while the database is busy."""
+        """Run ``fn`` again (bounded, with jittered back-off) while the database is busy.
+
+        Raises
+        ------
+        LibraryBusyError
+            If it is still busy after ``retries`` further attempts (each waiting up to
+            ``timeout`` seconds for the lock); SQLite's own error is its ``__cause__``.
+        """
+        began = time.monotonic()
         for attempt in range(self.retries + 1):
             try:
                 return fn()
             except sqlite3.OperationalError as exc:
-                msg = str(exc).lower()
-                if ("locked" not in msg and "busy" not in msg) or attempt == self.retries:
+                if not _busy(exc):
                     raise
+                if attempt == self.retries:
+                    raise self._busy_error(exc, time.monotonic() - began) from exc
                 time.sleep(min(1.0, 0.01 * 2**attempt) * (0.5 + random.random()))
         raise AssertionError("unreachable")  # pragma: no cover
+
+    def _busy_error(self, exc, waited: float) -> LibraryBusyError:
+        attempts = self.retries + 1
+        return LibraryBusyError(
+            f"library {str(self.path)!r} is locked by another connection's transaction "
+            f"({exc}): gave up after waiting {waited:.3g} s ({attempts} attempt"
+            f"{'s' if attempts != 1 else ''}, timeout={self.timeout:g} s each, "
+            f"retries={self.retries}); nothing was written. Let the other writer finish and "
+            "try again, or wait longer: a larger timeout= or retries= (Library(path, "
+            "timeout=..., retries=...); command line: --timeout, --retries)"
+        )
 
     def _write(self, fn):
         """Run ``fn(conn)`` in one ``BEGIN IMMEDIATE`` transaction (retried if busy); inside
@@ -1416,9 +1628,8 @@ class Library:
         return self._entries("WHERE p.id = ?", (pid,))[0]
 
     def skill(self, name: str, skill: str = "default", version: int | None = None):
-        """The :class:`~dmpkit.memory.skill.SkillMemory` ``skill`` of entry ``name``."""
-        from .skill import SkillMemory
-
+        """The :class:`~dmpkit.memory.skill.SkillMemory` ``skill`` of entry ``name``;
+        ModelFormatError naming it if it was changed outside dmpkit."""
         pid = self._row_id(self._conn, name, version)
         row = self._conn.execute(
             "SELECT p.name, p.version, s.memory, s.sha256 FROM skills s JOIN primitives p "
@@ -1427,26 +1638,13 @@ class Library:
         ).fetchone()
         if row is None:
             raise KeyError(f"library entry {name!r} has no skill memory {skill!r}")
-        where = f"skill memory {skill!r} of library entry {row[0]}@{row[1]}"
-        if not isinstance(row[2], str) or _digest(row[2]) != row[3]:
-            raise ModelFormatError(f"{where} was changed outside dmpkit (SHA-256 mismatch)")
-        try:
-            data = json.loads(row[2])
-        except json.JSONDecodeError as exc:
-            raise ModelFormatError(f"{where} is not valid JSON: {exc}") from None
-        try:
-            return SkillMemory.from_dict(data)
-        except ModelFormatError as exc:
-            raise ModelFormatError(f"{where}: {exc}") from None
+        return _skill_memory(f"{row[0]}@{row[1]}", skill, row[2], row[3])
 
     def _entries(self, where="", params=(), order="ORDER BY p.name, p.version"):
-        sql = (
-            "SELECT p.name, p.version, p.kind, p.tag_list, p.object, p.frame, p.created, "
-            "p.source, p.start, p.goal, "
-            "(SELECT group_concat(name, char(31)) FROM skills s WHERE s.primitive = p.id) "
-            f"FROM primitives p {where} {order}"
-        )
-        return [
+        sql = f"SELECT {_ENTRY_COLUMNS} FROM primitives p {where} {order}"
+        rows = self._conn.execute(sql, params).fetchall()
+        vector = _vector
+        out = [
             _entry(
                 (
                     r[0],
@@ -1457,13 +1655,62 @@ class Library:
                     r[5],
                     r[6],
                     r[7],
-                    _vector(r[8]),
-                    _vector(r[9]),
+                    vector(r[8]),
+                    vector(r[9]),
                     tuple(sorted(r[10].split("\x1f"))) if r[10] else (),
                 )
             )
-            for r in self._conn.execute(sql, params)
+            for r in rows
         ]
+        damaged = _damaged(rows, 8, 9, 11)
+        if damaged:  # recovered from their models (or, with a warning, what is readable)
+            for i, r in enumerate(rows):
+                if r[11] in damaged:
+                    out[i] = self._entry_of_damaged(r)
+        return out
+
+    def _entry_of_damaged(self, r) -> Entry:
+        """The entry of an ``_entries`` row whose start/goal columns are not sound."""
+        start, goal = self._listed_vectors(r[11], r[8], r[9])
+        tags = tuple(r[3].split("\x1f")) if r[3] else ()
+        skills = tuple(sorted(r[10].split("\x1f"))) if r[10] else ()
+        return _entry((*r[:3], tags, *r[4:8], start, goal, skills))
+
+    def _recover_vectors(self, pid) -> tuple[bytes | None, bytes | None]:
+        """The start and goal BLOBs :meth:`add` writes for row ``pid``, from its model
+        (digest-checked: ModelFormatError naming the entry if the model is damaged too)."""
+        row = self._conn.execute(
+            "SELECT name, version, codec, body, arrays, sha256 FROM primitives WHERE id = ?",
+            (pid,),
+        ).fetchone()
+        model = self._decode(*row)
+        return (
+            _vector_blob(getattr(model, "start", None)),
+            _vector_blob(getattr(model, "goal", None)),
+        )
+
+    def _label(self, pid) -> str:
+        name, version = self._conn.execute(
+            "SELECT name, version FROM primitives WHERE id = ?", (pid,)
+        ).fetchone()
+        return self._where(name, version)
+
+    def _both_damaged(self, pid, exc) -> str:
+        """The message of a row whose start/goal and model are both damaged."""
+        where = self._label(pid)
+        reason = str(exc).removeprefix(where).lstrip(": ")
+        return f"{where}: its stored start/goal are damaged, and so is its model ({reason})"
+
+    def _listed_vectors(self, pid, start, goal):
+        """The start and goal an entry with damaged columns lists: its model's, or (model
+        damaged too) what is readable of the columns, with a DmpkitWarning naming it."""
+        try:
+            start, goal = self._recover_vectors(pid)
+        except ModelFormatError as exc:
+            _warn(f"{self._both_damaged(pid, exc)}; listed without them")
+            start = start if _finite(start) else None
+            goal = goal if _finite(goal) else None
+        return _vector(start), _vector(goal)
 
     def list(self, *, latest: bool = False) -> list[Entry]:
         """Every entry (metadata only), by name and version; ``latest``: newest versions only."""
@@ -1510,13 +1757,13 @@ class Library:
             At most ``k`` entries.
         """
         clauses, params = [], []
-        for t in _tags(tag):
+        for t in _tags(tag, blank=True):  # a lookup: finds what an older dmpkit stored
             clauses.append("p.id IN (SELECT primitive FROM tags WHERE tag = ?)")
             params.append(t)
         for column, value in (("object", object), ("frame", frame)):
             if value is not None:
                 clauses.append(f"p.{column} = ?")
-                params.append(_text(value, column))
+                params.append(_text(value, column, blank=True))
         where = "WHERE " + " AND ".join(clauses) if clauses else ""
         if k is not None and (isinstance(k, bool) or not isinstance(k, int) or k < 1):
             raise InvalidInputError(f"k must be a positive integer, got {k!r}")
@@ -1527,7 +1774,11 @@ class Library:
 
     def _nearest(self, where, params, start, goal, k):
         """Rank by distance in one vectorized pass over the stored float64 start/goal BLOBs;
-        only the ``k`` nearest become entries."""
+        only the ``k`` nearest become entries.
+
+        Rows whose start/goal columns are damaged (see :func:`_damaged`) are ranked by their
+        model's start/goal (digest-checked); a row whose model is damaged too is left out
+        with a DmpkitWarning naming it."""
         import numpy as np
 
         from .._checks import as_array
@@ -1541,7 +1792,47 @@ class Library:
             f"SELECT p.id, p.start, p.goal FROM primitives p {where} ORDER BY p.name, p.version",
             params,
         ).fetchall()
-        for column, target in targets:  # same length as the target (and undamaged) only
+        damaged = _damaged(rows, 1, 2, 0)
+        if damaged:
+            rows = self._ranked_vectors(rows, damaged)
+        kept, d2 = self._distances(rows, targets)
+        if not kept:
+            return []
+        order = np.argsort(d2, kind="stable")[:k]
+        ids = [kept[i][0] for i in order]
+        found = {}
+        for i in range(0, len(ids), 500):
+            chunk = sorted(ids[i : i + 500])
+            marks = ",".join("?" * len(chunk))
+            entries = self._entries(f"WHERE p.id IN ({marks})", chunk, order="ORDER BY p.id")
+            found.update(zip(chunk, entries, strict=True))
+        return [found[i] for i in ids]
+
+    def _ranked_vectors(self, rows, damaged):
+        """``rows`` (id, start, goal) with those whose id is in ``damaged`` given their
+        model's start and goal, or left out (with a DmpkitWarning) if the model is damaged."""
+        out = []
+        for row in rows:
+            if row[0] in damaged:
+                try:
+                    row = (row[0], *self._recover_vectors(row[0]))
+                except ModelFormatError as exc:
+                    _warn(
+                        f"{self._both_damaged(row[0], exc)}; left out of the nearest-neighbour "
+                        "query"
+                    )
+                    continue
+            out.append(row)
+        return out
+
+    @staticmethod
+    def _distances(rows, targets):
+        """``(rows kept, squared distances)``: the rows whose start/goal have the targets'
+        lengths, and ``|s - start|^2 + |g - goal|^2`` of each (InvalidInputError if there are
+        rows but none comparable)."""
+        import numpy as np
+
+        for column, target in targets:  # same length as the target only
             size = 8 * target.size
             kept = [r for r in rows if type(r[column]) is bytes and len(r[column]) == size]
             if rows and not kept:  # models to rank, but none comparable: a mistake, say so
@@ -1558,34 +1849,56 @@ class Library:
                     f"{key}'s dimension"
                 )
             rows = kept
-        if not rows:
-            return []
         d2 = np.zeros(len(rows))
         for column, target in targets:
             values = np.frombuffer(b"".join(r[column] for r in rows), dtype="<f8")
             d2 += np.sum((values.reshape(len(rows), target.size) - target) ** 2, axis=1)
-        order = np.argsort(d2, kind="stable")[:k]
-        ids = [rows[i][0] for i in order]
-        found = {}
-        for i in range(0, len(ids), 500):
-            chunk = sorted(ids[i : i + 500])
-            marks = ",".join("?" * len(chunk))
-            entries = self._entries(f"WHERE p.id IN ({marks})", chunk, order="ORDER BY p.id")
-            found.update(zip(chunk, entries, strict=True))
-        return [found[i] for i in ids]
+        return rows, d2
 
     def load_all(self) -> LoadReport:
-        """Load every model; damaged rows are collected in ``errors`` instead of raising."""
+        """Load every model and skill memory, and check every stored start/goal; what is
+        damaged is collected in the report (``errors``, ``skill_errors``,
+        ``vector_errors``; see :class:`LoadReport`) instead of raising."""
         report = LoadReport()
         rows = self._conn.execute(
-            "SELECT name, version, codec, body, arrays, sha256 FROM primitives "
+            "SELECT name, version, codec, body, arrays, sha256, id, start, goal FROM primitives "
             "ORDER BY name, version"
         ).fetchall()
         for row in rows:
+            key = (row[0], row[1])
             try:
-                report.models[(row[0], row[1])] = self._decode(*row)
+                model = report.models[key] = self._decode(*row[:6])
             except ModelFormatError as exc:
-                report.errors[(row[0], row[1])] = exc
+                report.errors[key] = exc
+                model = None
+            start, goal = row[7], row[8]
+            if model is not None:
+                expected = tuple(_vector_blob(getattr(model, a, None)) for a in ("start", "goal"))
+                if (start, goal) != expected:
+                    read = (
+                        "reads take them from its model (digest-checked) instead"
+                        if not (_sound(start, goal) and _finite(start) and _finite(goal))
+                        else "they look well-formed, so queries rank by these stored values"
+                    )
+                    report.vector_errors[key] = ModelFormatError(
+                        f"{self._where(*key)}: its stored start/goal (the columns the "
+                        "nearest-neighbour query ranks by) are not its model's (changed "
+                        f"outside dmpkit); {read}"
+                    )
+            elif not (_sound(start, goal) and _finite(start) and _finite(goal)):
+                report.vector_errors[key] = ModelFormatError(
+                    f"{self._where(*key)}: its stored start/goal are damaged, and so is its "
+                    "model: it cannot be ranked by the nearest-neighbour query"
+                )
+        for name, version, s, text, digest in self._conn.execute(
+            "SELECT p.name, p.version, s.name, s.memory, s.sha256 FROM skills s JOIN "
+            "primitives p ON p.id = s.primitive ORDER BY p.name, p.version, s.name"
+        ):
+            key = (name, version, s)
+            try:
+                report.skills[key] = _skill_memory(f"{name}@{version}", s, text, digest)
+            except ModelFormatError as exc:
+                report.skill_errors[key] = exc
         return report
 
     # -- deleting --------------------------------------------------------------------------
@@ -1666,10 +1979,7 @@ class Library:
             outputs.append((model_file, text + "\n"))
             skill_files = {}
             for s, s_text, s_digest in skills.get(pid, []):
-                if not isinstance(s_text, str) or _digest(s_text) != s_digest:
-                    raise ModelFormatError(
-                        f"skill memory {s!r} of {label} was changed outside dmpkit"
-                    )
+                _skill_memory(label, s, s_text, s_digest)  # damaged: ModelFormatError
                 fname = files[(pid, s)]
                 outputs.append((fname, s_text + "\n"))
                 skill_files[s] = fname
@@ -1785,7 +2095,7 @@ def _read_export(folder):
         if not isinstance(e, dict):
             raise ModelFormatError(f"{where} is not an object")
         try:
-            name = _text(e.get("name"), "name", optional=False)
+            name = _text(e.get("name"), "name", optional=False, blank=True)
             version = _version(e.get("version"))
             file = _text(e.get("file"), "file", optional=False)
         except InvalidInputError as exc:
@@ -1827,6 +2137,7 @@ def _read_export(folder):
                 kind=e.get("kind") or type(model).__name__,
                 record=(codec, body, arrays, _row_digest(codec, body, arrays)),
                 skill_texts=skills,
+                stored=True,
             )
         except InvalidInputError as exc:
             raise ModelFormatError(f"{where}: {exc}") from None
