@@ -7,6 +7,7 @@
 5. a damaged start/goal column silently dropped the entry from the nearest-goal query.
 """
 
+import copy
 import json
 import os
 import re
@@ -19,6 +20,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 import dmpkit as dk
 from dmpkit.errors import DmpkitError, InvalidInputError, ModelFormatError
@@ -357,3 +360,59 @@ def test_sound_libraries_report_nothing(tmp_path):
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         assert [e.name for e in lib.query(goal=[1.0, 2.0])] == ["reach"]
+
+
+COLUMN_DAMAGE = [  # (column, SQL expression of its new value)
+    ("goal", "substr(goal, 1, 12)"),
+    ("goal", "substr(goal, 1, 8)"),
+    ("goal", "NULL"),
+    ("goal", "'[0, 0]'"),
+    ("goal", "x'000000000000f87f000000000000f03f'"),  # (NaN, 1.0)
+    ("start", "substr(start, 1, 5)"),
+    ("start", "x'000000000000f07f0000000000000000'"),  # (inf, 0.0)
+]
+
+
+@settings(max_examples=15, deadline=None)
+@given(
+    st.lists(
+        st.tuples(
+            st.integers(-3, 3),
+            st.integers(-3, 3),
+            st.none() | st.integers(0, len(COLUMN_DAMAGE) - 1),
+        ),
+        min_size=1,
+        max_size=10,
+    ),
+    st.tuples(st.integers(-3, 3), st.integers(-3, 3)),
+    st.integers(1, 4),
+)
+def test_the_nearest_query_with_damaged_columns_ranks_like_a_brute_force_sort(
+    tmp_path_factory, entries, target, k
+):
+    """Whatever columns are damaged, the ranking is the one of the models' own goals."""
+    path = tmp_path_factory.mktemp("lib") / "lib.db"
+    model = reach([0.3, 0.3])
+    items = []
+    for j, (x, y, _) in enumerate(entries):
+        m = copy.deepcopy(model)
+        m.goal = np.array([x, y], dtype=float) / 4
+        items.append((f"m{j:02d}", m))
+    with Library(path) as lib:
+        lib.add_many(items)
+    for j, (_, _, damage) in enumerate(entries):
+        if damage is not None:
+            column, value = COLUMN_DAMAGE[damage]
+            _sql(path, f"UPDATE primitives SET {column} = {value} WHERE name = 'm{j:02d}'")
+    t = np.array(target) / 4
+    dist = {
+        f"m{j:02d}": float(np.sum((np.array([x, y]) / 4 - t) ** 2))
+        for j, (x, y, _) in enumerate(entries)
+    }
+    expected = sorted(dist, key=lambda n: (dist[n], n))[:k]
+    with Library(path, readonly=True) as lib, warnings.catch_warnings():
+        warnings.simplefilter("error")
+        assert [e.name for e in lib.query(goal=t, k=k)] == expected
+        assert [e.goal for e in lib.list()] == [tuple(np.array([x, y]) / 4) for x, y, _ in entries]
+        damaged = {(f"m{j:02d}", 1) for j, (_, _, d) in enumerate(entries) if d is not None}
+        assert set(lib.load_all().vector_errors) == damaged
