@@ -405,18 +405,21 @@ def measure() -> dict:
     res["control tick (no feedback)"] = bare_tick(False)
     res["control tick (measured pose fed back)"] = bare_tick(True)
 
-    def through_execute(tol):
+    def through_execute(tol, lag=None):
         r = dmp.runner()
         r.step(DT)  # set-up of the step matrices outside the timing (the robot lags 2 ticks)
         r.step(DT)
         robot = KinematicRobot(arm)
         time.sleep(SETTLE)
         t0 = time.process_time()
-        log = execute(r, robot, ik, DT, end_time=DURATION, feedback_tolerance=tol)
+        log = execute(r, robot, ik, DT, end_time=DURATION, feedback_tolerance=tol, feedback_lag=lag)
         return (time.process_time() - t0) / (log.t.size - 1)
 
-    through_execute(0.0)
-    res["execute() per tick, pose fed back every tick"] = min(
+    through_execute(0.0, 0.0)
+    res["execute() per tick, pose fed back every tick (feedback_lag=0)"] = min(
+        through_execute(0.0, 0.0) for _ in range(5)
+    )
+    res["execute() per tick, defaults (lag band of two ticks)"] = min(
         through_execute(0.0) for _ in range(5)
     )
     res["execute() per tick, feedback dead band 1e-5"] = min(
@@ -507,9 +510,11 @@ def run() -> list[str]:
         "and the WDLS velocity IK (joint-limit weighting, singular-value damping, velocity "
         "limits). Times are the fastest of several rounds (process CPU time) over a 2 s movement; the last column divides by a plain "
         "3-D runner step measured in the same run (robust to machine load). `execute()` includes "
-        "its per-tick log; with `feedback_tolerance=1e-5` the measured pose is passed to the "
-        "runner only on ticks where the tracking error exceeds 10 um (a held robot exceeds it at "
-        "once), so a robot that follows runs on the runner's nominal step. The two `replaced` "
+        "its per-tick log. By default (`feedback_lag`: two ticks) the runner is given only the "
+        "tracking error beyond the robot's own motion over two ticks, and on ticks within that "
+        "band it takes its nominal step; `feedback_lag=0` feeds the measured pose every tick; "
+        "with `feedback_tolerance=1e-5` the band is widened by 10 um (a held robot leaves it at "
+        "once). The two `replaced` "
         "rows time the kinematics and the WDLS solve as they were before they were rewritten "
         "for speed (same formulas, more numpy calls), in the same process; the `previous` rows "
         "time the WDLS solves the C kernel (`dmpkit.robot._wdls_kernel`) replaced: the "
