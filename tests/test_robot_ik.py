@@ -60,9 +60,10 @@ def test_damping_grows_as_the_smallest_singular_value_falls(panda):
         np.testing.assert_allclose(qd, reference_wdls(jac, xdot, np.ones(7), lam2), atol=1e-9)
         assert np.all(np.isfinite(qd))
         used.append(ik.damping_used)
-    assert used[0] == used[1] == 0.0 and all(
-        a < b for a, b in zip(used[1:], used[2:], strict=False)
-    )
+    # at the threshold itself sigma_min is 0.1 only to rounding (LAPACK's, without the C
+    # kernel, came out below it: damping 3e-9), so "no damping" there is to within 1e-8
+    assert used[0] == 0.0 and used[1] <= 1e-8
+    assert all(a < b for a, b in zip(used[1:], used[2:], strict=False))
 
 
 def test_chan_lawrence_weights_are_one_plus_the_criterion_gradient(panda):
