@@ -9,7 +9,7 @@ $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
 
-$(STAMP): pyproject.toml setup.py $(wildcard src/dmpkit/*.c src/dmpkit/*/*.c) | $(BIN)/python
+$(STAMP): pyproject.toml setup.py $(wildcard src/dmpkit/*.c src/dmpkit/*/*.c src/dmpkit/*.h) | $(BIN)/python
 	$(BIN)/pip install --quiet -e '.[all]'
 	touch $(STAMP)
 

@@ -26,6 +26,7 @@ setup(
         Extension(
             "dmpkit._spd_kernel",
             ["src/dmpkit/_spd_kernel.c"],
+            depends=["src/dmpkit/_jacobi.h"],
             extra_compile_args=flags,
             optional=True,
         ),
@@ -38,6 +39,7 @@ setup(
         Extension(
             "dmpkit.robot._wdls_kernel",
             ["src/dmpkit/robot/_wdls_kernel.c"],
+            depends=["src/dmpkit/_jacobi.h"],
             extra_compile_args=flags,
             optional=True,
         ),

@@ -34,77 +34,24 @@
 
 #define MAXN 6
 
+#include "_jacobi.h"
+
+#if MAXN != JACOBI_MAX
+#error "the eigensolver is sized for MAXN"
+#endif
+
 /* -- the eigensolver ------------------------------------------------------------------- */
 
 /* All eigenvalues (e, ascending) and eigenvectors (columns of v, in the same order) of the
- * symmetric n x n matrix a (lower half read; n <= MAXN) by the cyclic Jacobi method
- * (Golub & Van Loan 2013, sec. 8.5.2-8.5.3; Rutishauser's rotation): sweeps of plane
- * rotations until every off-diagonal entry is negligible against the geometric mean of its
- * diagonal pair (Demmel & Veselic 1992, "Jacobi's method is more accurate than QR", SIAM J.
- * Matrix Anal. Appl. 13(4): the stopping test that keeps the small eigenvalues of a positive
- * definite matrix to high relative accuracy) or below 1e-30 of tr|A|. The same rotation code
- * as dmpkit.robot._wdls_kernel's jacobi_eigen, plus the sort. */
+ * symmetric n x n matrix a (lower half read; n <= MAXN): the cyclic Jacobi method of
+ * _jacobi.h (Golub & Van Loan 2013, sec. 8.5.2-8.5.3; Rutishauser's rotation; Demmel &
+ * Veselic 1992, "Jacobi's method is more accurate than QR", SIAM J. Matrix Anal. Appl. 13(4):
+ * the stopping test that keeps the small eigenvalues of a positive definite matrix to high
+ * relative accuracy), then an insertion sort of the pairs. */
 static void
 jacobi_sorted(int n, const double a_in[][MAXN], double *e, double v[][MAXN])
 {
-    double a[MAXN][MAXN];
-    for (int i = 0; i < n; i++)
-        for (int j = 0; j < n; j++) {
-            a[i][j] = i >= j ? a_in[i][j] : a_in[j][i];
-            v[i][j] = i == j ? 1.0 : 0.0;
-        }
-    const double tol = 2.220446049250313e-16;
-    double scale = 0.0;
-    for (int i = 0; i < n; i++)
-        scale += fabs(a[i][i]);
-    double tiny = 1e-30 * scale > 1e-300 ? 1e-30 * scale : 1e-300;
-    for (int sweep = 0; sweep < 60; sweep++) {
-        int rotated = 0;
-        for (int p = 0; p < n - 1; p++) {
-            for (int q = p + 1; q < n; q++) {
-                double apq = a[p][q];
-                if (apq == 0.0)
-                    continue;
-                double app = a[p][p], aqq = a[q][q];
-                if (fabs(apq) <= tol * sqrt(fabs(app)) * sqrt(fabs(aqq)) ||
-                    fabs(apq) < tiny) {
-                    a[p][q] = a[q][p] = 0.0;
-                    continue;
-                }
-                rotated = 1;
-                double theta = (aqq - app) / (2.0 * apq);
-                double t;
-                if (fabs(theta) > 1e150)
-                    t = 0.5 / theta;
-                else
-                    t = (theta >= 0.0 ? 1.0 : -1.0) / (fabs(theta) + sqrt(theta * theta + 1.0));
-                double cs = 1.0 / sqrt(t * t + 1.0);
-                double sn = t * cs;
-                for (int r = 0; r < n; r++) { /* A <- A J (columns p, q) */
-                    double arp = a[r][p], arq = a[r][q];
-                    a[r][p] = cs * arp - sn * arq;
-                    a[r][q] = sn * arp + cs * arq;
-                }
-                for (int r = 0; r < n; r++) { /* A <- J^T A (rows p, q) */
-                    double apr = a[p][r], aqr = a[q][r];
-                    a[p][r] = cs * apr - sn * aqr;
-                    a[q][r] = sn * apr + cs * aqr;
-                }
-                a[p][p] = app - t * apq; /* exact forms of the rotated diagonal */
-                a[q][q] = aqq + t * apq;
-                a[p][q] = a[q][p] = 0.0;
-                for (int r = 0; r < n; r++) { /* V <- V J */
-                    double vrp = v[r][p], vrq = v[r][q];
-                    v[r][p] = cs * vrp - sn * vrq;
-                    v[r][q] = sn * vrp + cs * vrq;
-                }
-            }
-        }
-        if (!rotated)
-            break;
-    }
-    for (int i = 0; i < n; i++)
-        e[i] = a[i][i];
+    jacobi_eigen(n, (double(*)[JACOBI_MAX])a_in, e, v);
     for (int i = 1; i < n; i++) { /* insertion sort of the pairs, ascending */
         double x = e[i], col[MAXN];
         for (int r = 0; r < n; r++)
