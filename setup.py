@@ -26,20 +26,21 @@ setup(
         Extension(
             "dmpkit._spd_kernel",
             ["src/dmpkit/_spd_kernel.c"],
-            depends=["src/dmpkit/_jacobi.h"],
+            depends=["src/dmpkit/_buffers.h", "src/dmpkit/_jacobi.h"],
             extra_compile_args=flags,
             optional=True,
         ),
         Extension(
             "dmpkit._rotation_kernel",
             ["src/dmpkit/_rotation_kernel.c"],
+            depends=["src/dmpkit/_buffers.h"],
             extra_compile_args=flags,
             optional=True,
         ),
         Extension(
             "dmpkit.robot._wdls_kernel",
             ["src/dmpkit/robot/_wdls_kernel.c"],
-            depends=["src/dmpkit/_jacobi.h"],
+            depends=["src/dmpkit/_buffers.h", "src/dmpkit/_jacobi.h"],
             extra_compile_args=flags,
             optional=True,
         ),

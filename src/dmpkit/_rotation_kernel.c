@@ -35,21 +35,16 @@
 #include <math.h>
 #include <string.h>
 
+/* a NULL format (none asked or given) passes where noted: unsigned bytes would have
+ * itemsize 1 */
+#include "_buffers.h"
+
 #define MAXD 16
 #define CTX_C 3 /* offset of C in ctx */
 #define CTX_LEN (3 + 4 * 42)
 
 /* -- reading arguments ---------------------------------------------------------------- */
 
-static int
-is_double_format(const char *f)
-{
-    if (f == NULL)
-        return 1; /* no format asked or given: unsigned bytes would have itemsize 1 */
-    if (f[0] == '@' || f[0] == '=' || f[0] == '<')
-        f++;
-    return f[0] == 'd' && f[1] == '\0';
-}
 
 typedef struct {
     Py_buffer view;
@@ -67,8 +62,8 @@ get_doubles(PyObject *obj, dbuf *b, int writable, const char *name)
     b->held = 0;
     if (PyMemoryView_Check(obj)) {
         Py_buffer *v = PyMemoryView_GET_BUFFER(obj);
-        if (v->itemsize != 8 || !is_double_format(v->format) || !PyBuffer_IsContiguous(v, 'C') ||
-            (writable && v->readonly)) {
+        if (v->itemsize != 8 || !(v->format == NULL || is_double_format(v->format)) ||
+            !PyBuffer_IsContiguous(v, 'C') || (writable && v->readonly)) {
             PyErr_Format(PyExc_TypeError, "%s must view C-contiguous%s doubles", name,
                          writable ? " writable" : "");
             return -1;
@@ -85,7 +80,7 @@ get_doubles(PyObject *obj, dbuf *b, int writable, const char *name)
         return -1;
     }
     b->held = 1;
-    if (b->view.itemsize != 8 || !is_double_format(b->view.format)) {
+    if (b->view.itemsize != 8 || !(b->view.format == NULL || is_double_format(b->view.format))) {
         PyErr_Format(PyExc_TypeError, "%s must hold doubles", name);
         return -1;
     }
@@ -100,48 +95,6 @@ release(dbuf *b)
     if (b->held)
         PyBuffer_Release(&b->view);
     b->held = 0;
-}
-
-/* n doubles from a list or tuple of numbers or a 1-D buffer of doubles (any stride): 0, or
- * -1 when the object is not that (no Python error left set) */
-static int
-read_vec(PyObject *obj, double *out, Py_ssize_t n)
-{
-    if (PyList_CheckExact(obj) || PyTuple_CheckExact(obj)) {
-        if (PySequence_Fast_GET_SIZE(obj) != n)
-            return -1;
-        PyObject **items = PySequence_Fast_ITEMS(obj);
-        for (Py_ssize_t i = 0; i < n; i++) {
-            PyObject *it = items[i];
-            double v;
-            if (PyFloat_CheckExact(it))
-                v = PyFloat_AS_DOUBLE(it);
-            else {
-                v = PyFloat_AsDouble(it);
-                if (v == -1.0 && PyErr_Occurred()) {
-                    PyErr_Clear();
-                    return -1;
-                }
-            }
-            out[i] = v;
-        }
-        return 0;
-    }
-    Py_buffer view;
-    if (PyObject_GetBuffer(obj, &view, PyBUF_STRIDES | PyBUF_FORMAT) < 0) {
-        PyErr_Clear();
-        return -1;
-    }
-    int ok = view.ndim == 1 && view.shape[0] == n && view.itemsize == 8 && view.format != NULL &&
-             is_double_format(view.format);
-    if (ok) {
-        const char *p = (const char *)view.buf;
-        Py_ssize_t st = view.strides[0];
-        for (Py_ssize_t i = 0; i < n; i++)
-            memcpy(&out[i], p + i * st, sizeof(double));
-    }
-    PyBuffer_Release(&view);
-    return ok ? 0 : -1;
 }
 
 /* read_vec that raises (a vector the caller always passes) */

@@ -34,6 +34,7 @@
 
 #define MAXN 6
 
+#include "_buffers.h"
 #include "_jacobi.h"
 
 #if MAXN != JACOBI_MAX
@@ -71,15 +72,6 @@ jacobi_sorted(int n, const double a_in[][MAXN], double *e, double v[][MAXN])
 
 /* -- reading and writing arguments ----------------------------------------------------- */
 
-static int
-is_double_format(const char *f)
-{
-    if (f == NULL)
-        return 0;
-    if (f[0] == '@' || f[0] == '=' || f[0] == '<')
-        f++;
-    return f[0] == 'd' && f[1] == '\0';
-}
 
 /* The n x n doubles of a 2-D double buffer (any strides) into out; n = 0 on entry: n is the
  * buffer's (1 to MAXN). 0, or -1 with a TypeError set. */
