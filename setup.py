@@ -33,14 +33,14 @@ setup(
         Extension(
             "dmpkit._rotation_kernel",
             ["src/dmpkit/_rotation_kernel.c"],
-            depends=["src/dmpkit/_buffers.h"],
+            depends=["src/dmpkit/_buffers.h", "src/dmpkit/_quaternion.h"],
             extra_compile_args=flags,
             optional=True,
         ),
         Extension(
             "dmpkit.robot._wdls_kernel",
             ["src/dmpkit/robot/_wdls_kernel.c"],
-            depends=["src/dmpkit/_buffers.h", "src/dmpkit/_jacobi.h"],
+            depends=["src/dmpkit/_buffers.h", "src/dmpkit/_jacobi.h", "src/dmpkit/_quaternion.h"],
             extra_compile_args=flags,
             optional=True,
         ),

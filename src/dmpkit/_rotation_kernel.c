@@ -38,6 +38,7 @@
 /* a NULL format (none asked or given) passes where noted: unsigned bytes would have
  * itemsize 1 */
 #include "_buffers.h"
+#include "_quaternion.h"
 
 #define MAXD 16
 #define CTX_C 3 /* offset of C in ctx */
@@ -184,29 +185,6 @@ forcing(const double *nodes, const double *steps, const double *uin, Py_ssize_t 
 
 /* -- rotations (dmpkit.spaces.quat_log_of_product, dmpkit.manifold._rotation_floats) ---- */
 
-/* Log(a conj(b)) */
-static void
-log_of_product(const double *a, const double *b, double *r)
-{
-    double aw = a[0], ax = a[1], ay = a[2], az = a[3];
-    double bw = b[0], bx = b[1], by = b[2], bz = b[3];
-    double pw = aw * bw + ax * bx + ay * by + az * bz;
-    double px = -aw * bx + ax * bw - ay * bz + az * by;
-    double py = -aw * by + ax * bz + ay * bw - az * bx;
-    double pz = -aw * bz - ax * by + ay * bx + az * bw;
-    if (pw < 0) {
-        pw = -pw;
-        px = -px;
-        py = -py;
-        pz = -pz;
-    }
-    double s = sqrt(px * px + py * py + pz * pz);
-    double k = s > 1e-12 ? 2.0 * atan2(s, pw) / s : 2.0 / (1e-300 > pw ? 1e-300 : pw);
-    r[0] = k * px;
-    r[1] = k * py;
-    r[2] = k * pz;
-}
-
 /* Exp(r) q (dmpkit.ude._exp_times) */
 static void
 exp_times(double rx, double ry, double rz, const double *q, double *out)
@@ -349,7 +327,7 @@ measured_tangent(PyObject *obj, const rot_args *rot, double *r)
         r[0] = px;
         r[1] = py;
         r[2] = pz;
-        log_of_product(q, rot->g, r + 3);
+        quat_log_of_product(q, rot->g, r + 3);
         return 0;
     }
     if (read_vec(obj, y, 4) < 0)
@@ -359,7 +337,7 @@ measured_tangent(PyObject *obj, const rot_args *rot, double *r)
     if (!(rot->low < n && n < rot->high))
         return -1;
     double q[4] = {qw / n, qx / n, qy / n, qz / n};
-    log_of_product(q, rot->g, r);
+    quat_log_of_product(q, rot->g, r);
     return 0;
 }
 
@@ -711,9 +689,9 @@ goal(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
     double qn = sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3]);
     for (int k = 0; k < 4; k++)
         nq[k] = q[k] / qn;
-    log_of_product(q_out, nq, r);
+    quat_log_of_product(q_out, nq, r);
     jl_inverse_times(r, yd_out + o, rd);
-    log_of_product(start_q, nq, r0);
+    quat_log_of_product(start_q, nq, r0);
     for (int k = 0; k < 3; k++) {
         if (pose) {
             goal_v[k] = ptarget[k] + c * pgap[k];

@@ -32,6 +32,7 @@
 
 #include "../_buffers.h"
 #include "../_jacobi.h"
+#include "../_quaternion.h"
 
 #define MAXN 16
 #define MAXM 6
@@ -582,33 +583,6 @@ tick(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
     if (f == -100)
         return NULL;
     return PyLong_FromLong(f);
-}
-
-/* Log(a conj(b)) of unit quaternions (w, x, y, z): dmpkit.spaces.quat_log_of_product */
-static void
-quat_log_of_product(const double *a, const double *b, double *out)
-{
-    double aw = a[0], ax = a[1], ay = a[2], az = a[3];
-    double bw = b[0], bx = b[1], by = b[2], bz = b[3];
-    double pw = aw * bw + ax * bx + ay * by + az * bz;
-    double px = -aw * bx + ax * bw - ay * bz + az * by;
-    double py = -aw * by + ax * bz + ay * bw - az * bx;
-    double pz = -aw * bz - ax * by + ay * bx + az * bw;
-    if (pw < 0) {
-        pw = -pw;
-        px = -px;
-        py = -py;
-        pz = -pz;
-    }
-    double s = sqrt(px * px + py * py + pz * pz);
-    double kk;
-    if (s > 1e-12)
-        kk = 2.0 * atan2(s, pw) / s;
-    else
-        kk = 2.0 / (1e-300 > pw ? 1e-300 : pw);
-    out[0] = kk * px;
-    out[1] = kk * py;
-    out[2] = kk * pz;
 }
 
 /* measure(ctx, state, desired, source, x_out, mode[, row]) -> (ep, eo); with `row`, x_out is
