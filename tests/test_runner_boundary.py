@@ -90,3 +90,18 @@ def test_a_point_given_as_text_is_refused_not_parsed(dmp, bad, says):
     # numbers of other kinds are numbers
     got = dmp.rollout(goal=[Fraction(1, 2), 1, np.float32(2)]).y
     assert np.array_equal(got, dmp.rollout(goal=np.array([0.5, 1.0, 2.0])).y)
+
+
+@pytest.mark.parametrize("formulation", ["goal_tangent", "ude"])
+@pytest.mark.parametrize("bad", [["1", "0", "0", "0"], [1.0, "0", 0, 0], [1.0, None, 0, 0]])
+def test_a_measured_quaternion_given_as_text_is_refused(formulation, bad):
+    # the quaternion runner's float path parsed ["1", "0", "0", "0"] and ran with it
+    from dmpkit.spaces import UnitQuaternion, quat_exp
+
+    t = np.linspace(0.0, 1.0, 100)
+    s = t * t * (3 - 2 * t)
+    q = quat_exp(np.stack([0.3 * s, 0.1 * s, -0.2 * s], 1))
+    run = dk.DMP(10, formulation, space=UnitQuaternion()).fit(dk.Trajectory(t, q)).runner()
+    with pytest.raises(dk.InvalidInputError, match="y must be numbers, got (text|None)"):
+        run.step(0.002, y=bad)
+    assert np.all(np.isfinite(run.step(0.002, y=[1.0, 0, 0, 0]).y))  # numbers in a list: fine

@@ -1010,8 +1010,10 @@ class ManifoldRunner:
         An SPD matrix takes :meth:`_spd_measured`. Anything else: None.
         """
         if self._rot and type(y) is not np.ndarray and not self._so3:
-            try:  # a list or tuple: the same checks as an array
-                y = np.asarray(y, dtype=float)
+            try:  # a list or tuple of numbers: the same checks as an array
+                raw = np.asarray(y)
+                if raw.dtype.kind in "biuf":  # text ("1" would parse) or None: validation
+                    y = raw.astype(float)
             except (TypeError, ValueError):
                 pass  # the space's validation names the problem
         if self._rot and type(y) is np.ndarray and y.dtype == np.float64:
