@@ -591,11 +591,18 @@ class PotentialField(_Obstacles):
     rest feels no field until it moves (``U`` scales with ``|v|``); a velocity pointing out
     of the sphere is left alone (``psi >= pi/2``).
 
-    **A goal inside a sphere** (or on its surface) cannot be reached: the field keeps
-    the movement out and, near the goal, its positive work (see below) keeps it circling
-    the sphere at about the movement's own speed, 11-14 % of the extent beyond the surface,
-    without settling (bounded, finite; ``Runner.done`` stays False). Move the goal out, or
-    use :class:`ObstacleAvoidance`, which comes nearly to rest at the surface.
+    **A goal inside a sphere** (or on its surface) is not a case the field handles: the
+    output stays bounded and finite, but what the movement does depends on how it arrives.
+    A movement that reaches the sphere at speed (the cases of
+    ``tests/test_couplings_inside.py``) is kept out and, near the goal, the field's positive
+    work (see below) keeps it circling the sphere at about its own speed, 11-14 % of the
+    extent beyond the surface, without settling (``Runner.done`` stays False). A rest-to-rest
+    reach arrives slowly, where the field (which scales with the speed) is weak: with a
+    sphere of radius 15 % of the extent on the goal it entered the sphere and crept towards
+    the goal (0.2 of the extent from the centre after 3 s, 0.03 after 8 s, at dt <= 5 ms);
+    at dt 10 ms it circled 5 % of the extent outside; with radius 5 % it ended inside, 2-5 %
+    of the extent from the centre. Move the goal out, or use :class:`ObstacleAvoidance`,
+    which comes nearly to rest at the surface.
 
     ``lambda`` carries units of length squared: if positions are scaled by ``s`` the same
     behaviour needs ``lambda * s^2``. Recommended: ``strength = extent^2`` (``dmp.extent``),
