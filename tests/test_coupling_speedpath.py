@@ -102,10 +102,10 @@ def test_potential_field_skips_exactly_the_spheres_moved_away_from():
     assert np.any(only != 0) and np.array_equal(both, only)
 
 
-@pytest.mark.parametrize("beta", [1.0, 0.5])
+@pytest.mark.parametrize("beta", [1.0, 1.25])
 def test_potential_field_many_obstacles_with_low_beta_ignore_spheres_moved_away_from(beta):
     # the vectorized path (more than _FEW obstacles) set cos(psi)^(beta - 1) to 1 (beta = 1)
-    # or infinity (beta < 1) for obstacles behind the motion; the potential is zero there
+    # for obstacles behind the motion; the potential is zero there (beta < 1 is refused)
     rng = np.random.default_rng(1)
     obs = rng.standard_normal((couplings._FEW + 8, 2))
     y, v = np.zeros(2), np.array([1.0, 0.3])
@@ -176,7 +176,7 @@ def test_compiled_kernels_are_built():
     seed=st.integers(0, 2**32 - 1),
     scale=st.sampled_from([None, 0.5]),
     tau=st.sampled_from([1.0, 0.7]),
-    beta=st.sampled_from([2.0, 3.0, 1.5, 1.0, 0.5]),
+    beta=st.sampled_from([2.0, 3.0, 1.5, 1.0, 1.25]),
     moving=st.booleans(),
     edge=EDGES,
 )
@@ -303,3 +303,11 @@ def test_runner_shortcut_for_obstacle_couplings_is_the_context_path(dims):
     assert np.max(np.abs(a.y - b_y)) < 1e-10 * ext
     assert np.max(np.abs(a.ydd[1:] - b_ydd[1:])) < 1e-8 * np.max(np.abs(b_ydd))
     assert np.max(np.abs(a.y - dmp.rollout(dt=0.001).y)) > 1e-3 * ext  # the terms do act
+
+
+@pytest.mark.parametrize("beta", [0.5, 0.999])
+def test_potential_field_refuses_beta_below_one(beta):
+    # below 1, grad cos^beta(psi) ~ cos^(beta - 1)(psi) has no bound as psi -> pi/2: the term
+    # reached 5000 at 1e-8 rad from perpendicular; the docstring's bound needs beta >= 1
+    with pytest.raises(dk.InvalidInputError, match="beta must be at least 1"):
+        PotentialField([0.0, 0.0], 0.1, beta=beta)

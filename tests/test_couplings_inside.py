@@ -262,7 +262,7 @@ def test_term_is_continuous_at_the_band_edge(dims):
     m=st.integers(1, 6),
     seed=st.integers(0, 2**32 - 1),
     gap=st.sampled_from([None, 1e-3, 0.3]),
-    beta=st.sampled_from([2.0, 3.0, 1.5, 1.0, 0.5]),
+    beta=st.sampled_from([2.0, 3.0, 1.5, 1.0]),
     moving=st.booleans(),
 )
 def test_compiled_field_is_the_float_loop_inside_and_near_spheres(dims, m, seed, gap, beta, moving):

@@ -37,7 +37,7 @@ def _field(obs, radius, vel, dims, **kw):
     m=st.integers(0, 40),
     seed=st.integers(0, 2**32 - 1),
     tau=st.sampled_from([1.0, 0.7]),
-    beta=st.sampled_from([2.0, 3.0, 1.5, 1.0, 0.5]),
+    beta=st.sampled_from([2.0, 3.0, 1.5, 1.0, 1.25]),
     edge=EDGES,
 )
 def test_compiled_moving_field_is_the_float_loop_bit_for_bit(dims, m, seed, tau, beta, edge):

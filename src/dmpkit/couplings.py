@@ -647,6 +647,7 @@ class PotentialField(_Obstacles):
     radius : float or array_like, default 0
     strength : float, default 1 (``lambda``)
     beta : float, default 2
+        At least 1 (Park et al. 2008 use 2; below 1 the gradient is unbounded).
     velocities : array_like, shape (M, D) or (D,), optional
         Velocities of moving obstacles (see :attr:`velocities`).
     min_gap : float, optional
@@ -661,6 +662,11 @@ class PotentialField(_Obstacles):
         self._min_gap = None
         self.strength = strength
         self.beta = positive(beta, "beta")
+        if self.beta < 1.0:  # grad cos^beta(psi) ~ cos^(beta-1): unbounded at psi = pi/2
+            raise InvalidInputError(
+                f"beta must be at least 1, got {beta!r}: below 1 the field's gradient grows "
+                "without bound as the velocity turns perpendicular to the sphere"
+            )
         self.min_gap = min_gap
 
     @property
