@@ -471,3 +471,20 @@ def test_the_page_shows_why_a_rollout_was_refused(browser_page, monkeypatch):
     page.evaluate("obstacles = []; rollout()")
     page.wait_for_function("document.getElementById('fit').getAttribute('d')")
     assert page.text_content("#msg") == ""
+
+
+@pytest.mark.parametrize(
+    "text",
+    ['{"format": "dmpkit.nonsense"} my notes', ' {"format": "dmpkit.dmp", "my": "data"}'],
+)
+def test_save_never_replaces_a_file_that_only_begins_like_a_model(tmp_path, text):
+    # the marker alone decided: both files were replaced with "overwrite": true
+    client = TestClient(studio.create_app(tmp_path))
+    t = np.linspace(0.0, 1.0, 60)
+    fitted = client.post("/api/fit", json={"t": t.tolist(), "y": np.stack([t, t * t], 1).tolist()})
+    (tmp_path / "notes.json").write_text(text)
+    r = client.post(
+        "/api/save", json={"name": "notes", "model": fitted.json()["model"], "overwrite": True}
+    )
+    assert r.status_code == 422 and "notes.json" in r.json()["detail"], r.text
+    assert (tmp_path / "notes.json").read_text() == text

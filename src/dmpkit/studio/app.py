@@ -21,8 +21,8 @@ is a 422 naming it):
   model files in the folder the studio was given; names are ``[A-Za-z0-9_-]{1,64}`` and the
   resolved path must lie inside the folder, so nothing is ever written outside it. An existing
   model file is a 409 unless ``"overwrite": true``; an existing file that is not a dmpkit model
-  file (its text does not begin with the format marker ``{"format": "dmpkit...."``) is never
-  replaced (422 naming it). ``/api/list`` lists the files that begin with the marker of a DMP
+  file (its text does not begin with the format marker ``{"format": "dmpkit...."``, or it does
+  not load as a model) is never replaced (422 naming it). ``/api/list`` lists the files that begin with the marker of a DMP
   (``"dmpkit.dmp"``), the only ones the studio opens.
 * ``GET /api/config``: ``{library: bool}``; with a library (``--library FILE``):
   ``POST /api/library/save`` ``{name, tags, model}``, ``GET /api/library/list?tag=``,
@@ -465,6 +465,19 @@ def _model_format(path: Path) -> str | None:
     return m.group(1).decode() if m else None
 
 
+def _replaceable(path: Path) -> bool:
+    """Whether save may replace ``path``: a file that begins with the format marker
+    (:func:`_model_format`) and loads as a dmpkit model (:func:`dmpkit.load`). A file that only
+    begins like one (``{"format": "dmpkit.x"} my notes``) is the user's: never replaced."""
+    if _model_format(path) is None:
+        return False
+    try:
+        dio.load(path)
+    except (DmpkitError, OSError, ValueError):
+        return False
+    return True
+
+
 def _validation_message(errors) -> str:
     """FastAPI's list of validation errors -> one message naming the field."""
     if not errors:
@@ -636,7 +649,7 @@ def create_app(folder=".", *, library=None) -> FastAPI:
         exists = f'{path.name} exists in the studio folder; send "overwrite": true to replace it'
         # no await from the check to the write: no other request of this event loop runs between
         if path.exists() or path.is_symlink():
-            if _model_format(path) is None:  # the user's own file: never replaced
+            if not _replaceable(path):  # the user's own file: never replaced
                 raise BadRequest(
                     f"{path.name} exists in the studio folder and is not a dmpkit model "
                     f"file: it is never replaced; choose another name",
