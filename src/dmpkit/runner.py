@@ -9,7 +9,10 @@ with ``X = [y - g, z]`` and ``X_u`` the tabulated zero-state response to the lea
 
 Two things make the system leave that path, and then each step is the exact discretization of
 the augmented linear system ``[y - g_new, z, g - g_new]`` with a first-order hold on the forcing
-evaluated at the current phase:
+evaluated at the current phase (its error is the hold's, second order in ``dt``: a robot
+that tracks the command exactly and is fed back every step follows the rollout to 2.7e-6 of
+the extent at dt 1 ms, 4.4e-5 at 4 ms and 2.7e-4 at 10 ms on a smooth 3-D reach, against
+~1e-13 on the nominal path):
 
 * Goal filter (Ijspeert et al. 2013, Eq. 2.11 area): after ``runner.goal = g_new`` the goal
   moves as ``tau g' = alpha_g (g_new - g)``, so position, velocity and acceleration stay
