@@ -292,3 +292,20 @@ def test_held_robot_then_no_measurement_resumes_smoothly(dmp):
     assert dyd[1449:].max() <= 0.1 * np.linalg.norm(yd[:450], axis=1).max()
     assert np.max(np.abs(states[-1].y - dmp.goal)) < 1e-3 * dmp.extent
     assert r._lag is None  # forgotten: back on the nominal path
+
+
+def test_a_robot_tracking_exactly_follows_the_rollout_to_the_holds_error():
+    """The runner module's promise: fed back its own command every step (error zero, so the
+    phase is not slowed) the general step's first-order hold on the forcing keeps the path
+    within 2.7e-6 of the extent of the rollout at 1 ms, an error of second order in dt."""
+    dmp = dk.DMP(50).fit(smooth_demo())
+    dev = {}
+    for dt in (0.001, 0.004):
+        roll = dmp.rollout(dt=dt)
+        run = dmp.runner()
+        ys = [run.state.y]
+        for _ in range(len(roll.t) - 1):
+            ys.append(run.step(dt, y=ys[-1]).y)
+        dev[dt] = float(np.max(np.abs(np.array(ys) - roll.y)) / dmp.extent)
+    assert dev[0.001] < 1e-5  # 2.7e-6 measured
+    assert 8 < dev[0.004] / dev[0.001] < 32  # second order: 16 measured
