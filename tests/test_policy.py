@@ -375,7 +375,8 @@ def test_progress_bar_written_to_a_stream():
     result = optimize(MAKERS["pibb"](0), TASK.costs, 2, batched=True, progress=stream,
                       evaluate_mean=False)  # fmt: skip
     last = stream.getvalue().splitlines()[-1]
-    assert last.endswith(f"update 2: best sample's cost {result.costs[1].min():.3g}")
+    # numbered from 0 like costs and the plot: the last of 2 updates is update 1
+    assert last.endswith(f"update 1: best sample's cost {result.costs[1].min():.3g}")
     assert np.isnan(result.final_mean_cost) and result.n_evaluations == 20
 
 
@@ -471,7 +472,8 @@ def test_sampled_durations_are_clipped_to_valid_ones(taus):
     samples[:, -1] = taus
     _, _, durations = space.split(samples)
     assert np.all(durations >= space.min_duration) and space.min_duration > 0
-    np.testing.assert_array_equal(durations, np.maximum(taus, space.min_duration))
+    assert np.all(durations <= space.max_duration)
+    np.testing.assert_array_equal(durations, np.clip(taus, space.min_duration, space.max_duration))
     assert np.all(np.isfinite(TASK_D.costs(samples)))
 
 

@@ -14,7 +14,8 @@ Two kinds of cost, one driver (:func:`optimize`):
   as the serial one for the same seed.
 
 An evaluation that raises (a crashed simulation, a killed worker) or exceeds ``timeout`` is
-submitted again, at most ``retries`` times; every retry is recorded in
+submitted again, at most ``retries`` times (a batched cost: its call ``cost(samples)`` as a
+whole, in this process, so without ``timeout``); every retry is recorded in
 :attr:`SearchResult.retried`. An evaluation that still fails raises :class:`EvaluationError`,
 which names the samples and carries the optimizer's state before that update (resuming from
 it continues the same search, bit for bit): a failed rollout is never dropped nor counted as
@@ -40,7 +41,8 @@ __all__ = ["optimize", "evaluate", "SearchResult", "Retry", "EvaluationError"]
 
 @dataclass(frozen=True)
 class Retry:
-    """One failed evaluation that was submitted again (``sample == -1``: the mean)."""
+    """One failed evaluation that was submitted again (``sample == -1``: the mean;
+    ``sample is None``: a batched cost's call, all its rows)."""
 
     update: int
     sample: int
@@ -96,6 +98,14 @@ def _scalar(value, index):
     if not np.isfinite(v):
         raise InvalidInputError(f"cost returned {v!r} for {label}: costs must be finite numbers")
     return v
+
+
+def _rows_label(labels):
+    """'samples 0-9 and the mean', 'the mean', ... for reports of a batch."""
+    k = [i for i in labels if i >= 0]
+    parts = [f"sample {k[0]}" if len(k) == 1 else f"samples {k[0]}-{k[-1]}"] if k else []
+    parts += ["the mean"] if -1 in labels else []
+    return " and ".join(parts)
 
 
 def evaluate(
@@ -311,7 +321,9 @@ def optimize(
     executor : concurrent.futures.Executor, optional
         Evaluates per-vector costs in parallel (not with ``batched=True``).
     retries, timeout
-        See :func:`evaluate`.
+        See :func:`evaluate`. With ``batched=True`` a call ``cost(samples)`` that raises is
+        made again as a whole, at most ``retries`` times (``Retry.sample`` is None); the
+        cost runs in this process, so ``timeout`` does not apply to it.
     evaluate_mean : bool, default True
         Also evaluate the distribution's mean each update, for the learning curve (with a
         batched cost, as one more row of the same product), and the final mean once after the
@@ -328,10 +340,11 @@ def optimize(
         Replace an existing ``state_path`` whatever it holds.
     progress : bool or text stream, default False
         A progress bar (:class:`dmpkit.progress.Progress`), one step per update of this
-        call: ``update n: mean's cost c`` is the cost of the mean after ``n`` updates (shown
-        once that mean is evaluated: with the next update's samples, or, for the last, the
-        final mean's evaluation); with ``evaluate_mean=False``, ``update n: best sample's
-        cost c`` (of that update's samples). True writes to stderr (one line redrawn on a
+        call. Updates are numbered from 0, as everywhere: ``update n: mean's cost c`` is
+        update ``n``'s mean, the mean after ``n`` updates (``mean_curve[n]``, n = 1 .. U;
+        shown once that mean is evaluated: with update ``n``'s samples, or, for the last, the
+        final mean's evaluation); with ``evaluate_mean=False``, ``update u: best sample's
+        cost c`` is ``costs[u].min()``, u = 0 .. U - 1 (the curve's point at ``x = u``). True writes to stderr (one line redrawn on a
         terminal, a line per update otherwise), a stream (``sys.stdout``, a file) writes
         there. Off by default so that library calls stay quiet.
 
@@ -342,7 +355,8 @@ def optimize(
     Raises
     ------
     EvaluationError
-        An evaluation failed ``retries + 1`` times. Its ``state`` is the optimizer's state
+        An evaluation (batched: the call ``cost(samples)``, and then ``failures`` has the
+        error for every row of it) failed ``retries + 1`` times. Its ``state`` is the optimizer's state
         before the failed update (``state["n_updates"]`` updates done; the random generator
         as it was before that update drew its samples), so that
         ``optimize(optimizer_from_state(exc.state), cost, n)`` runs the search on from there
@@ -381,13 +395,33 @@ def optimize(
     retried: list[Retry] = []
     n_eval = 0
 
+    def batch_costs(rows, labels, update):
+        """One call ``cost(rows)``: the same retry rules as :func:`evaluate`, per call (a
+        batch fails or succeeds as a whole; ``Retry.sample`` is None: all its rows)."""
+        nonlocal n_eval, retried
+        more: list[Retry] = []
+        for attempt in range(retries + 1):
+            n_eval += rows.shape[0]
+            try:
+                values = cost(rows)
+            except Exception as exc:  # a failed batch of rollouts: retry, then report
+                if attempt < retries:
+                    more.append(Retry(update, None, attempt + 1, f"{type(exc).__name__}: {exc}"))
+                    continue
+                raise EvaluationError(
+                    f"update {update}: the batched cost of {_rows_label(labels)} failed "
+                    f"{retries + 1} times (last error: {type(exc).__name__}: {exc})",
+                    dict.fromkeys(labels, exc),
+                    retried + more,
+                ) from exc
+            retried += more
+            return _check_costs(values, rows.shape[0])  # a bad cost: at once, not retried
+
     def costs_of(rows, labels, update):
         """Costs of ``rows`` (batched: one call; else per vector, through the executor)."""
         nonlocal n_eval, retried
         if batched:
-            values = _check_costs(cost(rows), rows.shape[0])
-            n_eval += rows.shape[0]
-            return values
+            return batch_costs(rows, labels, update)
         try:
             values, more = evaluate(
                 cost,
@@ -410,7 +444,7 @@ def optimize(
             bar.stream.write("\n")
             bar.stream.flush()
 
-    waiting = None  # (update number, 1-based) whose progress line waits for its mean's cost
+    waiting = None  # updates done whose mean (update ``waiting``'s, 0-based) awaits its cost
     ran = 0
     for _ in range(n_updates):
         update = optimizer.n_updates
@@ -444,7 +478,8 @@ def optimize(
             if evaluate_mean:  # shown once the new mean is evaluated (next update, or below)
                 waiting = update + 1
             else:
-                bar.update(f"update {update + 1}: best sample's cost {values[:k].min():.3g}")
+                # update ``update``'s samples (costs[update], drawn at x = update)
+                bar.update(f"update {update}: best sample's cost {values[:k].min():.3g}")
         if callback is not None and callback(optimizer, update):
             break
     final = float("nan")

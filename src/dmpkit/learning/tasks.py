@@ -40,8 +40,10 @@ class DMPSearchSpace:
     goal ``g`` (``D`` values, if ``goal=True``), then the duration ``tau`` (one value, if
     ``duration=True``). :attr:`sigma` is the matching vector of exploration scales, to pass
     as an optimizer's ``sigma``, so that each part explores on its own scale. A sampled
-    duration is clipped to ``min_duration`` (> 0) before it is used (:meth:`split`): the
-    optimizer may propose any real number, the rollout always gets a valid duration.
+    duration is clipped to [``min_duration``, ``max_duration``] before it is used
+    (:meth:`split`): the optimizer may propose any real number, the rollout always gets a
+    valid duration (positive, and not so long that its grid is refused: at the default
+    ``max_duration`` it has at most 10x the DMP's own samples).
 
     Parameters
     ----------
@@ -59,14 +61,20 @@ class DMPSearchSpace:
         Floor of the sampled durations, in seconds, with ``0 < min_duration < dmp.duration``
         (the search starts at the DMP's duration, which must lie above the floor); default
         0.05 x the DMP's duration (``duration=True`` only).
+    max_duration : float, optional
+        Ceiling of the sampled durations, in seconds, with ``max_duration > dmp.duration``
+        (hence above ``min_duration``); default 10 x the DMP's duration (``duration=True``
+        only). A sample far above it (1e9 s) would otherwise make :meth:`rollout` build a grid
+        too large to refuse only mid-search.
 
     Raises
     ------
     InvalidInputError
-        Naming the argument: an unfitted ``dmp``, a non-positive scale, ``min_duration`` not
-        in (0, ``dmp.duration``), or ``goal_sigma`` without ``goal=True``, or
-        ``min_duration`` / ``duration_sigma`` without ``duration=True`` (they would be
-        ignored).
+        Naming the argument: an unfitted ``dmp``, a non-positive scale, a ``goal_sigma`` of
+        another length than the DMP's dimension, ``min_duration`` not in (0,
+        ``dmp.duration``), ``max_duration`` not above ``dmp.duration``, or ``goal_sigma``
+        without ``goal=True``, or ``min_duration`` / ``max_duration`` / ``duration_sigma``
+        without ``duration=True`` (they would be ignored).
     """
 
     def __init__(
@@ -79,6 +87,7 @@ class DMPSearchSpace:
         goal_sigma=None,
         duration_sigma=None,
         min_duration=None,
+        max_duration=None,
     ):
         if not isinstance(dmp, DMP):
             raise InvalidInputError(f"dmp must be a fitted DMP, got {type(dmp).__name__}")
@@ -93,14 +102,21 @@ class DMPSearchSpace:
         init = [dmp.weights.ravel()]
         if self.goal:
             gs = 0.1 * (extent or 1.0) if goal_sigma is None else goal_sigma
-            gs = np.broadcast_to(as_array(gs, "goal_sigma", ndim=(0, 1)), (n_d,))
-            if np.any(gs <= 0) or gs.shape != (n_d,):
-                raise InvalidInputError(f"goal_sigma must be positive, shape ({n_d},)")
+            gs = as_array(gs, "goal_sigma", ndim=(0, 1))
+            if gs.ndim == 1 and gs.shape != (n_d,):  # (np.broadcast_to's ValueError else)
+                raise InvalidInputError(
+                    f"goal_sigma must be one number or {n_d} (one per dimension of the DMP), "
+                    f"got {gs.size}"
+                )
+            gs = np.broadcast_to(gs, (n_d,))
+            if not np.all(gs > 0):
+                raise InvalidInputError(f"goal_sigma must be positive, got {gs.tolist()}")
             parts.append(gs)
             init.append(dmp.goal)
         unused = [("goal_sigma", goal_sigma, "goal")] if not self.goal else []
         if not self.duration:
             unused += [("min_duration", min_duration, "duration")]
+            unused += [("max_duration", max_duration, "duration")]
             unused += [("duration_sigma", duration_sigma, "duration")]
         for name, value, part in unused:
             if value is not None:  # it would be ignored: say so rather than run without it
@@ -122,6 +138,16 @@ class DMPSearchSpace:
                 f"min_duration must be below the DMP's duration {self.tau0:g} s (the search's "
                 f"starting point), got {self.min_duration:g} s"
             )
+        self.max_duration = positive(
+            10.0 * self.tau0 if max_duration is None else max_duration, "max_duration"
+        )
+        if self.duration and not self.max_duration > self.tau0:
+            # the same reason from above: the start must lie strictly inside the interval
+            raise InvalidInputError(
+                f"max_duration must be above the DMP's duration {self.tau0:g} s (the search's "
+                f"starting point) and min_duration {self.min_duration:g} s, got "
+                f"{self.max_duration:g} s"
+            )
         self.sigma = np.concatenate(parts).astype(float)  # (P,)
         self._initial = np.concatenate(init).astype(float)
         self._goal_slice = slice(n_w, n_w + n_d)
@@ -133,7 +159,8 @@ class DMPSearchSpace:
 
     def split(self, samples):
         """Weights (K, N, D), goals (K, D) or None, durations (K,) or None of ``samples``
-        (K, P); durations clipped to ``min_duration``. A vector (P,) gives K = 1."""
+        (K, P); durations clipped to [``min_duration``, ``max_duration``]. A vector (P,) gives
+        K = 1."""
         try:
             x = np.asarray(samples, dtype=float)
         except (TypeError, ValueError):
@@ -153,7 +180,9 @@ class DMPSearchSpace:
         n_w = self._goal_slice.start
         weights = x[:, :n_w].reshape((-1,) + self.shape)
         goals = x[:, self._goal_slice] if self.goal else None
-        durations = np.maximum(x[:, -1], self.min_duration) if self.duration else None
+        durations = (
+            np.clip(x[:, -1], self.min_duration, self.max_duration) if self.duration else None
+        )
         return weights, goals, durations
 
     def rollout(self, theta, dt=None) -> Trajectory:
@@ -200,8 +229,8 @@ class ViaPoint:
         ``lambda``; small enough that the optimum passes within ~1e-5 of the via-point.
     search_goal, search_duration : bool, default False
         Search over the goal / the duration too (see :class:`DMPSearchSpace`).
-    weight_sigma, goal_sigma, duration_sigma, min_duration
-        Exploration scales and duration floor of :attr:`space`.
+    weight_sigma, goal_sigma, duration_sigma, min_duration, max_duration
+        Exploration scales and duration bounds of :attr:`space`.
     target_goal : array_like, shape (2,), optional
         Where the movement must end, ``g*``.
     goal_weight : float, default 1
@@ -227,6 +256,7 @@ class ViaPoint:
         goal_sigma=None,
         duration_sigma=None,
         min_duration=None,
+        max_duration=None,
         target_goal=None,
         goal_weight: float = 1.0,
         time_weight: float = 0.0,
@@ -268,6 +298,7 @@ class ViaPoint:
             goal_sigma=goal_sigma,
             duration_sigma=duration_sigma,
             min_duration=min_duration,
+            max_duration=max_duration,
         )
         self.shape = self.dmp.weights.shape  # (N, D)
 
