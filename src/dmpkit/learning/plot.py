@@ -15,7 +15,8 @@ def plot_learning_curve(result, path=None, ax=None, label=None, *, overwrite=Fal
     from the initial mean (``u = 0``) to the final one (``u = U``,
     :attr:`~dmpkit.learning.SearchResult.mean_curve`), and the dots the costs of the samples
     drawn around that mean (update ``u``'s). A search run with ``evaluate_mean=False`` draws
-    the best sample of each update instead, and says so in the legend.
+    the best sample of each update instead (update ``u``'s at ``x = u``, the ``update u`` of
+    :func:`~dmpkit.learning.optimize`'s progress line), and says so in the legend.
 
     Parameters
     ----------
