@@ -42,8 +42,12 @@ def test_motors_hold_home_and_respect_torque_limits(world):
 def test_time_runs_with_physics_steps(world):
     sim, arm = world
     t0 = sim.time
-    arm.command(PANDA_HOME, np.zeros(7), 0.02)  # 0.02 s at 240 Hz: 5 steps
+    arm.command(PANDA_HOME, np.zeros(7), 5 * sim.time_step)  # 5 steps
     assert sim.time - t0 == pytest.approx(5 * sim.time_step)
+    # 0.02 s is 4.8 steps at 240 Hz: it used to take 5 (the world ran ahead of the control
+    # clock); now refused (tests/test_robot_trial4.py)
+    with pytest.raises(InvalidInputError, match="time_step"):
+        arm.command(PANDA_HOME, np.zeros(7), 0.02)
     with pytest.raises(InvalidInputError, match="time_step"):
         Simulation(time_step=0.01)
 

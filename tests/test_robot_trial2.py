@@ -190,14 +190,14 @@ def test_simulation_and_pybullet_arm_refuse_bad_settings():
         with pytest.raises(InvalidInputError, match="dt"):
             arm.command(q, np.zeros(7), 1e9)  # used to step the world for 1e9 s
         t0 = sim.time
-        arm.command(q, np.zeros(7), 0.01)
+        arm.command(q, np.zeros(7), 2 / 240)
         assert sim.time > t0
     finally:
         sim.close()
     with pytest.raises(InvalidInputError, match="closed"):
         arm.joint_positions()
     with pytest.raises(InvalidInputError, match="closed"):
-        arm.command(q, np.zeros(7), 0.01)
+        arm.command(q, np.zeros(7), 2 / 240)
 
 
 def test_solve_pose_names_an_unknown_option():

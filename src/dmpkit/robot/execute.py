@@ -386,7 +386,7 @@ def execute(
     runner,
     robot,
     ik: WDLS | None = None,
-    dt: float = 0.001,
+    dt: float | None = None,
     *,
     end_time: float | None = None,
     max_time: float | None = None,
@@ -411,8 +411,11 @@ def execute(
         A backend: ``kinematics``, ``joint_positions()``, ``command(q_ref, qd_ref, dt)``.
     ik : WDLS, optional
         The velocity IK (default ``WDLS(robot.kinematics, task=...)`` with its defaults).
-    dt : float
-        Control period in seconds (default 1 ms).
+    dt : float, optional
+        Control period in seconds. Default: the robot's own period when it has one (its
+        ``control_period`` attribute: one physics step, ``sim.time_step``, for
+        :class:`~dmpkit.robot.sim.PybulletArm`, whose ``command`` refuses a ``dt`` that is not a
+        whole multiple of it), else 1 ms.
     end_time : float, optional
         Stop at this time. Default: when the runner is ``done`` (at most ``max_time``).
     max_time : float, optional
@@ -478,6 +481,9 @@ def execute(
             f"measurements must be callable (robot -> dict), got {type(measurements).__name__}"
         )
     kin = robot.kinematics
+    if dt is None:
+        dt = getattr(robot, "control_period", None)
+        dt = 1e-3 if dt is None else dt
     dt = seconds(dt, "dt")
     mode = (
         _infer_mode(runner, kin)

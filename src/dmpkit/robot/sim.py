@@ -557,9 +557,15 @@ class PybulletArm:
 
     Notes
     -----
-    ``command(q_ref, qd_ref, dt)`` sets the motors and steps the physics ``round(dt /
-    time_step)`` times (at least once), so ``dt`` should be a multiple of the simulation's
-    time step.
+    ``command(q_ref, qd_ref, dt)`` sets the motors and steps the physics ``k = dt /
+    time_step`` times, so the world advances by exactly ``dt``: ``dt`` must be a whole
+    multiple of the simulation's time step (``k`` an integer within 1e-9 relative), else
+    InvalidInputError (pass ``dt = k * sim.time_step`` or make the simulation with
+    ``Simulation(time_step=...)`` dividing ``dt``). Before this, ``round(dt / time_step)``
+    steps were taken (at least one): with ``dt = 1e-3`` and the default 1/240 s step the world
+    ran 4.17 times faster than the control clock and a DMP never finished. ``dt=None``: one
+    step. :attr:`control_period` (the physics step) is the period
+    :func:`~dmpkit.robot.execute.execute` uses when given no ``dt``.
     """
 
     def __init__(
@@ -727,17 +733,49 @@ class PybulletArm:
         states = _pb.getJointStates(self.body, self.arm_joints, physicsClientId=self.sim._client())
         return np.array([s[1] for s in states])
 
+    @property
+    def control_period(self) -> float:
+        """The control period the arm is commanded at by default: one physics step,
+        ``sim.time_step`` (s). :func:`~dmpkit.robot.execute.execute` uses it when given no
+        ``dt``; any whole multiple of it is also a valid ``dt`` for :meth:`command`."""
+        return self.sim.time_step
+
+    def _physics_steps(self, dt: float) -> int:
+        """The number of physics steps in one tick of ``dt`` s: ``k = dt / time_step``, which
+        must be a whole number (within 1e-9 relative), else InvalidInputError."""
+        h = self.sim.time_step
+        k = dt / h
+        steps = round(k)
+        if steps < 1 or abs(k - steps) > 1e-9 * k:
+            # a physics step dividing dt within the simulator's limit (at most 1/240 s)
+            fit = dt / max(1, math.ceil(dt * 240.0 - 1e-9))
+            raise InvalidInputError(
+                f"dt = {dt!r} s is not a whole multiple of the simulation's time step "
+                f"time_step = {h!r} s (dt / time_step = {k:.6g}): the world can only advance "
+                f"by whole physics steps. Pass dt = k * time_step (e.g. dt={h!r} or "
+                f"dt={2 * h!r}), or make the simulation with Simulation(time_step=...) "
+                f"dividing dt (e.g. Simulation(time_step={fit!r}))"
+            )
+        return steps
+
     def command(self, q_ref, qd_ref=None, dt: float | None = None) -> None:
-        """Send joint references to the motors and advance the world by ``dt`` seconds."""
+        """Send joint references to the motors and advance the world by ``dt`` seconds.
+
+        ``dt`` must be a whole multiple ``k * sim.time_step`` (``k`` physics steps are taken,
+        the world's time advances by exactly ``dt``), else InvalidInputError naming both and
+        what to pass; at most 1 s. ``dt=None``: one physics step.
+        """
         n = self.n_joints
         q_ref = as_vector(q_ref, "q_ref", n)
         qd_ref = np.zeros(n) if qd_ref is None else as_vector(qd_ref, "qd_ref", n)
+        steps = 1
         if dt is not None:
             dt = positive(dt, "dt")
             if dt > 1.0:
                 raise InvalidInputError(
                     f"dt is one control tick, at most 1 s, got {dt} (sim.wait() for longer)"
                 )
+            steps = self._physics_steps(dt)
         c = self.sim._client()
         if self.control == "position":
             body, mode, kp, kd = (
@@ -779,7 +817,6 @@ class PybulletArm:
                 physicsClientId=c,
             )
         self._last_q_ref = q_ref
-        steps = 1 if dt is None else max(1, round(dt / self.sim.time_step))
         self.sim.step(steps)
 
     def wrench(self) -> np.ndarray:
