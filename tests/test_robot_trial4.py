@@ -2,6 +2,8 @@
 (``PybulletArm.command`` refuses a ``dt`` that is not a whole number of physics steps, and
 ``execute`` on a ``PybulletArm`` defaults to its physics step)."""
 
+import collections
+
 import numpy as np
 import pytest
 
@@ -80,3 +82,37 @@ def test_a_dt_of_two_physics_steps_advances_the_world_by_dt():
         assert log.done and log.reached and log.info["stopped"] == "done", log
         assert 2.0 <= log.t[-1] <= 2.05
         assert abs(sim.time - log.t[-1]) <= sim.time_step
+
+
+class _LateRobot(KinematicRobot):
+    """Moves by each commanded joint step ``n`` ticks late (a robot with a delay)."""
+
+    def __init__(self, n):
+        super().__init__(models.panda(tip="panda_grasptarget"), q0=PANDA_HOME)
+        self._late = collections.deque([np.zeros(7)] * n)
+
+    def command(self, q_ref, qd_ref, dt):
+        q = self.joint_positions()
+        self._late.append(np.asarray(q_ref, dtype=float) - q)
+        super().command(q + self._late.popleft(), qd_ref, dt)
+
+
+def test_a_robot_five_ticks_late_follows_with_the_documented_settings():
+    # docs/robot.md, "A robot that lags": with the defaults (K_p dt = 0.5, unstable for a
+    # 5-tick delay) the IK hits the speed limits and the run ends at max_time (seen: 10.8 mm,
+    # 5324 of 5500 ticks speed-scaled);
+    # with feedback_lag = 2 n dt and gain = 1 / feedback_lag it is done on the ideal tick
+    # (seen: 1.501 s, error 0.02 mm)
+    t = np.linspace(0.0, 1.5, 301)
+    s = t / 1.5
+    x0 = models.panda(tip="panda_grasptarget").forward(PANDA_HOME)[:3]
+    dmp = dk.DMP().fit(
+        dk.Trajectory(t, x0 + np.outer(10 * s**3 - 15 * s**4 + 6 * s**5, [0.15, -0.05, 0.0]))
+    )
+    dt, n = 1e-3, 5
+    bad = execute(dmp.runner(), _LateRobot(n), dt=dt, mode="position")
+    assert not bad.reached and np.any(bad.velocity_scaled), bad
+    lag = 2 * n * dt
+    good = execute(dmp.runner(), _LateRobot(n), dt=dt, feedback_lag=lag, gain=1.0 / lag)
+    assert good.done and good.reached and good.t[-1] <= 1.6, good
+    assert good.position_error.max() < 1e-3

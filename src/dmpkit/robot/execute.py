@@ -434,9 +434,15 @@ def execute(
     feedback_lag : float, optional
         Seconds of the robot's own motion that count as following (default ``2 * dt``: a
         robot up to two ticks behind its command is not slowed). Raise it for a robot with
-        more latency (a real arm over a network); 0 feeds the whole error every tick.
+        more latency (a real arm over a network): about the robot's delay ``n dt`` (or
+        ``2 n dt``); 0 feeds the whole error every tick.
     gain : float, optional
         :math:`K_p` of :math:`\\dot x_r = \\dot x_d + K_p (x_d - x)` in 1/s (default ``0.5/dt``).
+        For a robot that moves by its commanded step ``n`` ticks late the loop
+        :math:`e_{k+1} = e_k - K_p dt\\, e_{k-n}` is stable only for :math:`K_p dt < 2
+        \\sin(\\pi / (2 (2n + 1)))` (0.45 for ``n = 3``): lower it for ``n > 2``, e.g.
+        ``gain = 1 / feedback_lag`` (docs/robot.md, "A robot that lags"; the bound: Levin and
+        May 1976, a delayed linear difference equation).
     mode : {"pose", "position", "joints"}, optional
         Inferred from the runner (see the module notes) unless given; a given mode must fit
         the runner (a Pose runner for ``"pose"``, a Euclidean runner with the tip position's
