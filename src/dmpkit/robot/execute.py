@@ -386,7 +386,7 @@ def execute(
     runner,
     robot,
     ik: WDLS | None = None,
-    dt: float = 0.001,
+    dt: float | None = None,
     *,
     end_time: float | None = None,
     max_time: float | None = None,
@@ -411,8 +411,11 @@ def execute(
         A backend: ``kinematics``, ``joint_positions()``, ``command(q_ref, qd_ref, dt)``.
     ik : WDLS, optional
         The velocity IK (default ``WDLS(robot.kinematics, task=...)`` with its defaults).
-    dt : float
-        Control period in seconds (default 1 ms).
+    dt : float, optional
+        Control period in seconds. Default: the robot's own period when it has one (its
+        ``control_period`` attribute: one physics step, ``sim.time_step``, for
+        :class:`~dmpkit.robot.sim.PybulletArm`, whose ``command`` refuses a ``dt`` that is not a
+        whole multiple of it), else 1 ms.
     end_time : float, optional
         Stop at this time. Default: when the runner is ``done`` (at most ``max_time``).
     max_time : float, optional
@@ -431,9 +434,15 @@ def execute(
     feedback_lag : float, optional
         Seconds of the robot's own motion that count as following (default ``2 * dt``: a
         robot up to two ticks behind its command is not slowed). Raise it for a robot with
-        more latency (a real arm over a network); 0 feeds the whole error every tick.
+        more latency (a real arm over a network): about the robot's delay ``n dt`` (or
+        ``2 n dt``); 0 feeds the whole error every tick.
     gain : float, optional
         :math:`K_p` of :math:`\\dot x_r = \\dot x_d + K_p (x_d - x)` in 1/s (default ``0.5/dt``).
+        For a robot that moves by its commanded step ``n`` ticks late the loop
+        :math:`e_{k+1} = e_k - K_p dt\\, e_{k-n}` is stable only for :math:`K_p dt < 2
+        \\sin(\\pi / (2 (2n + 1)))` (0.45 for ``n = 3``): lower it for ``n > 2``, e.g.
+        ``gain = 1 / feedback_lag`` (docs/robot.md, "A robot that lags"; the bound: Levin and
+        May 1976, a delayed linear difference equation).
     mode : {"pose", "position", "joints"}, optional
         Inferred from the runner (see the module notes) unless given; a given mode must fit
         the runner (a Pose runner for ``"pose"``, a Euclidean runner with the tip position's
@@ -478,6 +487,9 @@ def execute(
             f"measurements must be callable (robot -> dict), got {type(measurements).__name__}"
         )
     kin = robot.kinematics
+    if dt is None:
+        dt = getattr(robot, "control_period", None)
+        dt = 1e-3 if dt is None else dt
     dt = seconds(dt, "dt")
     mode = (
         _infer_mode(runner, kin)
