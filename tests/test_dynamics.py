@@ -77,11 +77,16 @@ def test_direct_rollout_equals_the_linear_map_product(gains, duration, n, reach,
     rng = np.random.default_rng(seed)
     t = np.sort(rng.random(n)) * reach * duration  # theta up to `reach`, beyond theta_end too
     coef = rng.normal(size=(n_basis + 4, m)) * np.exp(rng.uniform(-3, 3, size=m))
-    want = (linear_map(tab, t, duration) @ coef).reshape(3, n, m)
+    lmap = linear_map(tab, t, duration)
+    want = (lmap @ coef).reshape(3, n, m)
+    # the two orders round differently, by at most a few eps times the sum of the magnitudes
+    # of the terms (|map| @ |coef|): the result alone can be far smaller (deep in the tail a
+    # column of 1e-10 differed by 4.9e-23, 4.4e-13 of itself)
+    terms = (np.abs(lmap) @ np.abs(coef)).reshape(3, n, m)
     got = rollout_response(tab, t, duration, coef)
     assert got.shape == (3, n, m)
     for q in range(3):
-        scale = np.max(np.abs(want[q]), axis=0)  # per column
+        scale = np.max(terms[q], axis=0)  # per column
         assert np.all(np.abs(got[q] - want[q]) <= 1e-13 * scale + 1e-300)
 
 
