@@ -309,6 +309,10 @@ def test_dmpkit_sim_removes_only_the_files_it_wrote_before(tmp_path, monkeypatch
     # a user's file with a scene's name, never written by dmpkit sim, is kept
     (out / MANIFEST).unlink()
     (out / "robot_held.gif").write_bytes(b"the user's gif")
+    # robot_held.png is no longer listed either: the run is refused before it starts
+    with pytest.raises(InvalidInputError, match="robot_held.png"):
+        run("held", "-o", str(out), "--overwrite")
+    (out / "robot_held.png").unlink()
     assert run("held", "-o", str(out), "--overwrite") == 0
     assert (out / "robot_held.gif").read_bytes() == b"the user's gif"
 
