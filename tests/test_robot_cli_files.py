@@ -193,3 +193,30 @@ def test_the_predicted_names_are_the_names_a_real_scene_writes(tmp_path):
     for name in ("parabola", "held"):
         assert f"robot_{name}.png" in _outputs(name, False)
     assert "robot_parabola_path.png" in _outputs("parabola", False)
+
+
+def test_a_run_cut_short_leaves_files_the_next_overwrite_may_replace(tmp_path, monkeypatch):
+    # the file list was written only after a scene returned: a run killed while encoding its
+    # GIF left robot_held.png unlisted, and the next --overwrite refused it as the user's
+    out = tmp_path / "out"
+
+    def killed(output_dir=None, gif=False, **kw):
+        (output_dir / "robot_held.png").write_bytes(b"half a run")
+        raise KeyboardInterrupt
+
+    monkeypatch.setitem(scenes.SCENES, "held", killed)
+    with pytest.raises(KeyboardInterrupt):
+        main(["sim", "held", "-o", str(out), "--gif"])
+    listed = json.loads((out / MANIFEST).read_text())
+    assert "robot_held.png" in listed["held"]
+
+    def whole(output_dir=None, gif=False, **kw):
+        result = scenes.SceneResult("held", {"x": 1.0})
+        for file in _outputs("held", gif):
+            (output_dir / file).write_bytes(b"a whole run")
+            result.files.append(output_dir / file)
+        return result
+
+    monkeypatch.setitem(scenes.SCENES, "held", whole)
+    assert main(["sim", "held", "-o", str(out), "--overwrite"]) == 0
+    assert (out / "robot_held.png").read_bytes() == b"a whole run"

@@ -267,6 +267,9 @@ def cmd_sim(args) -> int:
         if out is not None:
             for path in _remove_earlier(out, manifest, name):
                 print(f"  removed {path} (written by an earlier dmpkit sim {name})")
+            # listed before the scene writes them: a run cut short (Ctrl-C, a closed pipe)
+            # leaves files the next --overwrite may replace, not files it takes for the user's
+            manifest[name] = _outputs(name, args.gif)
             _write_manifest(out, manifest)
         t0 = time.perf_counter()
         result = scenes.SCENES[name](**kwargs)
