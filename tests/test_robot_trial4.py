@@ -116,3 +116,17 @@ def test_a_robot_five_ticks_late_follows_with_the_documented_settings():
     good = execute(dmp.runner(), _LateRobot(n), dt=dt, feedback_lag=lag, gain=1.0 / lag)
     assert good.done and good.reached and good.t[-1] <= 1.6, good
     assert good.position_error.max() < 1e-3
+
+
+def test_a_refused_dt_leaves_the_runner_unstepped():
+    # execute stepped the runner once before the simulator refused dt: a retry with the same
+    # runner started 1 ms in
+    t = np.linspace(0.0, 1.0, 200)
+    with Simulation() as sim:
+        arm = PybulletArm(sim)
+        q0 = arm.joint_positions()
+        dmp = dk.DMP(10).fit(dk.Trajectory(t, q0 + np.outer(t * t * (3 - 2 * t), 0.1 * np.ones(7))))
+        run = dmp.runner()
+        with pytest.raises(dk.InvalidInputError, match="whole multiple"):
+            execute(run, arm, dt=1e-3)
+        assert run.state.t == 0.0

@@ -491,6 +491,9 @@ def execute(
         dt = getattr(robot, "control_period", None)
         dt = 1e-3 if dt is None else dt
     dt = seconds(dt, "dt")
+    steps_of = getattr(robot, "_physics_steps", None)
+    if steps_of is not None:  # a simulator advances by whole physics steps: refused up front,
+        steps_of(dt)  # before the runner has stepped
     mode = (
         _infer_mode(runner, kin)
         if mode is None

@@ -751,7 +751,7 @@ class PybulletArm:
             fit = dt / max(1, math.ceil(dt * 240.0 - 1e-9))
             raise InvalidInputError(
                 f"dt = {dt!r} s is not a whole multiple of the simulation's time step "
-                f"time_step = {h!r} s (dt / time_step = {k:.6g}): the world can only advance "
+                f"{h!r} s (dt / time_step = {k:.6g}): the world can only advance "
                 f"by whole physics steps. Pass dt = k * time_step (e.g. dt={h!r} or "
                 f"dt={2 * h!r}), or make the simulation with Simulation(time_step=...) "
                 f"dividing dt (e.g. Simulation(time_step={fit!r}))"
