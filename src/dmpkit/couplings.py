@@ -314,6 +314,13 @@ class ObstacleAvoidance(_Obstacles):
     spheres of radius 0 to 15 % of the extent on the path, and the goal is reached. Obstacles
     can move: assign :attr:`obstacles` between steps.
 
+    **Head-on** (not handled): a velocity pointing exactly at a centre (an obstacle on a
+    straight path, the movement aimed at its middle) is a symmetric equilibrium: ``phi = 0``,
+    so the term is zero, and in 2-D the movement passes through the sphere (in 3-D one reach
+    kept 0.198 of the extent from the centre). Any asymmetry breaks it: with the centre 1e-3
+    of the extent off the line the path kept 13-20 % of the extent from it. A robot's
+    measurements have that; in a simulation, do not place obstacles exactly on a line.
+
     Parameters
     ----------
     obstacles : array_like, shape (M, D) or (D,), D = 2 or 3
@@ -590,6 +597,14 @@ class PotentialField(_Obstacles):
     velocity: the held term overshoots), and the goal was reached in every case. A start at
     rest feels no field until it moves (``U`` scales with ``|v|``); a velocity pointing out
     of the sphere is left alone (``psi >= pi/2``).
+
+    **Head-on** (not handled): a velocity pointing exactly at a centre (an obstacle on a
+    straight path, aimed at its middle) meets a purely radial field: it brakes the movement
+    but never turns it, and the bounded band then lets it pass through the sphere (2-D and
+    3-D, ``beta`` 1 and 2; ``strength = 4`` braked it to 1e-4 of the centre). With the centre
+    1e-3 of the extent off the line the path kept 13-20 % of the extent from it; a robot's
+    measurements break the symmetry, a simulation should not place obstacles exactly on a
+    line.
 
     **A goal inside a sphere** (or on its surface) is not a case the field handles: the
     output stays bounded and finite, but what the movement does depends on how it arrives.
