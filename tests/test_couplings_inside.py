@@ -317,3 +317,24 @@ def test_min_gap_is_checked_and_follows_the_strength():
     zero = PotentialField([0.0, 0.0], 0.1, strength=0.0)
     ctx = Context(0.0, 1.0, np.array([0.05, 0.0]), np.array([-1.0, 0.0]), None, None, 1.0)
     assert np.all(zero.acceleration(ctx) == 0.0)
+
+
+@pytest.mark.parametrize("kind", ["steering", "potential"])
+def test_an_obstacle_just_off_a_straight_path_is_avoided(kind):
+    """The docstrings' head-on note: aimed exactly at a centre neither term turns the
+    movement, but 1e-3 of the extent off the line is enough asymmetry to go around."""
+    t = np.linspace(0.0, 1.0, 200)
+    s = t * t * t * (10 - 15 * t + 6 * t * t)
+    dmp = dk.DMP(20).fit(dk.Trajectory(t, np.stack([s, s], 1)))
+    ext = dmp.extent
+    normal = np.array([1.0, -1.0]) / np.sqrt(2.0)
+    centre = np.array([0.5, 0.5]) + 1e-3 * ext * normal
+    radius = 0.1 * ext
+    if kind == "steering":
+        c = dk.couplings.ObstacleAvoidance(centre, radius, gamma=3000.0, distance_scale=0.1 * ext)
+    else:
+        c = dk.couplings.PotentialField(centre, radius, strength=ext**2)
+    out = dmp.rollout(couplings=[c], dt=1e-3, end_time=3.0)
+    closest = float(np.min(np.linalg.norm(out.y - centre, axis=1)))
+    assert closest > radius  # outside the sphere (13-20 % of the extent from the centre seen)
+    assert np.linalg.norm(out.y[-1] - dmp.goal) < 1e-3 * ext
