@@ -15,34 +15,34 @@ from setuptools import Extension, setup
 # multiply-adds, which the Python code does not make either
 flags = [] if sys.platform == "win32" else ["-O2", "-ffp-contract=off"]
 
+
+def kernel(name, source, *headers):
+    """One optional extension: ``source`` and the headers it includes (a change rebuilds)."""
+    return Extension(
+        name,
+        [source],
+        depends=[f"src/dmpkit/{h}" for h in headers],
+        extra_compile_args=flags,
+        optional=True,
+    )
+
+
 setup(
     ext_modules=[
-        Extension(
-            "dmpkit._kernels",
-            ["src/dmpkit/_kernels.c"],
-            extra_compile_args=flags,
-            optional=True,
-        ),
-        Extension(
-            "dmpkit._spd_kernel",
-            ["src/dmpkit/_spd_kernel.c"],
-            depends=["src/dmpkit/_buffers.h", "src/dmpkit/_jacobi.h"],
-            extra_compile_args=flags,
-            optional=True,
-        ),
-        Extension(
+        kernel("dmpkit._kernels", "src/dmpkit/_kernels.c"),
+        kernel("dmpkit._spd_kernel", "src/dmpkit/_spd_kernel.c", "_buffers.h", "_jacobi.h"),
+        kernel(
             "dmpkit._rotation_kernel",
-            ["src/dmpkit/_rotation_kernel.c"],
-            depends=["src/dmpkit/_buffers.h", "src/dmpkit/_quaternion.h"],
-            extra_compile_args=flags,
-            optional=True,
+            "src/dmpkit/_rotation_kernel.c",
+            "_buffers.h",
+            "_quaternion.h",
         ),
-        Extension(
+        kernel(
             "dmpkit.robot._wdls_kernel",
-            ["src/dmpkit/robot/_wdls_kernel.c"],
-            depends=["src/dmpkit/_buffers.h", "src/dmpkit/_jacobi.h", "src/dmpkit/_quaternion.h"],
-            extra_compile_args=flags,
-            optional=True,
+            "src/dmpkit/robot/_wdls_kernel.c",
+            "_buffers.h",
+            "_jacobi.h",
+            "_quaternion.h",
         ),
     ]
 )
