@@ -942,10 +942,7 @@ class ManifoldRunner:
         f = self._rot_filter
         if f is None or f[0] is not self._g_target:
             return None
-        if dt != self._decay_dt:  # as in _move_goal
-            self._decay = math.exp(-self.dmp.alpha_goal * dt / self.duration)
-            self._decay_dt = dt
-        c = f[5] * self._decay
+        c = f[5] * self._goal_decay(dt)
         if f[4] * c < 1e-12:
             return None
         out = self._inner._step_goal_kernel(
@@ -1072,11 +1069,15 @@ class ManifoldRunner:
         flat, mult = _mandel_gather(n)
         return ((vec * np.log(lam)) @ vec.T).reshape(n * n)[flat] * mult
 
-    def _move_goal(self, dt):
-        if dt != self._decay_dt:  # exp(-alpha_g h), h = dt / tau: once per control period
+    def _goal_decay(self, dt):
+        """The goal filter's decay per step, ``exp(-alpha_g dt / tau)`` (once per ``dt``)."""
+        if dt != self._decay_dt:
             self._decay = math.exp(-self.dmp.alpha_goal * dt / self.duration)
             self._decay_dt = dt
-        decay = self._decay
+        return self._decay
+
+    def _move_goal(self, dt):
+        decay = self._goal_decay(dt)
         if self._rot:
             self._move_rotation_goal(decay)
             return

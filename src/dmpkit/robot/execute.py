@@ -86,6 +86,7 @@ import numpy as np
 from .._checks import choice, positive, seconds
 from ..errors import InvalidInputError
 from ..spaces import Pose, quat_log_of_product
+from ..ude import _exp_times
 from .ik import WDLS, _ckernel
 
 __all__ = ["KinematicRobot", "ExecutionLog", "execute"]
@@ -312,16 +313,7 @@ def _beyond_band(cmd, x, ep, eo, band_p, band_o, pose_mode):
     if eo > band_o:  # Exp(k Log(q q_d^*)) q_d: the rotation from q_d towards q, shortened
         k = 1.0 - band_o / eo
         rx, ry, rz = (k * v for v in quat_log_of_product(m[3:], c[3:]))
-        angle = math.sqrt(rx * rx + ry * ry + rz * rz)
-        f = math.sin(0.5 * angle) / angle if angle > 1e-8 else 0.5 - angle * angle / 48.0
-        aw, ax, ay, az = math.cos(0.5 * angle), f * rx, f * ry, f * rz
-        bw, bx, by, bz = c[3:]
-        out += [
-            aw * bw - ax * bx - ay * by - az * bz,
-            aw * bx + ax * bw + ay * bz - az * by,
-            aw * by - ax * bz + ay * bw + az * bx,
-            aw * bz + ax * by - ay * bx + az * bw,
-        ]
+        out.extend(_exp_times(rx, ry, rz, c[3:]))
     else:
         out.extend(c[3:])
     return np.array(out)
